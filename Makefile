@@ -1,0 +1,47 @@
+# selenofix: one command each on a fresh clone (install happens when needed).
+#   make run IMAGE=sample_images/AS15-M-0297.png   [OUT=runs] [FROM=stage] [TO=stage] [FORCE=1] [ARGS='--set detect.x=1']
+#   make test | make bench | make lint | make clean
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+OUT    ?= runs
+IMAGE  ?= sample_images/AS15-M-0297.png
+STAMP  := $(VENV)/.installed
+STAMP_TEST := $(VENV)/.installed-test
+
+.PHONY: install install-test run test bench lint clean
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e .
+	touch $@
+
+# tests also exercise the kornia backend: torch pinned to the CPU build (see README).
+$(STAMP_TEST): $(STAMP) pyproject.toml
+	$(BIN)/python -m pip install --quiet -e ".[dev,gpu]"
+	touch $@
+
+install: $(STAMP)
+install-test: $(STAMP_TEST)
+
+run: $(STAMP)
+	$(BIN)/selenofix run $(IMAGE) --out $(OUT) $(if $(FROM),--from $(FROM)) \
+		$(if $(TO),--to $(TO)) $(if $(FORCE),--force) $(ARGS)
+
+test: $(STAMP_TEST)
+	$(BIN)/python -m pytest -q $(PYTEST_ARGS)
+
+bench: $(STAMP_TEST)
+	mkdir -p bench/results
+	set -e; for f in bench/bench_*.py; do \
+		name=$$(basename $$f .py); name=$${name#bench_}; \
+		echo "== $$name"; $(BIN)/python $$f --out bench/results/$$name.json $(BENCH_ARGS); \
+	done
+
+lint: $(STAMP_TEST)
+	$(BIN)/ruff check .
+
+clean:
+	rm -rf runs .pytest_cache .ruff_cache build *.egg-info
+	find . -name __pycache__ -type d -prune -exec rm -rf {} +

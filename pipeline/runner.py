@@ -1,0 +1,323 @@
+"""The runner: takes one image through the stages, reusing what is already computed.
+
+For each stage in order it computes the key (stage version + resolved config section + keys of
+every earlier stage + digests of the input files it uses), reuses a complete directory with
+that key, or else computes the stage under a lock into a temporary directory that is renamed
+into place with its manifest. Nothing is written for an image before its inputs are validated.
+"""
+
+from __future__ import annotations
+
+import logging
+import shutil
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from pipeline import __version__
+from pipeline.config import Settings, dump_settings, resolve_resource
+from pipeline.errors import InputError, StageError
+from pipeline.imageio import read_image
+from pipeline.sidecar import FRAME, Sidecar, load_sidecar, sidecar_path_for, write_json_atomic
+from pipeline.stage import Outcome, Stage, StageContext
+from pipeline.store import (
+    StageStore,
+    read_manifest,
+    resource_digest,
+    stage_key,
+)
+
+log = logging.getLogger("selenofix")
+FIX_SCHEMA = "selenofix.fix/1"
+
+
+@dataclass
+class StageReport:
+    """What happened to one stage in a run."""
+
+    name: str
+    key: str
+    action: str  # "computed" | "reused" | "skipped"
+    elapsed_s: float
+    outcome: str = "ok"
+    reason: str = ""
+    directory: Path | None = None
+
+
+@dataclass
+class ImageResult:
+    """How one image ended: ``fixed``, ``no_fix`` or ``partial`` (stopped by ``--to``)."""
+
+    image_id: str
+    status: str
+    reason: str = ""
+    stages: list[StageReport] = field(default_factory=list)
+    image_dir: Path | None = None
+
+
+@dataclass(frozen=True)
+class PreparedImage:
+    """A validated input image: its paths, sidecar and the digests of what the stages read."""
+
+    image_path: Path
+    meta_path: Path
+    sidecar: Sidecar
+    digests: dict[str, str]
+    resources: dict[str, Path]
+
+
+def _utc_now() -> str:
+    return datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%S.%fZ")
+
+
+def prepare_image(image_path: str | Path, *, meta_path: str | Path | None,
+                  settings: Settings, stages: Sequence[type[Stage]]) -> PreparedImage:
+    """Validate an image, its sidecar and the resources its stages use; write nothing.
+
+    Raises
+    ------
+    InputError
+        Naming the file at fault.
+    """
+    image_path = Path(image_path)
+    read_image(image_path)  # a full read: missing, unreadable or truncated images fail here
+    meta = Path(meta_path) if meta_path is not None else sidecar_path_for(image_path)
+    sidecar = load_sidecar(meta)
+    used = {r for s in stages for r in s.uses}
+    resources: dict[str, Path] = {"image": image_path, "meta": meta}
+    if "dem" in used:
+        resources["dem"] = resolve_resource(settings.dem.path)
+    if "catalogue" in used:
+        resources["catalogue"] = resolve_resource(settings.catalogue.path)
+    digests = {}
+    for name, path in resources.items():
+        if not path.is_file():
+            raise InputError(path, f"{name} file not found (configured in section '{name}')")
+        digests[name] = resource_digest(path)
+    return PreparedImage(image_path=image_path, meta_path=meta, sidecar=sidecar,
+                         digests=digests, resources=resources)
+
+
+def plan_keys(stages: Sequence[type[Stage]], settings: Settings,
+              digests: dict[str, str]) -> dict[str, str]:
+    """The key of every stage for these inputs and this configuration, in order."""
+    keys: dict[str, str] = {}
+    for stage in stages:
+        upstream = dict(keys)
+        inputs = {r: digests[r] for r in stage.uses}
+        keys[stage.name] = stage_key(stage.name, stage.version, settings.section_dict(stage.name),
+                                     upstream, inputs)
+    return keys
+
+
+def _check_order(stages: Sequence[type[Stage]]) -> None:
+    seen: set[str] = set()
+    for stage in stages:
+        for need in stage.needs:
+            if need not in seen:
+                raise StageError(f"stage {stage.name!r} needs {need!r}, which does not run before")
+        seen.add(stage.name)
+
+
+def _selected(stages: Sequence[type[Stage]], from_stage: str | None,
+              to_stage: str | None) -> tuple[int, int]:
+    names = [s.name for s in stages]
+    for opt, value in (("--from", from_stage), ("--to", to_stage)):
+        if value is not None and value not in names:
+            raise InputError(None, f"{opt} {value}: no such stage (stages: {', '.join(names)})")
+    first = names.index(from_stage) if from_stage else 0
+    last = names.index(to_stage) if to_stage else len(names) - 1
+    if first > last:
+        raise InputError(None, f"--from {from_stage} comes after --to {to_stage}")
+    return first, last
+
+
+def run_image(
+    image_path: str | Path,
+    *,
+    settings: Settings,
+    out_dir: str | Path,
+    meta_path: str | Path | None = None,
+    from_stage: str | None = None,
+    to_stage: str | None = None,
+    force: bool = False,
+    stages: Sequence[type[Stage]] | None = None,
+    show_progress: bool = False,
+) -> ImageResult:
+    """Take one image through the pipeline.
+
+    Parameters
+    ----------
+    image_path : path
+        The raw image.
+    settings : Settings
+        The resolved configuration.
+    out_dir : path
+        ``OUT``; the image's results go to ``OUT/<image_id>/``.
+    meta_path : path, optional
+        The sidecar (default: beside the image).
+    from_stage, to_stage : str, optional
+        First and last (inclusive) stage to run; the stages before ``from_stage`` must already
+        have current results.
+    force : bool
+        Recompute the selected stages even when a current result exists.
+    stages : sequence of Stage classes, optional
+        Default: the stages of this installation.
+    show_progress : bool
+        Draw progress bars for long stages.
+
+    Returns
+    -------
+    ImageResult
+
+    Raises
+    ------
+    InputError
+        For bad input (nothing is written) or a ``--from`` whose earlier stages are missing.
+    """
+    if stages is None:
+        from stages import available_stages
+
+        stages = available_stages()
+    stages = list(stages)
+    _check_order(stages)
+    first, last = _selected(stages, from_stage, to_stage)
+    prep = prepare_image(image_path, meta_path=meta_path, settings=settings, stages=stages)
+    image_id = prep.sidecar.image_id
+    image_dir = Path(out_dir) / image_id
+    keys = plan_keys(stages, settings, prep.digests)
+    stores = [StageStore(image_dir, i + 1, s.name) for i, s in enumerate(stages)]
+
+    for stage, store in zip(stages[:first], stores[:first], strict=True):
+        if store.find_complete(stage.version, keys[stage.name]) is None:
+            raise InputError(
+                store.root, f"--from {from_stage}: stage '{stage.name}' has no current result "
+                f"(key {keys[stage.name]}); run without --from to compute it")
+
+    image_dir.mkdir(parents=True, exist_ok=True)
+    (image_dir / "config.yaml").parent.mkdir(parents=True, exist_ok=True)
+    _write_text_atomic(image_dir / "config.yaml", dump_settings(settings))
+    result = ImageResult(image_id=image_id, status="partial", image_dir=image_dir)
+    inputs: dict[str, Path] = {}
+    outcome = Outcome.ok()
+    for i, (stage, store) in enumerate(zip(stages, stores, strict=True)):
+        if i > last:
+            break
+        key = keys[stage.name]
+        report = _run_stage(stage, store, key, prep=prep, settings=settings, inputs=dict(inputs),
+                            keys=keys, force=force and i >= first, show_progress=show_progress)
+        result.stages.append(report)
+        inputs[stage.name] = report.directory
+        outcome = Outcome(report.outcome, report.reason)
+        if not outcome:
+            break
+
+    stage_keys = {r.name: f"v{stages[j].version}-{r.key}" for j, r in enumerate(result.stages)}
+    run_doc = {"schema": "selenofix.run/1", "image_id": image_id,
+               "image": str(prep.image_path.resolve()), "meta": str(prep.meta_path.resolve()),
+               "selenofix_version": __version__, "finished_utc": _utc_now(),
+               "config_sources": list(settings.sources), "stages": stage_keys}
+    write_json_atomic(image_dir / "run.json", run_doc)
+
+    if not outcome:
+        result.status, result.reason = "no_fix", outcome.reason
+        _write_fix(image_dir, {"schema": FIX_SCHEMA, "image_id": image_id, "status": "no_fix",
+                               "reason": outcome.reason, "frame": FRAME, "stages": stage_keys})
+    elif len(result.stages) == len(stages) or _fix_in(result):
+        fix_dir = _fix_in(result)
+        if fix_dir is None:
+            result.status = "partial"
+            result.reason = "this version has no stage that writes fix.json"
+        else:
+            fix = _read_json(fix_dir / "fix.json")
+            fix["stages"] = stage_keys
+            _write_fix(image_dir, fix)
+            result.status = fix.get("status", "no_fix")
+            result.reason = fix.get("reason", "")
+    return result
+
+
+def _fix_in(result: ImageResult) -> Path | None:
+    for report in reversed(result.stages):
+        if report.directory is not None and (report.directory / "fix.json").is_file():
+            return report.directory
+    return None
+
+
+def _read_json(path: Path) -> dict[str, Any]:
+    import json
+
+    with open(path, encoding="utf-8") as fh:
+        return json.load(fh)
+
+
+def _write_fix(image_dir: Path, fix: dict[str, Any]) -> None:
+    write_json_atomic(image_dir / "fix.json", fix)
+
+
+def _write_text_atomic(path: Path, text: str) -> None:
+    import os
+    import tempfile
+
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    with os.fdopen(fd, "w", encoding="utf-8") as fh:
+        fh.write(text)
+    os.replace(tmp, path)
+
+
+def _run_stage(stage: type[Stage], store: StageStore, key: str, *, prep: PreparedImage,
+               settings: Settings, inputs: dict[str, Path], keys: dict[str, str], force: bool,
+               show_progress: bool) -> StageReport:
+    t0 = time.perf_counter()
+    done = None if force else store.find_complete(stage.version, key)
+    if done is not None:
+        return _reused(stage, store, key, done, t0)
+    with store.lock():
+        done = None if force else store.find_complete(stage.version, key)
+        if done is not None:  # another process computed it while we waited
+            return _reused(stage, store, key, done, t0)
+        store.clean_stale()
+        tmp = store.new_tmp()
+        started = _utc_now()
+        ctx = StageContext(image_id=prep.sidecar.image_id, image_path=prep.image_path,
+                           meta_path=prep.meta_path, sidecar=prep.sidecar,
+                           config=settings.section(stage.name), settings=settings,
+                           inputs=inputs, out=tmp,
+                           resources={r: prep.resources[r] for r in stage.uses},
+                           log=log.getChild(stage.name), show_progress=show_progress)
+        try:
+            outcome = stage().run(ctx)
+            if outcome is None:
+                outcome = Outcome.ok()
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        elapsed = time.perf_counter() - t0
+        upstream = {name: keys[name] for name in inputs}
+        manifest = {
+            "schema": "selenofix.manifest/1", "stage": stage.name, "version": stage.version,
+            "key": key, "config": settings.section_dict(stage.name), "upstream": upstream,
+            "inputs": {r: {"path": str(prep.resources[r].resolve()), "sha256": prep.digests[r]}
+                       for r in stage.uses},
+            "package_version": __version__, "started_utc": started, "finished_utc": _utc_now(),
+            "elapsed_s": round(elapsed, 6),
+            "outcome": {"status": outcome.status, "reason": outcome.reason},
+            "files": sorted(str(p.relative_to(tmp)) for p in tmp.rglob("*") if p.is_file()),
+        }
+        final = store.commit(tmp, stage.version, key, manifest)
+    log.info("%s: computed in %.2f s (%s)", stage.name, elapsed, final.name)
+    return StageReport(stage.name, key, "computed", elapsed, outcome.status, outcome.reason, final)
+
+
+def _reused(stage: type[Stage], store: StageStore, key: str, done: Path,
+            t0: float) -> StageReport:
+    manifest = read_manifest(done)
+    if store.latest() != done.resolve():
+        store.set_latest(done)
+    outcome = manifest.get("outcome", {})
+    log.info("%s: reused %s", stage.name, done.name)
+    return StageReport(stage.name, key, "reused", time.perf_counter() - t0,
+                       outcome.get("status", "ok"), outcome.get("reason", ""), done)

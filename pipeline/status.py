@@ -1,0 +1,61 @@
+"""What has been computed for an image, and whether it is still current."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from pipeline.config import settings_from_dict
+from pipeline.errors import InputError
+from pipeline.runner import plan_keys, prepare_image
+from pipeline.store import StageStore, read_manifest
+
+
+def image_status(image_dir: str | Path) -> list[dict[str, Any]]:
+    """One row per stage of ``OUT/<image_id>``: key, whether current, timings, outcome.
+
+    A stage is current when its ``latest`` key equals the key that the saved configuration
+    and the present input files give now (an edited image, sidecar, DEM or catalogue, or a
+    changed upstream stage, makes it stale).
+
+    Raises
+    ------
+    InputError
+        When the folder is not an image's result folder.
+    """
+    from stages import available_stages
+
+    image_dir = Path(image_dir)
+    run_file, config_file = image_dir / "run.json", image_dir / "config.yaml"
+    if not run_file.is_file() or not config_file.is_file():
+        raise InputError(image_dir, "not a selenofix image result folder (no run.json)")
+    run = json.loads(run_file.read_text())
+    stages = available_stages()
+    settings = settings_from_dict(yaml.safe_load(config_file.read_text()) or {},
+                                  source=str(config_file))
+    try:
+        prep = prepare_image(run["image"], meta_path=run["meta"], settings=settings,
+                             stages=stages)
+        planned = plan_keys(stages, settings, prep.digests)
+        problem = ""
+    except InputError as exc:
+        planned, problem = {}, str(exc)
+    rows = []
+    for i, stage in enumerate(stages):
+        store = StageStore(image_dir, i + 1, stage.name)
+        latest = store.latest()
+        row: dict[str, Any] = {"stage": stage.name, "key": None, "current": False,
+                               "elapsed_s": None, "finished_utc": None, "outcome": None}
+        if latest is not None:
+            m = read_manifest(latest)
+            row.update(key=m["key"], version=m["version"], elapsed_s=m.get("elapsed_s"),
+                       finished_utc=m.get("finished_utc"),
+                       outcome=m.get("outcome", {}).get("status"),
+                       current=planned.get(stage.name) == m["key"])
+        if problem:
+            row["problem"] = problem
+        rows.append(row)
+    return rows

@@ -1,0 +1,68 @@
+"""Image reading through rasterio/GDAL, in every format the pipeline takes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pipeline.errors import InputError
+from pipeline.imageio import read_image, write_png, write_tiff
+
+
+def test_png_tiff_pgm_round_trip(tmp_path):
+    img = (np.arange(48 * 64) % 251).reshape(48, 64).astype(np.uint8)
+    write_png(tmp_path / "a.png", img)
+    write_tiff(tmp_path / "a.tif", img.astype(np.uint16) * 16)
+    pgm = tmp_path / "a.pgm"
+    pgm.write_bytes(b"P5\n64 48\n255\n" + img.tobytes())
+    for name, scale in (("a.png", 1), ("a.tif", 16), ("a.pgm", 1)):
+        arr, profile = read_image(tmp_path / name)
+        assert arr.dtype == np.float32 and arr.shape == (48, 64)
+        np.testing.assert_array_equal(arr, img.astype(np.float32) * scale)
+    assert read_image(tmp_path / "a.tif")[1]["bits"] == 16
+
+
+def test_nodata_becomes_nan(tmp_path):
+    img = np.ones((8, 8), np.float32)
+    img[2, 3] = -9999
+    write_tiff(tmp_path / "n.tif", img, nodata=-9999)
+    arr, _ = read_image(tmp_path / "n.tif")
+    assert np.isnan(arr[2, 3]) and np.isfinite(arr).sum() == 63
+
+
+@pytest.mark.parametrize("make, match", [
+    (lambda p: None, "image not found"),
+    (lambda p: p.write_bytes(b"not an image at all"), "unreadable image"),
+    (lambda p: p.write_bytes(b""), "unreadable image"),
+])
+def test_bad_files(tmp_path, make, match):
+    p = tmp_path / "bad.png"
+    make(p)
+    with pytest.raises(InputError, match=match):
+        read_image(p)
+
+
+def test_truncated_png_and_tiff(tmp_path):
+    rng = np.random.default_rng(1)
+    img = (rng.random((200, 200)) * 255).astype(np.uint8)
+    write_png(tmp_path / "a.png", img)
+    write_tiff(tmp_path / "a.tif", img)
+    for name in ("a.png", "a.tif"):
+        data = (tmp_path / name).read_bytes()
+        (tmp_path / f"cut_{name}").write_bytes(data[: len(data) // 2])
+        with pytest.raises(InputError):
+            read_image(tmp_path / f"cut_{name}")
+
+
+def test_real_formats(shared_data):
+    """ISIS3 cube, PDS3 label, PGM and PNG of the real data read with the right shapes."""
+    cases = {
+        "images/apollo15_metric/AS15-M-0297_crop.cub": (500, 500),
+        "images/apollo15_metric/AS15-M-0297_SML.png": (1012, 1012),
+        "images/kaguya/kaguya_intensity.pgm": (1000, 1000),
+        "dem/LDEM_4.LBL": (720, 1440),
+    }
+    for rel, shape in cases.items():
+        arr, profile = read_image(shared_data / rel)
+        assert arr.shape == shape, rel
+        assert np.isfinite(arr).mean() > 0.5, rel
