@@ -128,6 +128,8 @@ def _selected(stages: Sequence[type[Stage]], from_stage: str | None,
     for opt, value in (("--from", from_stage), ("--to", to_stage)):
         if value is not None and value not in names:
             raise InputError(None, f"{opt} {value}: no such stage (stages: {', '.join(names)})")
+    if not names:
+        return 0, -1
     first = names.index(from_stage) if from_stage else 0
     last = names.index(to_stage) if to_stage else len(names) - 1
     if first > last:

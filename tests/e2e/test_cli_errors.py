@@ -1,0 +1,103 @@
+"""Bad input through the real command line: exit 2, one line naming the file, nothing written."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pipeline.imageio import write_png
+
+SIDECAR = {
+    "schema": "selenofix.image/1", "image_id": "E2E-1", "time_utc": "2020-01-01T00:00:00Z",
+    "camera": {"model": "pinhole", "width": 32, "height": 32, "fx": 50.0, "fy": 50.0,
+               "cx": 16.0, "cy": 16.0},
+    "prior": {"frame": "MOON_ME", "position_km": [1850.0, 0.0, 0.0], "position_sigma_km": 5.0,
+              "cam_from_world_rotation": [[0, 1, 0], [0, 0, -1], [-1, 0, 0]],
+              "attitude_sigma_deg": 1.0},
+    "sun": {"frame": "MOON_ME", "direction": [1, 0, 0]},
+}
+
+
+def selenofix(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "pipeline.cli", *map(str, args)],
+                          capture_output=True, text=True, cwd=cwd, timeout=120)
+
+
+def good_image(folder: Path, name="E2E-1") -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    img = folder / f"{name}.png"
+    write_png(img, (np.random.default_rng(0).random((32, 32)) * 255).astype(np.uint8))
+    img.with_suffix(".json").write_text(json.dumps(SIDECAR))
+    return img
+
+
+def _truncate(p: Path) -> None:
+    p.write_bytes(p.read_bytes()[:100])
+
+
+def _sidecar(p: Path, text: str) -> None:
+    p.with_suffix(".json").write_text(text)
+
+
+def _drop(key):
+    doc = json.loads(json.dumps(SIDECAR))
+    section, _, leaf = key.partition(".")
+    if leaf:
+        del doc[section][leaf]
+    else:
+        del doc[section]
+    return json.dumps(doc)
+
+
+CASES = {
+    "missing image": (lambda p: p.unlink(), "image not found"),
+    "unreadable image": (lambda p: p.write_bytes(b"GIF89a nonsense"), "unreadable image"),
+    "truncated image": (_truncate, "truncated PNG"),
+    "missing sidecar": (lambda p: p.with_suffix(".json").unlink(), "sidecar not found"),
+    "sidecar missing key": (lambda p: _sidecar(p, _drop("prior.position_km")),
+                            "missing key 'prior.position_km'"),
+    "sidecar wrong type": (lambda p: _sidecar(p, json.dumps(SIDECAR).replace(
+        '"fx": 50.0', '"fx": "fifty"')), "key 'camera.fx' must be a number"),
+    "sidecar NaN": (lambda p: _sidecar(p, json.dumps(SIDECAR).replace(
+        '"position_sigma_km": 5.0', '"position_sigma_km": NaN')), "not a valid JSON sidecar"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_bad_input_exits_2_with_one_line(tmp_path, case):
+    img = good_image(tmp_path / "in")
+    spoil, message = CASES[case]
+    spoil(img)
+    out = tmp_path / "runs"
+    proc = selenofix("run", img, "--out", out)
+    assert proc.returncode == 2, proc.stderr
+    lines = [ln for ln in proc.stderr.splitlines() if not ln.startswith("note:")]
+    assert len(lines) == 1, proc.stderr
+    assert lines[0].startswith("selenofix: error: ") and message in lines[0]
+    assert "Traceback" not in proc.stderr
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--set", "detect.no_such_key=1"], "unknown"),
+    (["--set", "dem.lon_limit_deg=east"], "key 'dem.lon_limit_deg' must be float"),
+    (["--set", "nonsense"], "expected section.key=value"),
+    (["--config", "missing.yaml"], "missing.yaml: config file not found"),
+    (["--to", "nowhere"], "invalid choice"),
+])
+def test_bad_options_exit_2(tmp_path, args, message):
+    img = good_image(tmp_path / "in")
+    proc = selenofix("run", img, "--out", tmp_path / "runs", *args)
+    assert proc.returncode == 2, proc.stderr
+    assert message in proc.stderr and "Traceback" not in proc.stderr
+    assert not (tmp_path / "runs").exists()
+
+
+def test_status_of_a_non_result_folder(tmp_path):
+    proc = selenofix("status", tmp_path)
+    assert proc.returncode == 2 and "not a selenofix image result folder" in proc.stderr
