@@ -9,8 +9,8 @@ from __future__ import annotations
 import os
 import struct
 import tempfile
-import zlib
 import warnings
+import zlib
 from pathlib import Path
 from typing import Any
 

@@ -1,7 +1,11 @@
-"""Turn command-line inputs (images, directories, list files) into a list of image paths."""
+"""Turn command-line inputs (images, globs, directories, list files, archives) into images."""
 
 from __future__ import annotations
 
+import glob
+import hashlib
+import tarfile
+import zipfile
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -11,15 +15,56 @@ from pipeline.errors import InputError
 IMAGE_SUFFIXES = (".png", ".tif", ".tiff", ".cub", ".lbl", ".pgm", ".jp2", ".img")
 #: A file with one of these endings is a list of images, one path a line (# comments).
 LIST_SUFFIXES = (".txt", ".lst", ".list")
+#: Archives are unpacked (safely: no absolute paths, no "..", no links) and their images taken.
+ARCHIVE_SUFFIXES = (".tar", ".tar.gz", ".tgz", ".zip")
 
 
-def expand_inputs(items: Iterable[str | Path]) -> list[Path]:
-    """Expand images, directories of images and list files, keeping order, without repeats.
+def _is_archive(path: Path) -> bool:
+    return path.name.lower().endswith(ARCHIVE_SUFFIXES)
+
+
+def unpack_archive(path: Path, into: Path) -> Path:
+    """Unpack an archive once into ``into/<name>-<digest>/`` and return that folder.
+
+    Raises
+    ------
+    InputError
+        When the archive is unreadable or holds an unsafe member.
+    """
+    digest = hashlib.sha256(path.read_bytes()).hexdigest()[:12]
+    target = into / f"{path.name}-{digest}"
+    if (target / ".complete").is_file():
+        return target
+    tmp = into / f".{path.name}-{digest}.tmp"
+    tmp.mkdir(parents=True, exist_ok=True)
+    try:
+        if path.name.lower().endswith(".zip"):
+            with zipfile.ZipFile(path) as zf:
+                for name in zf.namelist():
+                    member = Path(name)
+                    if member.is_absolute() or ".." in member.parts:
+                        raise InputError(path, f"archive member {name!r} is unsafe")
+                zf.extractall(tmp)
+        else:
+            with tarfile.open(path) as tf:
+                tf.extractall(tmp, filter="data")
+    except (tarfile.TarError, zipfile.BadZipFile, OSError, EOFError) as exc:
+        raise InputError(path, f"unreadable archive ({exc})") from None
+    (tmp / ".complete").write_text("")
+    if not target.exists():
+        tmp.rename(target)
+    return target
+
+
+def expand_inputs(items: Iterable[str | Path], *, unpack_dir: Path | None = None) -> list[Path]:
+    """Expand images, globs, directories, list files and archives, in order, without repeats.
 
     Parameters
     ----------
     items : iterable of path
         What the user named.
+    unpack_dir : Path, optional
+        Where archives are unpacked (required when an archive is named).
 
     Returns
     -------
@@ -33,10 +78,21 @@ def expand_inputs(items: Iterable[str | Path]) -> list[Path]:
     out: list[Path] = []
     for item in items:
         path = Path(item)
+        if not path.exists() and any(c in str(item) for c in "*?["):
+            matches = sorted(glob.glob(str(item), recursive=True))
+            if not matches:
+                raise InputError(str(item), "pattern matches no file")
+            out.extend(expand_inputs(matches, unpack_dir=unpack_dir))
+            continue
+        if path.is_file() and _is_archive(path):
+            if unpack_dir is None:
+                raise InputError(path, "archives are taken only where an output folder is known")
+            out.extend(expand_inputs([unpack_archive(path, unpack_dir)], unpack_dir=unpack_dir))
+            continue
         if path.is_dir():
-            found = sorted(p for p in path.iterdir()
+            found = sorted(p for p in path.rglob("*")
                            if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES
-                           and not _is_detached_data(p))
+                           and not _is_detached_data(p) and not p.name.startswith("."))
             if not found:
                 raise InputError(path, "directory holds no images")
             out.extend(found)

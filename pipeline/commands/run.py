@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from pathlib import Path
 
 from pipeline.config import load_settings
 from pipeline.errors import InputError
@@ -40,7 +41,7 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     settings = load_settings(args.config, args.overrides)
-    images = expand_inputs(args.images)
+    images = expand_inputs(args.images, unpack_dir=Path(args.out) / ".inputs")
     if args.meta and len(images) != 1:
         raise InputError(args.meta, "--meta goes with exactly one image")
     missing = missing_stages()

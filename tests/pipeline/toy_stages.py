@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import os
+import signal
 import time
 from dataclasses import dataclass
 
@@ -33,6 +35,7 @@ class ToyDetectConfig:
     threshold: float = 0.5
     sleep_s: float = 0.0
     fail: bool = False
+    die_once_marker: str = ""  # a file: the first process to run detect creates it and dies
 
 
 class ToyDetect(Stage):
@@ -45,6 +48,10 @@ class ToyDetect(Stage):
         img = np.load(ctx.inputs["correct"] / "scaled.npy", allow_pickle=False)
         (ctx.out / "partial.txt").write_text("started\n")
         time.sleep(ctx.config.sleep_s)
+        marker = ctx.config.die_once_marker
+        if marker and not os.path.exists(marker):
+            open(marker, "w").close()
+            os.kill(os.getpid(), signal.SIGKILL)
         if ctx.config.fail:
             raise RuntimeError("toy failure")
         count = int(np.sum(img > ctx.config.threshold * np.nanmax(img)))

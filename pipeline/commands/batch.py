@@ -1,0 +1,36 @@
+"""``selenofix batch INPUTS... --out DIR``: an archive through the pipeline, resumable."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from pipeline.commands.run import add_config_arguments
+
+
+def register(add) -> None:
+    p = add("batch", help="process many images (globs, directories, lists, archives) in "
+            "parallel; resumable; index in OUT/index.sqlite")
+    p.add_argument("inputs", nargs="+", metavar="INPUT")
+    p.add_argument("--out", required=True, help="output folder")
+    add_config_arguments(p)
+    p.add_argument("--jobs", type=int, default=1, help="local worker processes (default 1)")
+    p.add_argument("--dask", metavar="local:N|tcp://HOST:PORT",
+                   help="run on a Dask LocalCluster of N workers or on a running scheduler")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=main)
+
+
+def main(args: argparse.Namespace) -> int:
+    from pipeline.batch import run_batch
+    from pipeline.inputs import expand_inputs
+
+    images = expand_inputs(args.inputs, unpack_dir=Path(args.out) / ".inputs")
+    summary = run_batch(images, out=args.out, config_files=args.config,
+                        overrides=args.overrides, jobs=args.jobs, dask=args.dask,
+                        show_progress=not args.no_progress and sys.stderr.isatty())
+    parts = ", ".join(f"{n} {s}" for s, n in sorted(summary.counts.items()))
+    print(f"{len(images)} images: {parts}; {summary.skipped} already done "
+          f"-> {summary.index_path}")
+    return summary.exit_status
