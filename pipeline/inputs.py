@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import glob
 import hashlib
+import shutil
 import tarfile
 import zipfile
 from collections.abc import Iterable
@@ -49,7 +50,11 @@ def unpack_archive(path: Path, into: Path) -> Path:
             with tarfile.open(path) as tf:
                 tf.extractall(tmp, filter="data")
     except (tarfile.TarError, zipfile.BadZipFile, OSError, EOFError) as exc:
+        shutil.rmtree(tmp, ignore_errors=True)
         raise InputError(path, f"unreadable archive ({exc})") from None
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
     (tmp / ".complete").write_text("")
     if not target.exists():
         tmp.rename(target)
