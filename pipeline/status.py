@@ -14,28 +14,38 @@ from pipeline.runner import plan_keys, prepare_image
 from pipeline.store import StageStore, read_manifest
 
 
-def image_status(image_dir: str | Path) -> list[dict[str, Any]]:
+def image_status(image_dir: str | Path, *, stages=None) -> list[dict[str, Any]]:
     """One row per stage of ``OUT/<image_id>``: key, whether current, timings, outcome.
 
     A stage is current when its ``latest`` key equals the key that the saved configuration
     and the present input files give now (an edited image, sidecar, DEM or catalogue, or a
     changed upstream stage, makes it stale).
 
+    Parameters
+    ----------
+    image_dir : path
+        ``OUT/<image_id>``.
+    stages : sequence of Stage classes, optional
+        Default: the stages of this installation.
+
     Raises
     ------
     InputError
         When the folder is not an image's result folder.
     """
-    from stages import available_stages
+    if stages is None:
+        from stages import available_stages
+
+        stages = available_stages()
 
     image_dir = Path(image_dir)
     run_file, config_file = image_dir / "run.json", image_dir / "config.yaml"
     if not run_file.is_file() or not config_file.is_file():
         raise InputError(image_dir, "not a selenofix image result folder (no run.json)")
     run = json.loads(run_file.read_text())
-    stages = available_stages()
     settings = settings_from_dict(yaml.safe_load(config_file.read_text()) or {},
-                                  source=str(config_file))
+                                  source=str(config_file),
+                                  stage_configs={s.name: s.Config for s in stages})
     try:
         prep = prepare_image(run["image"], meta_path=run["meta"], settings=settings,
                              stages=stages)

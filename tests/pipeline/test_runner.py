@@ -171,3 +171,20 @@ def test_two_concurrent_runs_give_one_result(toy_image, tmp_path):
     actions = sorted(r["actions"]["detect"] for r in results)
     assert actions == ["computed", "reused"]
     assert all(len(v) == 1 for v in version_dirs(out).values())
+
+
+def test_status_tells_current_from_stale(toy_image, tmp_path):
+    from pipeline.status import image_status
+
+    out = tmp_path / "runs"
+    result = run(toy_image, out, "detect.threshold=0.7")
+    rows = image_status(out / "TOY-0001", stages=TOY_STAGES)
+    assert [r["stage"] for r in rows] == ["correct", "detect", "resect"]
+    assert all(r["current"] for r in rows)
+    assert [r["key"] for r in rows] == [r.key for r in result.stages]
+    assert all(r["elapsed_s"] >= 0 and r["outcome"] == "ok" for r in rows)
+    toy_image.write_bytes(toy_image.read_bytes())  # same bytes: still current
+    assert all(r["current"] for r in image_status(out / "TOY-0001", stages=TOY_STAGES))
+    meta = toy_image.with_suffix(".json")
+    meta.write_text(meta.read_text().replace("01:25:02.243Z", "01:25:27.443Z"))
+    assert not any(r["current"] for r in image_status(out / "TOY-0001", stages=TOY_STAGES))
