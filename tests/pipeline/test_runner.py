@@ -53,7 +53,7 @@ def test_first_run_computes_second_reuses(toy_image, tmp_path):
     assert m["stage"] == "detect" and m["key"] == first.stages[1].key
     assert m["upstream"] == {"correct": first.stages[0].key}
     assert set(m["inputs"]) == {"image", "meta"} and len(m["inputs"]["image"]["sha256"]) == 64
-    assert m["config"] == {"threshold": 0.5, "sleep_s": 0.0, "fail": False}
+    assert m["config"] == {"threshold": 0.5, "sleep_s": 0.0, "fail": False, "die_once_marker": ""}
     assert "count.json" in m["files"] and m["elapsed_s"] >= 0
 
 
