@@ -131,7 +131,8 @@ def load_stage_list(ref: str | None) -> list | None:
 
 
 def process_image(image: str, out: str, config_files: Sequence[str],
-                  overrides: Sequence[str], stages_ref: str | None = None) -> dict[str, Any]:
+                  overrides: Sequence[str], stages_ref: str | None = None,
+                  report: bool = True) -> dict[str, Any]:
     """Run one image (in a worker process); never raises for a bad image.
 
     ``stages_ref`` names another list of stages (``"module:ATTRIBUTE"``), e.g. for tests.
@@ -162,6 +163,13 @@ def process_image(image: str, out: str, config_files: Sequence[str],
                       "n_inliers", "reprojection_rms_px"):
                 row[k] = fix.get(k)
             row.update(truth_errors(path, fix))
+        try:
+            if report:
+                from pipeline.report import write_image_report
+
+                write_image_report(Path(out) / result.image_id)
+        except Exception as exc:  # a report is a view: its failure does not fail the image
+            row["reason"] = (row.get("reason") or "") + f" [report not written: {exc}]"
     except InputError as exc:
         row.update(status="bad_input", reason=str(exc))
     except Exception as exc:  # isolated: the batch goes on, the reason is recorded
@@ -227,6 +235,7 @@ def run_batch(
     max_attempts: int = 3,
     show_progress: bool = True,
     stages_ref: str | None = None,
+    reports: bool = True,
 ) -> BatchSummary:
     """Process images, recording each outcome in ``OUT/index.sqlite``.
 
@@ -249,6 +258,8 @@ def run_batch(
         Draw a progress bar.
     stages_ref : str, optional
         ``"module:ATTRIBUTE"`` naming another list of stages (default: this installation's).
+    reports : bool
+        Write ``OUT/<image_id>/report.html`` per image and ``OUT/index.html``.
 
     Returns
     -------
@@ -280,7 +291,8 @@ def run_batch(
     while pending:  # a local pool broken by a dead worker is replaced; Dask reschedules itself
         with make_executor(jobs, dask) as executor:
             futures = {executor.submit(process_image, str(p), str(out), list(config_files),
-                                       list(overrides), stages_ref): p for p in pending}
+                                       list(overrides), stages_ref, reports): p
+                       for p in pending}
             pending = []
             for fut in cf.as_completed(futures):
                 image = futures[fut]
@@ -299,6 +311,10 @@ def run_batch(
                 _write_row(con, row)
                 bar.update(1)
     bar.close()
+    if reports:
+        from pipeline.report import write_batch_report
+
+        write_batch_report(out)
     counts: dict[str, int] = {}
     wanted = {str(Path(p).resolve()) for p in images}
     for path, status in con.execute("SELECT input_path, status FROM images"):

@@ -19,6 +19,7 @@ def register(add) -> None:
     p.add_argument("--dask", metavar="local:N|tcp://HOST:PORT",
                    help="run on a Dask LocalCluster of N workers or on a running scheduler")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-report", action="store_true", help="no HTML reports")
     p.set_defaults(func=main)
 
 
@@ -29,7 +30,8 @@ def main(args: argparse.Namespace) -> int:
     images = expand_inputs(args.inputs, unpack_dir=Path(args.out) / ".inputs")
     summary = run_batch(images, out=args.out, config_files=args.config,
                         overrides=args.overrides, jobs=args.jobs, dask=args.dask,
-                        show_progress=not args.no_progress and sys.stderr.isatty())
+                        show_progress=not args.no_progress and sys.stderr.isatty(),
+                        reports=not args.no_report)
     parts = ", ".join(f"{n} {s}" for s, n in sorted(summary.counts.items()))
     print(f"{len(images)} images: {parts}; {summary.skipped} already done "
           f"-> {summary.index_path}")

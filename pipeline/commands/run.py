@@ -28,6 +28,7 @@ def register(add) -> None:
                    help="stop after STAGE (inclusive)")
     p.add_argument("--force", action="store_true", help="recompute the selected stages")
     p.add_argument("--quiet", action="store_true", help="print only the summary line")
+    p.add_argument("--no-report", action="store_true", help="do not write report.html")
     p.set_defaults(func=main)
 
 
@@ -62,6 +63,10 @@ def main(args: argparse.Namespace) -> int:
             print(f"selenofix: error: {exc}", file=sys.stderr)
             status = 2
             continue
+        if not args.no_report:
+            from pipeline.report import write_image_report
+
+            write_image_report(result.image_dir)
         _print_result(result, time.perf_counter() - t0, quiet=args.quiet)
         if result.status not in ("fixed", "no_fix") and args.to_stage is None and not missing:
             status = max(status, 1)

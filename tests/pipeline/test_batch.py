@@ -24,8 +24,7 @@ STABLE = ("input_path", "image_id", "status", "reason", "stages", "input_key")
 
 @pytest.fixture(autouse=True)
 def _workers_find_toy_stages(monkeypatch):
-    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(HERE), os.environ.get(
-        "PYTHONPATH", "")]))
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(HERE), os.environ.get("PYTHONPATH", "")]))
 
 
 def make_archive(folder: Path, n: int, *, broken=()) -> list[Path]:
@@ -55,22 +54,26 @@ def test_batch_isolates_bad_images_and_resumes(tmp_path):
     out = tmp_path / "out"
     summary = run_batch(images, out=out, jobs=2, stages_ref=STAGES, show_progress=False)
     assert summary.counts == {"fixed": 4, "bad_input": 2}
+    assert (out / "index.html").is_file() and (out / "IMG-000" / "report.html").is_file()
     assert summary.exit_status == 2
     rows = {Path(r["input_path"]).name: r for r in read_index(out / "index.sqlite")}
     assert len(rows) == 6
     assert "truncated PNG" in rows["IMG-002.png"]["reason"]
     assert "missing key 'schema'" in rows["IMG-004.png"]["reason"]
     assert rows["IMG-000.png"]["status"] == "fixed" and rows["IMG-000.png"]["attempts"] == 1
-    again = run_batch(images, out=out, jobs=2, stages_ref=STAGES, show_progress=False)
+    again = run_batch(
+        images, out=out, jobs=2, stages_ref=STAGES, show_progress=False, reports=False
+    )
     assert again.skipped == 6 and again.counts == summary.counts
 
 
 def test_changed_config_redoes_images(tmp_path):
     images = make_archive(tmp_path / "in", 2)
     out = tmp_path / "out"
-    run_batch(images, out=out, stages_ref=STAGES, show_progress=False)
-    again = run_batch(images, out=out, overrides=["detect.threshold=0.9"], stages_ref=STAGES,
-                      show_progress=False)
+    run_batch(images, out=out, stages_ref=STAGES, show_progress=False, reports=False)
+    again = run_batch(
+        images, out=out, overrides=["detect.threshold=0.9"], stages_ref=STAGES, show_progress=False
+    )
     assert again.skipped == 0 and again.counts == {"fixed": 2}
 
 
@@ -78,8 +81,15 @@ def test_dead_worker_is_retried_in_a_new_pool(tmp_path):
     images = make_archive(tmp_path / "in", 3)
     out = tmp_path / "out"
     marker = tmp_path / "died"
-    summary = run_batch(images, out=out, jobs=2, stages_ref=STAGES, show_progress=False,
-                        overrides=[f"detect.die_once_marker={marker}"])
+    summary = run_batch(
+        images,
+        out=out,
+        jobs=2,
+        stages_ref=STAGES,
+        show_progress=False,
+        reports=False,
+        overrides=[f"detect.die_once_marker={marker}"],
+    )
     assert marker.exists()
     assert summary.counts == {"fixed": 3} and summary.exit_status == 0
     rows = read_index(out / "index.sqlite")
@@ -88,15 +98,25 @@ def test_dead_worker_is_retried_in_a_new_pool(tmp_path):
 
 def test_kill_batch_midway_then_rerun_gives_same_index(tmp_path):
     images = make_archive(tmp_path / "in", 6)
-    ref = run_batch(images, out=tmp_path / "ref", stages_ref=STAGES, show_progress=False,
-                    overrides=["detect.sleep_s=0.3"])
+    ref = run_batch(
+        images,
+        out=tmp_path / "ref",
+        stages_ref=STAGES,
+        show_progress=False,
+        reports=False,
+        overrides=["detect.sleep_s=0.3"],
+    )
     assert ref.counts == {"fixed": 6}
     out = tmp_path / "out"
-    code = ("import sys; from pathlib import Path; from pipeline.batch import run_batch; "
-            "run_batch(sorted(Path(sys.argv[1]).glob('*.png')), out=sys.argv[2], "
-            f"stages_ref={STAGES!r}, show_progress=False, overrides=['detect.sleep_s=0.3'])")
-    proc = subprocess.Popen([sys.executable, "-c", code, str(tmp_path / "in"), str(out)],
-                            start_new_session=True)
+    code = (
+        "import sys; from pathlib import Path; from pipeline.batch import run_batch; "
+        "run_batch(sorted(Path(sys.argv[1]).glob('*.png')), out=sys.argv[2], "
+        f"stages_ref={STAGES!r}, show_progress=False, reports=False, "
+        "overrides=['detect.sleep_s=0.3'])"
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-c", code, str(tmp_path / "in"), str(out)], start_new_session=True
+    )
     deadline = time.time() + 60
     while time.time() < deadline:
         if (out / "index.sqlite").exists() and len(read_index(out / "index.sqlite")) >= 2:
@@ -106,8 +126,14 @@ def test_kill_batch_midway_then_rerun_gives_same_index(tmp_path):
     proc.wait(10)
     partial = read_index(out / "index.sqlite")
     assert 2 <= len(partial) < 6
-    resumed = run_batch(images, out=out, stages_ref=STAGES, show_progress=False,
-                        overrides=["detect.sleep_s=0.3"])
+    resumed = run_batch(
+        images,
+        out=out,
+        stages_ref=STAGES,
+        show_progress=False,
+        reports=False,
+        overrides=["detect.sleep_s=0.3"],
+    )
     assert resumed.skipped == len(partial) and resumed.counts == {"fixed": 6}
     got = stable(read_index(out / "index.sqlite"))
     want = stable(read_index(tmp_path / "ref" / "index.sqlite"))
@@ -124,8 +150,14 @@ def test_dask_local_cluster_survives_a_killed_worker(tmp_path):
     images = make_archive(tmp_path / "in", 4)
     out = tmp_path / "out"
     marker = tmp_path / "died"
-    summary = run_batch(images, out=out, dask="local:2", stages_ref=STAGES,
-                        show_progress=False, overrides=[f"detect.die_once_marker={marker}"])
+    summary = run_batch(
+        images,
+        out=out,
+        dask="local:2",
+        stages_ref=STAGES,
+        show_progress=False,
+        overrides=[f"detect.die_once_marker={marker}"],
+    )
     assert marker.exists()
     assert summary.counts == {"fixed": 4}
     rows = read_index(out / "index.sqlite")

@@ -1,0 +1,303 @@
+"""Static HTML reports: one per image (``OUT/<image_id>/report.html``) and one per batch.
+
+Everything is in the one file (pictures embedded as PNG data URIs, no script, no server), so a
+report can be mailed or archived. The per-image report shows the image with its detections,
+matches and residual vectors, the footprint on a map of the Moon, the fix with its uncertainty
+and the heights table; the batch report a table of images, a map of all footprints and
+histograms of the errors against truth.
+"""
+
+from __future__ import annotations
+
+import base64
+import csv
+import html
+import io
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pipeline.config import PROJECT_ROOT
+
+MOSAIC = PROJECT_ROOT / "data" / "albedo" / "wac_global_2560.jpg"
+_STYLE = """
+body{font-family:system-ui,sans-serif;margin:1.5em;max-width:1200px;color:#222}
+h1{font-size:1.4em} h2{font-size:1.1em;border-bottom:1px solid #ccc;margin-top:1.5em}
+table{border-collapse:collapse;font-size:.9em} td,th{border:1px solid #ccc;padding:.2em .5em}
+th{background:#f3f3f3} .fixed{color:#176d2c;font-weight:bold}
+.no_fix,.bad_input,.failed{color:#a31515;font-weight:bold}
+img{max-width:100%;height:auto;border:1px solid #ddd} .row{display:flex;gap:1em;flex-wrap:wrap}
+.row>div{flex:1 1 480px}
+"""
+
+
+def _figure_png(fig) -> str:
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=90, bbox_inches="tight")
+    plt.close(fig)
+    return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode()
+
+
+def _read_csv(path: Path) -> list[dict[str, str]]:
+    if not path.is_file():
+        return []
+    with open(path, newline="", encoding="utf-8") as fh:
+        return list(csv.DictReader(fh))
+
+
+def _latest(image_dir: Path, stage: str) -> Path | None:
+    for d in sorted(image_dir.glob(f"[0-9][0-9]_{stage}")):
+        link = d / "latest"
+        if link.exists():
+            return link.resolve()
+    return None
+
+
+def _table(rows: list[dict[str, Any]], columns: list[str] | None = None) -> str:
+    if not rows:
+        return "<p>(none)</p>"
+    columns = columns or list(rows[0])
+    head = "".join(f"<th>{html.escape(c)}</th>" for c in columns)
+    body = []
+    for r in rows:
+        cells = []
+        for c in columns:
+            v = r.get(c, "")
+            if isinstance(v, float):
+                v = f"{v:.4g}"
+            cls = f' class="{html.escape(str(v))}"' if c == "status" else ""
+            cells.append(f"<td{cls}>{html.escape(str(v))}</td>")
+        body.append("<tr>" + "".join(cells) + "</tr>")
+    return f"<table><tr>{head}</tr>{''.join(body)}</table>"
+
+
+def _moon_map(ax, *, extent=(-180, 180, -90, 90)) -> None:
+    if MOSAIC.is_file():
+        from pipeline.imageio import read_image
+
+        img, _ = read_image(MOSAIC)
+        ax.imshow(img, cmap="gray", extent=(-180, 180, -90, 90), origin="upper")
+    ax.set_xlim(extent[0], extent[1])
+    ax.set_ylim(extent[2], extent[3])
+    ax.set_xlabel("longitude (deg E)")
+    ax.set_ylabel("latitude (deg)")
+
+
+def image_footprint(image_dir: Path) -> list[list[float]] | None:
+    """The footprint polygon ``[[lat, lon], ...]`` of an image, from its fix or its prior."""
+    from pipeline.camera import Pose, camera_from_sidecar, footprint
+    from pipeline.sidecar import load_sidecar
+
+    run = json.loads((image_dir / "run.json").read_text())
+    try:
+        sidecar = load_sidecar(run["meta"])
+    except Exception:
+        return None
+    fix_path = image_dir / "fix.json"
+    fix = json.loads(fix_path.read_text()) if fix_path.is_file() else {}
+    source = fix if fix.get("status") == "fixed" else sidecar.raw["prior"]
+    try:
+        cam = camera_from_sidecar(sidecar.camera, path=sidecar.path)
+        latlon, _ = footprint(cam, Pose.from_dict(source), n_edge=8)
+    except (ValueError, KeyError):
+        return None
+    return latlon.tolist()
+
+
+def write_image_report(image_dir: str | Path) -> Path:
+    """Write ``OUT/<image_id>/report.html`` from what the stages wrote; return its path."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from pipeline.imageio import read_image
+
+    image_dir = Path(image_dir)
+    run = json.loads((image_dir / "run.json").read_text())
+    fix_path = image_dir / "fix.json"
+    fix = json.loads(fix_path.read_text()) if fix_path.is_file() else {}
+    image_id = run["image_id"]
+    parts = [f"<h1>selenofix report: {html.escape(image_id)}</h1>"]
+    status = fix.get("status", "partial")
+    reason = f" ({html.escape(fix['reason'])})" if fix.get("reason") else ""
+    parts.append(f'<p>Status: <span class="{status}">{status}</span>{reason}. '
+                 f"Image <code>{html.escape(run['image'])}</code>.</p>")
+
+    # the image with detections, matches and residuals
+    img, _ = read_image(run["image"])
+    detect = _latest(image_dir, "detect")
+    identify = _latest(image_dir, "identify")
+    resect = _latest(image_dir, "resect")
+    craters = _read_csv(detect / "craters.csv") if detect else []
+    matches = _read_csv(identify / "matches.csv") if identify else []
+    residuals = _read_csv(resect / "residuals.csv") if resect else []
+    fig, ax = plt.subplots(figsize=(7, 7 * img.shape[0] / img.shape[1]))
+    finite = img[np.isfinite(img)]
+    lo, hi = (np.percentile(finite, [1, 99]) if finite.size else (0, 1))
+    ax.imshow(img, cmap="gray", vmin=lo, vmax=hi, extent=(0, img.shape[1], img.shape[0], 0))
+    inlier = {int(m["detection"]) for m in matches if m.get("inlier") in ("1", "True", "true")}
+    matched = {int(m["detection"]) for m in matches}
+    from matplotlib.patches import Ellipse
+
+    for i, c in enumerate(craters):
+        color = "lime" if i in inlier else ("orange" if i in matched else "deepskyblue")
+        ax.add_patch(Ellipse((float(c["u_px"]), float(c["v_px"])), 2 * float(c["a_px"]),
+                             2 * float(c["b_px"]), angle=float(c["angle_deg"]), fill=False,
+                             color=color, lw=0.8))
+    if residuals:
+        u = np.array([float(r["u_px"]) for r in residuals])
+        v = np.array([float(r["v_px"]) for r in residuals])
+        du = np.array([float(r["du_px"]) for r in residuals])
+        dv = np.array([float(r["dv_px"]) for r in residuals])
+        ax.quiver(u, v, du, dv, color="red", angles="xy", scale_units="xy",
+                  scale=max(1e-9, np.hypot(du, dv).max() / (0.05 * img.shape[1])))
+    ax.set_title(f"{len(craters)} detections (blue), {len(matched)} matched (orange), "
+                 f"{len(inlier)} inliers (green); residuals red, exaggerated", fontsize=8)
+    ax.set_axis_off()
+    image_png = _figure_png(fig)
+
+    # footprint on the Moon
+    poly = image_footprint(image_dir)
+    fig, ax = plt.subplots(figsize=(7, 3.6))
+    _moon_map(ax)
+    if poly:
+        p = np.array(poly + poly[:1])
+        ax.plot(p[:, 1], p[:, 0], "r-", lw=1.5)
+        ax.plot(p[:, 1].mean(), p[:, 0].mean(), "r+", ms=12)
+    ax.set_title("footprint (from the fix, else the prior)", fontsize=9)
+    map_png = _figure_png(fig)
+    (image_dir / "footprint.json").write_text(json.dumps({"image_id": image_id,
+                                                           "latlon_deg": poly}))
+
+    parts.append(f'<div class="row"><div><h2>Image</h2><img alt="image" src="{image_png}">'
+                 f'</div><div><h2>Footprint</h2><img alt="footprint" src="{map_png}"></div>'
+                 "</div>")
+
+    # the fix
+    parts.append("<h2>Fix</h2>")
+    if status == "fixed":
+        cov = np.array(fix.get("position_cov_km2") or np.full((3, 3), np.nan), dtype=float)
+        sig = np.sqrt(np.clip(np.diag(cov), 0, None)) * 1000
+
+        def fmt(key, spec=".4f"):
+            v = fix.get(key)
+            if v is None:
+                return ""
+            return ", ".join(format(x, spec) for x in np.atleast_1d(v))
+
+        rows = [
+            {"quantity": "position (ME, km)", "value": fmt("position_km"),
+             "1-sigma": ", ".join(f"{s:.1f} m" for s in sig)},
+            {"quantity": "latitude, longitude (deg)",
+             "value": fmt("latitude_deg", ".5f") + "; " + fmt("longitude_deg", ".5f"),
+             "1-sigma": ""},
+            {"quantity": "altitude (km)", "value": fmt("altitude_km", ".3f"), "1-sigma": ""},
+            {"quantity": "seed xi, eta, zeta", "value": fmt("seed_xi_eta_zeta", ".6f"),
+             "1-sigma": ""},
+            {"quantity": "detected / candidates / inliers",
+             "value": " / ".join(str(fix.get(k, "")) for k in
+                                 ("n_detected", "n_candidates", "n_inliers")), "1-sigma": ""},
+            {"quantity": "reprojection RMS (px)", "value": fmt("reprojection_rms_px", ".3f"),
+             "1-sigma": ""},
+        ]
+        parts.append(_table(rows))
+    else:
+        parts.append(f"<p>No position is claimed{reason}.</p>")
+
+    # heights
+    heights = _latest(image_dir, "heights")
+    octants = _read_csv(heights / "octants.csv") if heights else []
+    points = _read_csv(heights / "heights.csv") if heights else []
+    parts.append("<h2>Heights (seed Table 2, per octant)</h2>")
+    parts.append(_table(octants))
+    if points:
+        h_idw = np.array([float(p["h_idw_km"]) for p in points])
+        h_dem = np.array([float(p["h_dem_km"]) for p in points])
+        fig, ax = plt.subplots(figsize=(4.5, 4))
+        ax.plot(h_dem, h_idw, ".", ms=4)
+        lim = [np.nanmin([h_dem, h_idw]), np.nanmax([h_dem, h_idw])]
+        ax.plot(lim, lim, "k--", lw=0.8)
+        ax.set_xlabel("DEM height H (km)")
+        ax.set_ylabel("IDW height H_N (km)")
+        parts.append(f'<img alt="heights" src="{_figure_png(fig)}">')
+
+    parts.append("<h2>Stages</h2>" + _table(
+        [{"stage": k, "version-key": v} for k, v in run.get("stages", {}).items()]))
+    out = image_dir / "report.html"
+    _write_html(out, f"selenofix {image_id}", "".join(parts))
+    return out
+
+
+def write_batch_report(out_dir: str | Path) -> Path:
+    """Write ``OUT/index.html`` from ``OUT/index.sqlite`` and the images' footprints."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from pipeline.batch import read_index
+
+    out_dir = Path(out_dir)
+    rows = read_index(out_dir / "index.sqlite")
+    counts: dict[str, int] = {}
+    for r in rows:
+        counts[r["status"]] = counts.get(r["status"], 0) + 1
+    parts = ["<h1>selenofix batch report</h1>",
+             "<p>" + ", ".join(f'{n} <span class="{s}">{s}</span>'
+                               for s, n in sorted(counts.items())) + "</p>"]
+
+    fig, ax = plt.subplots(figsize=(9, 4.6))
+    _moon_map(ax)
+    for r in rows:
+        fp = out_dir / str(r["image_id"]) / "footprint.json"
+        if fp.is_file():
+            poly = json.loads(fp.read_text()).get("latlon_deg")
+            if poly:
+                p = np.array(poly + poly[:1])
+                color = "lime" if r["status"] == "fixed" else "red"
+                ax.plot(p[:, 1], p[:, 0], "-", color=color, lw=1)
+    ax.set_title("footprints (green fixed, red not)", fontsize=9)
+    parts.append(f'<h2>Footprints</h2><img alt="footprints" src="{_figure_png(fig)}">')
+
+    errs = [r["position_error_km"] for r in rows if r.get("position_error_km") is not None]
+    att = [r["attitude_error_deg"] for r in rows if r.get("attitude_error_deg") is not None]
+    if errs or att:
+        fig, axes = plt.subplots(1, 2, figsize=(9, 3))
+        axes[0].hist(np.array(errs) * 1000, bins=30)
+        axes[0].set_xlabel("position error (m)")
+        axes[1].hist(att, bins=30)
+        axes[1].set_xlabel("attitude error (deg)")
+        parts.append(f'<h2>Errors against truth</h2><img alt="errors" src="{_figure_png(fig)}">')
+
+    table_rows = []
+    for r in rows:
+        link = out_dir / str(r["image_id"]) / "report.html"
+        table_rows.append({
+            "image_id": r["image_id"], "status": r["status"], "reason": r["reason"] or "",
+            "lat": r["latitude_deg"], "lon": r["longitude_deg"], "alt_km": r["altitude_km"],
+            "inliers": r["n_inliers"], "rms_px": r["reprojection_rms_px"],
+            "pos_err_m": None if r["position_error_km"] is None else
+            r["position_error_km"] * 1000, "report": "report.html" if link.is_file() else ""})
+    table = _table(table_rows)
+    for r in table_rows:  # make the report cells links
+        if r["report"]:
+            iid = html.escape(str(r["image_id"]))
+            table = table.replace(f"<td>{iid}</td>", f'<td><a href="{iid}/report.html">{iid}</a>'
+                                  "</td>", 1)
+    parts.append("<h2>Images</h2>" + table)
+    out = out_dir / "index.html"
+    _write_html(out, "selenofix batch", "".join(parts))
+    return out
+
+
+def _write_html(path: Path, title: str, body: str) -> None:
+    doc = (f"<!DOCTYPE html><html lang=\"en\"><head><meta charset=\"utf-8\"><title>"
+           f"{html.escape(title)}</title><style>{_STYLE}</style></head><body>{body}</body></html>")
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(doc, encoding="utf-8")
+    tmp.replace(path)
