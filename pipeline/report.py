@@ -67,7 +67,9 @@ def _table(rows: list[dict[str, Any]], columns: list[str] | None = None) -> str:
         cells = []
         for c in columns:
             v = r.get(c, "")
-            if isinstance(v, float):
+            if v is None:
+                v = ""
+            elif isinstance(v, float):
                 v = f"{v:.4g}"
             cls = f' class="{html.escape(str(v))}"' if c == "status" else ""
             cells.append(f"<td{cls}>{html.escape(str(v))}</td>")

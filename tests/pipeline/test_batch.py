@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
 import signal
@@ -12,10 +11,9 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import SIDECAR
+from toy_data import make_archive
 
 from pipeline.batch import read_index, run_batch
-from pipeline.imageio import write_png
 
 HERE = Path(__file__).resolve().parent
 STAGES = "toy_stages:TOY_STAGES"
@@ -25,23 +23,6 @@ STABLE = ("input_path", "image_id", "status", "reason", "stages", "input_key")
 @pytest.fixture(autouse=True)
 def _workers_find_toy_stages(monkeypatch):
     monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(HERE), os.environ.get("PYTHONPATH", "")]))
-
-
-def make_archive(folder: Path, n: int, *, broken=()) -> list[Path]:
-    import numpy as np
-
-    folder.mkdir(parents=True, exist_ok=True)
-    paths = []
-    for i in range(n):
-        img = folder / f"IMG-{i:03d}.png"
-        write_png(img, (np.random.default_rng(i).random((24, 32)) * 255).astype(np.uint8))
-        doc = json.loads(json.dumps(SIDECAR))
-        doc["image_id"] = img.stem
-        img.with_suffix(".json").write_text(json.dumps(doc))
-        paths.append(img)
-    for i in broken:
-        paths[i].write_bytes(paths[i].read_bytes()[:60])
-    return paths
 
 
 def stable(rows):
