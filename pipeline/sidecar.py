@@ -238,6 +238,7 @@ def write_json_atomic(path: str | Path, doc: Any) -> None:
         with os.fdopen(fd, "w", encoding="utf-8") as fh:
             json.dump(doc, fh, indent=2, allow_nan=False, default=_to_jsonable)
             fh.write("\n")
+        os.chmod(tmp, 0o644)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
