@@ -1,0 +1,134 @@
+"""Tests of pipeline.idw and ``selenofix heights``."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from pipeline.idw import (
+    choose_p_loo,
+    idw_height,
+    idw_weights,
+    loo_rms,
+    select_reference,
+)
+from pipeline.selenography import latlon_to_xyz
+from tests.conftest import REPO
+
+UNIFIED = REPO / "data" / "catalogue" / "unified.parquet"
+LDEM4 = REPO / "data" / "dem" / "LDEM_4.LBL"
+
+
+def _cloud(rng, n=60, lat0=10.0, lon0=20.0, spread=2.0):
+    lat = lat0 + rng.uniform(-spread, spread, n)
+    lon = lon0 + rng.uniform(-spread, spread, n)
+    xyz = latlon_to_xyz(lat, lon)
+    h = 1.5 * np.sin(np.radians(lat) * 40) + 0.5 * np.cos(np.radians(lon) * 30) \
+        + rng.normal(0, 0.1, n)
+    return xyz, h
+
+
+def test_weights_sum_to_one_and_handle_zero_distance():
+    w = idw_weights(np.array([[1.0, 2.0, 4.0], [0.0, 3.0, 0.0]]), p=2)
+    np.testing.assert_allclose(w.sum(axis=1), 1.0)
+    np.testing.assert_allclose(w[0], np.array([1, 1 / 4, 1 / 16]) / (1 + 1 / 4 + 1 / 16))
+    np.testing.assert_allclose(w[1], [0.5, 0, 0.5])
+    big = idw_weights(np.array([1e-3, 1e3]), p=60)  # would overflow unscaled
+    assert np.all(np.isfinite(big)) and big[0] == pytest.approx(1.0)
+    np.testing.assert_allclose(idw_weights(np.array([1.0, 5.0]), p=0), [0.5, 0.5])
+    with pytest.raises(ValueError):
+        idw_weights(np.array([-1.0]), p=1)
+
+
+def test_idw_height_equals_direct_computation():
+    rng = np.random.default_rng(1)
+    ref, h = _cloud(rng)
+    pts = latlon_to_xyz(10 + rng.uniform(-1, 1, 5), 20 + rng.uniform(-1, 1, 5))
+    for p in (0.5, 2.0, 3.7):
+        est = idw_height(pts, ref, h, p=p)
+        for k in range(len(pts)):
+            d = np.linalg.norm(ref - pts[k], axis=1)
+            w = d**-p / np.sum(d**-p)
+            assert est.h_km[k] == pytest.approx(np.sum(w * h), rel=1e-12)
+            assert est.sigma_km[k] == pytest.approx(np.sqrt(np.sum(w * (h - w @ h) ** 2)))
+            assert est.n_ref[k] == len(ref)
+    # with a selection radius only the objects inside count (sphere and cube)
+    r_km = 40.0
+    for shape in ("sphere", "cube"):
+        est = idw_height(pts, ref, h, p=2.0, radius_km=r_km, shape=shape)
+        for k in range(len(pts)):
+            sel = select_reference(pts[k], ref, radius_km=r_km, shape=shape)
+            if len(sel) == 0:
+                assert np.isnan(est.h_km[k])
+                continue
+            d = np.linalg.norm(ref[sel] - pts[k], axis=1)
+            w = d**-2 / np.sum(d**-2)
+            assert est.h_km[k] == pytest.approx(np.sum(w * h[sel]), rel=1e-12)
+            assert est.n_ref[k] == len(sel)
+    # the cube holds the sphere
+    assert len(select_reference(pts[0], ref, radius_km=r_km, shape="cube")) >= \
+        len(select_reference(pts[0], ref, radius_km=r_km, shape="sphere"))
+
+
+def test_chosen_p_equals_brute_force_leave_one_out():
+    rng = np.random.default_rng(2)
+    ref, h = _cloud(rng, n=40)
+    grid = np.arange(0.5, 6.01, 0.5)
+    choice = choose_p_loo(ref, h, p_grid=grid)
+    brute = []
+    for p in grid:
+        err = []
+        for i in range(len(ref)):
+            others = np.delete(np.arange(len(ref)), i)
+            d = np.linalg.norm(ref[others] - ref[i], axis=1)
+            w = d**-p / np.sum(d**-p)
+            err.append(h[i] - w @ h[others])
+        brute.append(np.sqrt(np.mean(np.square(err))))
+    np.testing.assert_allclose(choice.rms_grid_km, brute, rtol=1e-10)
+    assert choice.p == grid[int(np.argmin(brute))]
+    assert choice.rms_km == pytest.approx(min(brute))
+    assert loo_rms(ref, h, p=choice.p) == pytest.approx(choice.rms_km)
+    # and the estimate with the chosen p is the direct weighted mean with that p
+    pt = latlon_to_xyz(10.3, 19.8)
+    d = np.linalg.norm(ref - pt, axis=1)
+    w = d**-choice.p / np.sum(d**-choice.p)
+    assert idw_height(pt, ref, h, p=choice.p).h_km[0] == pytest.approx(w @ h)
+
+
+def test_loo_needs_two_objects_and_checks_shapes():
+    assert np.isnan(loo_rms(np.zeros((1, 3)), np.zeros(1), p=2))
+    assert np.isnan(choose_p_loo(np.zeros((1, 3)), np.zeros(1)).p)
+    with pytest.raises(ValueError):
+        idw_height(np.zeros((2, 3)), np.zeros((3, 3)), np.zeros(2), p=1)
+    with pytest.raises(ValueError):
+        select_reference(np.zeros(3), np.zeros((3, 3)), radius_km=1.0, shape="ball")
+
+
+@pytest.mark.skipif(not (UNIFIED.is_file() and LDEM4.exists()),
+                    reason="catalogue or LDEM_4 not in the project")
+def test_cli_heights_real_point(tmp_path, capsys):
+    from pipeline.cli import main
+
+    out = tmp_path / "sel.csv"
+    assert main(["heights", "--lat", "36.0", "--lon", "103.0", "--radius", "0.02",
+                 "--out", str(out), "--format", "json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["n_ref"] >= 10 and res["octant"] == 2
+    with open(out) as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == res["n_ref"]
+    w = np.array([float(r["weight"]) for r in rows])
+    h = np.array([float(r["h_km"]) for r in rows])
+    d = np.array([float(r["distance_km"]) for r in rows])
+    assert w.sum() == pytest.approx(1.0, abs=1e-5)
+    p = res["P"]
+    np.testing.assert_allclose(w, d**-p / np.sum(d**-p), atol=2e-6)
+    assert res["H_N_km"] == pytest.approx(w @ h, abs=1e-3)
+    assert res["delta_km"] == pytest.approx(res["H_km"] - res["H_N_km"])
+    assert abs(res["delta_km"]) < 2.0  # LOLA heights of crater centres vs LOLA at the point
+    # the seed's Kaguya limits refuse a point beyond 174 deg
+    assert main(["heights", "--lat", "0", "--lon", "178", "--lon-limit", "174"]) == 2
+    assert main(["heights", "--lat", "0", "--lon", "0", "--p", "x"]) == 2
