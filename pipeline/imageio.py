@@ -154,6 +154,7 @@ def _write_atomic(path: str | Path, arr: np.ndarray, profile: dict) -> None:
             with rasterio.open(tmp, "w", **profile) as dst:
                 dst.write(arr)
         Path(tmp + ".aux.xml").unlink(missing_ok=True)
+        os.chmod(tmp, 0o644)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
