@@ -1,0 +1,644 @@
+"""Crater identification: which catalogue crater each detection is.
+
+Two modes (:func:`choose_mode` picks one from the prior's uncertainty):
+
+* **tracking** (:func:`identify_tracking`): the prior pose predicts where each catalogue crater
+  falls in the image and how large it is; the prior covariance, propagated to each predicted
+  position, gives per-crater position gates and the altitude uncertainty a size gate; all the
+  (detection, catalogue) pairs inside the gates are candidates, a RANSAC over poses (pycolmap
+  P3P LO-RANSAC) keeps the consistent subset, and guided matching at the estimated pose
+  completes it (one-to-one, mutual nearest).
+* **lost-in-space** (:func:`identify_lost`, index in :mod:`pipeline.triad_index`): the
+  detections are put on the ground of a nadir-looking camera at the prior altitude (this
+  removes most of the sphere's curvature at wide angles; the yaw stays free), the similarity
+  invariants of their triads are looked up in an index built offline from the catalogue, each
+  hit votes for the sub-camera point, scale and rotation it implies, the densest cluster near
+  the prior keeps its hits, whose P3P poses are verified by counting the detections they put
+  on catalogue craters of the right size; the best pose is completed by guided matching and a
+  RANSAC resection as in tracking.
+
+Image coordinates here are ideal pinhole pixels (see :mod:`pipeline.resection`).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import stats
+from scipy.spatial import cKDTree
+
+from pipeline.resection import (
+    PoseEstimate,
+    estimate_pose,
+    project_points,
+    reprojection_jacobian,
+)
+from pipeline.triad_index import tangent_plane_many, triad_invariants
+
+__all__ = [
+    "Identification",
+    "choose_mode",
+    "prior_covariance",
+    "predict_catalogue",
+    "gate_candidates",
+    "guided_matching",
+    "prealign_similarity",
+    "identify_tracking",
+    "identify_lost",
+]
+
+
+@dataclass
+class Identification:
+    """Matches between detections and catalogue craters; falsy when none were found.
+
+    Attributes
+    ----------
+    pairs : ndarray (P, 2) int
+        ``(detection index, catalogue index)`` of each candidate match.
+    inlier : ndarray (P,) bool
+        Whether the final pose agrees with the match.
+    pose : PoseEstimate
+        The pose estimated with the matches (falsy when identification failed).
+    mode : str
+        ``"tracking"`` or ``"lost"``.
+    n_candidates : int
+        Number of gated candidate pairs before RANSAC.
+    reason : str
+        Why it failed, when it did.
+    time_s : float
+    info : dict
+        Mode-specific diagnostics (numbers only).
+    """
+
+    pairs: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), int))
+    inlier: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+    pose: PoseEstimate = field(default_factory=PoseEstimate)
+    mode: str = ""
+    n_candidates: int = 0
+    reason: str = ""
+    time_s: float = 0.0
+    info: dict = field(default_factory=dict)
+
+    def __bool__(self) -> bool:
+        return bool(self.pose) and bool(self.inlier.any())
+
+    @property
+    def n_inliers(self) -> int:
+        return int(np.count_nonzero(self.inlier))
+
+
+def choose_mode(position_sigma_km: float, attitude_sigma_deg: float, *, altitude_km: float,
+                f_px: float, width: int, max_shift_fraction: float = 0.25) -> str:
+    """``"tracking"`` when the prior's 3-sigma image shift is a small part of the image.
+
+    The shift of the scene caused by the prior's uncertainty is about
+    ``f (position_sigma / altitude + attitude_sigma)`` pixels; tracking gates stay selective
+    while three times that is below ``max_shift_fraction`` of the image width.
+    """
+    shift_px = f_px * (position_sigma_km / max(altitude_km, 1e-6)
+                       + np.radians(attitude_sigma_deg))
+    return "tracking" if 3.0 * shift_px <= max_shift_fraction * width else "lost"
+
+
+def prior_covariance(position_sigma_km: float, attitude_sigma_deg: float) -> np.ndarray:
+    """Diagonal prior covariance of ``(phi [rad], C [km])``, shape (6, 6)."""
+    return np.diag([np.radians(attitude_sigma_deg) ** 2] * 3 + [position_sigma_km ** 2] * 3)
+
+
+def predict_catalogue(cat_xyz, cat_d_km, K, R, C, *, width: int, height: int,
+                      margin_px: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Catalogue craters the pose puts inside the image (grown by a margin).
+
+    Parameters
+    ----------
+    cat_xyz : array_like (N, 3), km; cat_d_km : array_like (N,)
+    K : (3, 3); R : (3, 3) ``cam_from_world``; C : (3,) camera centre, km
+    width, height : int
+    margin_px : float
+        Craters up to this far outside the image are kept.
+
+    Returns
+    -------
+    idx : ndarray (M,) int
+        Indices into the catalogue, of craters in front, on the visible hemisphere, inside.
+    uv : ndarray (M, 2)
+        Predicted ideal pixel positions.
+    d_px : ndarray (M,)
+        Predicted diameters, pixels.
+    """
+    X = np.asarray(cat_xyz, dtype=float)
+    if X.ndim != 2 or X.shape[1] != 3:
+        raise ValueError(f"cat_xyz must be (N, 3), got {X.shape}")
+    d_km = np.asarray(cat_d_km, dtype=float)
+    if d_km.shape != (len(X),):
+        raise ValueError(f"cat_d_km must be ({len(X)},), got {d_km.shape}")
+    C = np.asarray(C, dtype=float)
+    uv, z = project_points(K, R, -np.asarray(R) @ C, X)
+    nrm = np.linalg.norm(X, axis=1)
+    facing = np.einsum("ij,ij->i", X, C - X) > 0
+    ok = (z > 0) & facing & (nrm > 0)
+    ok &= (uv[:, 0] >= -margin_px) & (uv[:, 0] <= width + margin_px)
+    ok &= (uv[:, 1] >= -margin_px) & (uv[:, 1] <= height + margin_px)
+    idx = np.flatnonzero(ok)
+    d_px = d_km[idx] * K[0, 0] / z[idx]
+    return idx, uv[idx], d_px
+
+
+def gate_candidates(det_uv, det_d_px, pred_uv, pred_d_px, pred_cov, *,
+                    gate_alpha: float = 1e-4, size_sigma: float = 0.25,
+                    size_gate_sigma: float = 3.5) -> np.ndarray:
+    """Pairs (detection, prediction) inside position and size gates.
+
+    Parameters
+    ----------
+    det_uv : (D, 2); det_d_px : (D,)
+        Detections, pixels.
+    pred_uv : (M, 2); pred_d_px : (M,)
+        Predicted catalogue craters, pixels.
+    pred_cov : (M, 2, 2)
+        Covariance of each predicted-minus-detected position (prior + detection noise), px^2.
+    gate_alpha : float
+        A pair is kept when its Mahalanobis distance has a chi2 (2 dof) p-value >= this.
+    size_sigma : float
+        Standard deviation of ``log(d_det / d_pred)`` (detection, catalogue and altitude).
+    size_gate_sigma : float
+        Size gate in units of ``size_sigma``.
+
+    Returns
+    -------
+    ndarray (P, 2) int
+        ``(detection index, prediction index)`` pairs.
+    """
+    det_uv = np.asarray(det_uv, float).reshape(-1, 2)
+    pred_uv = np.asarray(pred_uv, float).reshape(-1, 2)
+    pred_cov = np.asarray(pred_cov, float).reshape(-1, 2, 2)
+    if len(pred_cov) != len(pred_uv):
+        raise ValueError("pred_cov must have one (2, 2) block per prediction")
+    if len(det_uv) == 0 or len(pred_uv) == 0:
+        return np.zeros((0, 2), int)
+    g2 = stats.chi2.isf(gate_alpha, 2)
+    # coarse radius per prediction from its largest eigenvalue, then exact Mahalanobis test
+    rad = np.sqrt(g2 * np.linalg.eigvalsh(pred_cov)[:, -1])
+    tree = cKDTree(det_uv)
+    pairs = []
+    info = np.linalg.inv(pred_cov)
+    ld_det = np.log(np.maximum(np.asarray(det_d_px, float), 1e-6))
+    ld_pred = np.log(np.maximum(np.asarray(pred_d_px, float), 1e-6))
+    for j, near in enumerate(tree.query_ball_point(pred_uv, rad)):
+        if not near:
+            continue
+        near = np.asarray(near)
+        d = det_uv[near] - pred_uv[j]
+        m2 = np.einsum("ni,ij,nj->n", d, info[j], d)
+        ok = (m2 <= g2) & (np.abs(ld_det[near] - ld_pred[j]) <= size_gate_sigma * size_sigma)
+        pairs.extend((i, j) for i in near[ok])
+    return np.array(pairs, dtype=int).reshape(-1, 2)
+
+
+def prealign_similarity(det_uv, pred_uv, cand, *, tol_px: float = 20.0,
+                        n_samples: int = 4000, max_log_scale: float = 0.3,
+                        max_rotation_rad: float = 0.3, seed: int = 0):
+    """The 2D similarity that brings most candidate predictions onto their detections.
+
+    A prior pose error moves the whole predicted pattern almost rigidly (translation from
+    position and pitch/roll, scale from range, rotation from yaw), so a 2-point RANSAC over
+    the candidate pairs finds it even when most candidates are wrong.
+
+    Parameters
+    ----------
+    det_uv : (D, 2); pred_uv : (M, 2)
+        Detections and predictions, pixels.
+    cand : (P, 2) int
+        Candidate pairs ``(detection, prediction)``.
+    tol_px : float
+        Residual under the similarity that counts as agreement (covers tilt and relief).
+    n_samples : int
+        Random 2-point samples tried.
+    max_log_scale, max_rotation_rad : float
+        Similarities outside these bounds are not considered.
+    seed : int
+
+    Returns
+    -------
+    keep : ndarray (P,) bool
+        Candidates within ``tol_px`` of the best similarity (all True when none was found).
+    m : complex
+        The similarity ``z_det = m z_pred + c`` (complex pixels); ``c`` is returned third.
+    c : complex
+    """
+    cand = np.asarray(cand, int).reshape(-1, 2)
+    P = len(cand)
+    if P < 3:
+        return np.ones(P, bool), 1.0 + 0j, 0j
+    zd = det_uv[cand[:, 0], 0] + 1j * det_uv[cand[:, 0], 1]
+    zp = pred_uv[cand[:, 1], 0] + 1j * pred_uv[cand[:, 1], 1]
+    rng = np.random.default_rng(seed)
+    i = rng.integers(0, P, n_samples)
+    j = rng.integers(0, P, n_samples)
+    dp, dd = zp[j] - zp[i], zd[j] - zd[i]
+    ok = (cand[i, 0] != cand[j, 0]) & (cand[i, 1] != cand[j, 1]) & (np.abs(dp) > 4 * tol_px)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        m = dd / dp
+        ok &= np.isfinite(m) & (np.abs(m) > 0)
+        ok &= np.abs(np.log(np.where(ok, np.abs(m), 1.0))) <= max_log_scale
+        ok &= np.abs(np.angle(m)) <= max_rotation_rad
+        c = zd[i] - m * zp[i]
+    m, c = m[ok], c[ok]
+    if len(m) == 0:
+        return np.ones(P, bool), 1.0 + 0j, 0j
+    best, best_k = -1, 0
+    for s in range(0, len(m), 512):
+        r = np.abs(zd[None, :] - (m[s:s + 512, None] * zp[None, :] + c[s:s + 512, None]))
+        score = (r <= tol_px).sum(axis=1)
+        k = int(np.argmax(score))
+        if score[k] > best:
+            best, best_k = int(score[k]), s + k
+    keep = np.abs(zd - (m[best_k] * zp + c[best_k])) <= tol_px
+    return keep, complex(m[best_k]), complex(c[best_k])
+
+
+def guided_matching(det_uv, det_d_px, cat_xyz, cat_d_km, K, R, C, *, width: int, height: int,
+                    max_error_px: float, size_log_gate: float) -> np.ndarray:
+    """One-to-one matches at a known pose: mutual nearest within a pixel and a size gate.
+
+    Returns
+    -------
+    ndarray (P, 2) int
+        ``(detection index, catalogue index)`` pairs.
+    """
+    det_uv = np.asarray(det_uv, float).reshape(-1, 2)
+    idx, uv, d_px = predict_catalogue(cat_xyz, cat_d_km, K, R, C, width=width, height=height,
+                                      margin_px=max_error_px)
+    if len(idx) == 0 or len(det_uv) == 0:
+        return np.zeros((0, 2), int)
+    d1, j = cKDTree(uv).query(det_uv)
+    d2, i_back = cKDTree(det_uv).query(uv)
+    i = np.arange(len(det_uv))
+    ok = (d1 <= max_error_px) & (i_back[j] == i)
+    ok &= np.abs(np.log(np.maximum(np.asarray(det_d_px, float), 1e-6))
+                 - np.log(np.maximum(d_px[j], 1e-6))) <= size_log_gate
+    return np.c_[i[ok], idx[j[ok]]].astype(int)
+
+
+def _refine_with_guided(det_uv, det_d_px, cat_xyz, cat_d_km, K, est: PoseEstimate, *,
+                        width, height, max_error_px, size_log_gate, min_inliers, seed,
+                        method, n_rounds=2):
+    """Alternate guided matching and resection from a first pose."""
+    pairs = np.zeros((0, 2), int)
+    for _ in range(n_rounds):
+        new = guided_matching(det_uv, det_d_px, cat_xyz, cat_d_km, K, est.R, est.center_km,
+                              width=width, height=height, max_error_px=max_error_px,
+                              size_log_gate=size_log_gate)
+        if len(new) < min_inliers:
+            break
+        e2 = estimate_pose(det_uv[new[:, 0]], cat_xyz[new[:, 1]], K, method=method,
+                           width=width, height=height, max_error_px=max_error_px,
+                           min_inliers=min_inliers, seed=seed)
+        if not e2:
+            break
+        same = len(new) == len(pairs) and np.array_equal(new, pairs)
+        pairs, est = new, e2
+        if same:
+            break
+    return pairs, est
+
+
+def identify_tracking(
+    det_uv, det_d_px, cat_xyz, cat_d_km, K, *, width: int, height: int, prior_R, prior_C,
+    position_sigma_km: float, attitude_sigma_deg: float, sigma_px: float = 1.0,
+    gate_alpha: float = 1e-4, size_sigma: float = 0.2, size_gate_sigma: float = 3.5,
+    max_error_px: float = 4.0, min_inliers: int = 6, method: str = "pycolmap", seed: int = 0,
+    prealign_tol_px: float = 20.0,
+) -> Identification:
+    """Identify detections from a good prior pose (tracking mode).
+
+    Parameters
+    ----------
+    det_uv : array_like (D, 2)
+        Detected crater centres, ideal pinhole pixels.
+    det_d_px : array_like (D,)
+        Detected diameters, pixels.
+    cat_xyz : array_like (N, 3)
+        Catalogue crater centres, ME km (a neighbourhood of the footprint is enough).
+    cat_d_km : array_like (N,)
+        Catalogue diameters, km.
+    K : (3, 3); width, height : int
+    prior_R, prior_C : (3, 3), (3,)
+        Prior ``cam_from_world`` rotation and camera centre (km).
+    position_sigma_km, attitude_sigma_deg : float
+        Prior standard deviations (isotropic, per axis).
+    sigma_px : float
+        Detection noise per coordinate, pixels.
+    gate_alpha, size_sigma, size_gate_sigma
+        See :func:`gate_candidates`; the size sigma is combined with the relative range
+        uncertainty ``position_sigma / range``.
+    max_error_px : float
+        RANSAC and guided-matching threshold, pixels.
+    min_inliers : int
+    method : str
+        Resection method (see :func:`pipeline.resection.estimate_pose`).
+    seed : int
+    prealign_tol_px : float
+        Tolerance of the 2D similarity pre-alignment (:func:`prealign_similarity`) that
+        thins the candidates before the pose RANSAC.
+
+    Returns
+    -------
+    Identification
+        ``pairs`` index the detections and the rows of ``cat_xyz``.
+    """
+    t0 = time.perf_counter()
+    det_uv = np.asarray(det_uv, float)
+    if det_uv.ndim != 2 or det_uv.shape[1] != 2:
+        raise ValueError(f"det_uv must be (D, 2), got {det_uv.shape}")
+    det_d_px = np.asarray(det_d_px, float)
+    if det_d_px.shape != (len(det_uv),):
+        raise ValueError(f"det_d_px must be ({len(det_uv)},), got {det_d_px.shape}")
+    cat_xyz = np.asarray(cat_xyz, float)
+    cat_d_km = np.asarray(cat_d_km, float)
+    prior_R = np.asarray(prior_R, float)
+    prior_C = np.asarray(prior_C, float)
+    P = prior_covariance(position_sigma_km, attitude_sigma_deg)
+    t_prior = -prior_R @ prior_C
+    # margin: 4 sigma of the shift at the image centre
+    rng_km = max(np.linalg.norm(prior_C) - 1737.4, 1.0)
+    shift = K[0, 0] * (position_sigma_km / rng_km + np.radians(attitude_sigma_deg))
+    idx, pred_uv, pred_d = predict_catalogue(cat_xyz, cat_d_km, K, prior_R, prior_C,
+                                             width=width, height=height, margin_px=4 * shift)
+    out = Identification(mode="tracking")
+    if len(idx) < min_inliers:
+        out.reason = f"only {len(idx)} catalogue craters predicted in the image"
+        out.time_s = time.perf_counter() - t0
+        return out
+    J = reprojection_jacobian(cat_xyz[idx], K, prior_R, t_prior)
+    cov = J @ P @ np.transpose(J, (0, 2, 1)) + np.eye(2) * sigma_px**2
+    z = (cat_xyz[idx] @ prior_R.T + t_prior)[:, 2]
+    size_sig = np.hypot(size_sigma, np.median(position_sigma_km / z))
+    cand = gate_candidates(det_uv, det_d_px, pred_uv, pred_d, cov, gate_alpha=gate_alpha,
+                           size_sigma=size_sig, size_gate_sigma=size_gate_sigma)
+    out.n_candidates = len(cand)
+    out.info = {"n_predicted": int(len(idx)), "n_candidates": int(len(cand)),
+                "prior_shift_px": float(shift)}
+    if len(cand) < min_inliers:
+        out.reason = f"only {len(cand)} candidate pairs inside the gates"
+        out.time_s = time.perf_counter() - t0
+        return out
+    keep, m, _ = prealign_similarity(det_uv, pred_uv, cand, tol_px=prealign_tol_px,
+                                     seed=seed)
+    out.info.update({"n_prealigned": int(keep.sum()), "prealign_scale": float(abs(m)),
+                     "prealign_rotation_deg": float(np.degrees(np.angle(m)))})
+    if keep.sum() >= min_inliers:
+        cand = cand[keep]
+    cand_cat = idx[cand[:, 1]]
+    est = estimate_pose(det_uv[cand[:, 0]], cat_xyz[cand_cat], K, method=method, width=width,
+                        height=height, max_error_px=max_error_px, min_inliers=min_inliers,
+                        seed=seed, min_inlier_ratio=0.02)
+    if not est:
+        out.reason = f"RANSAC over {len(cand)} candidates: {est.reason}"
+        out.pose = est
+        out.time_s = time.perf_counter() - t0
+        return out
+    pairs, est = _refine_with_guided(
+        det_uv, det_d_px, cat_xyz, cat_d_km, K, est, width=width, height=height,
+        max_error_px=max_error_px, size_log_gate=size_gate_sigma * size_sig,
+        min_inliers=min_inliers, seed=seed, method=method)
+    if len(pairs) == 0:
+        out.reason = (f"guided matching at the RANSAC pose ({est.n_inliers} inliers of "
+                      f"{len(cand)} candidates) found fewer than {min_inliers} matches")
+        out.pose = PoseEstimate(method=est.method, reason=out.reason)
+        out.time_s = time.perf_counter() - t0
+        return out
+    inl = est.inliers.copy()
+    out.pairs, out.inlier, out.pose = pairs, inl, est
+    out.info["n_ransac_inliers"] = int(est.n_inliers)
+    out.time_s = time.perf_counter() - t0
+    return out
+
+
+def _nadir_ground(uv, K, alt_km: float) -> tuple[np.ndarray, np.ndarray]:
+    """Ground points (N, 3) and ranges (N,) of pixels for a camera at ``alt_km`` over 0N 0E
+    looking at nadir (image right = east, down = south); NaN for rays that miss the sphere."""
+    r_moon = 1737.4
+    xy = (np.asarray(uv, float) - K[:2, 2]) / np.diag(K)[:2]
+    d_cam = np.c_[xy, np.ones(len(xy))]
+    d = np.c_[-d_cam[:, 2], d_cam[:, 0], -d_cam[:, 1]]  # camera -> world (fake frame)
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    c = np.array([r_moon + alt_km, 0.0, 0.0])
+    b = d @ c
+    disc = b * b - (c @ c - r_moon**2)
+    with np.errstate(invalid="ignore"):
+        s = -b - np.sqrt(disc)
+    s[disc < 0] = np.nan
+    return c + s[:, None] * d, s
+
+
+def _image_triads(det_uv, det_d_px, n_max: int) -> np.ndarray:
+    """All triads among the ``n_max`` largest detections, shape (T, 3) of detection rows."""
+    top = np.argsort(-np.asarray(det_d_px))[:n_max]
+    n = len(top)
+    if n < 3:
+        return np.zeros((0, 3), int)
+    i, j, k = np.array([(a, b, c) for a in range(n) for b in range(a + 1, n)
+                        for c in range(b + 1, n)]).T
+    return top[np.c_[i, j, k]]
+
+
+def identify_lost(
+    det_uv, det_d_px, cat_xyz, cat_d_km, K, index, *, width: int, height: int, prior_C,
+    position_sigma_km: float, n_det_max: int = 30, ratio_tol: float = 0.02,
+    size_log_tol: float = 0.6, max_hypotheses: int = 4000, verify_px: float = 6.0,
+    accept_fraction: float = 0.5, max_error_px: float = 4.0, min_inliers: int = 6,
+    size_log_gate: float = 0.7, method: str = "pycolmap", seed: int = 0,
+    nadir_tol_km: float = 15.0,
+) -> Identification:
+    """Identify detections with a poor position prior and no attitude (lost-in-space mode).
+
+    Parameters
+    ----------
+    det_uv : (D, 2); det_d_px : (D,)
+        Detections, ideal pixels.
+    cat_xyz : (N, 3); cat_d_km : (N,)
+        The catalogue the index was built from (same rows).
+    K : (3, 3); width, height : int
+    index : TriadIndex
+    prior_C : (3,)
+        Prior camera centre, km.
+    position_sigma_km : float
+        Its standard deviation (hundreds of km in this mode).
+    n_det_max : int
+        Triads are formed among this many largest detections.
+    ratio_tol : float
+        Largest difference of each side ratio between image and catalogue triads.
+    size_log_tol : float
+        Largest difference of ``log(diameter / longest side)`` per vertex.
+    max_hypotheses : int
+        Hypotheses verified, best voted first.
+    verify_px : float
+        A detection supports a hypothesis when a projected catalogue crater is this close.
+    accept_fraction : float
+        Verification stops at a hypothesis supported by this fraction of the detections.
+    max_error_px, min_inliers, size_log_gate, method
+        Final RANSAC / guided matching, as in :func:`identify_tracking`.
+    seed : int
+    nadir_tol_km : float
+        Radius of the vote on the sub-camera point implied by each triad hit (a nadir view
+        is assumed for the vote only; tilt moves it by about ``altitude * tilt``).
+
+    Returns
+    -------
+    Identification
+    """
+    import cv2  # local: only this mode uses the P3P solver directly
+
+    t0 = time.perf_counter()
+    det_uv = np.asarray(det_uv, float)
+    det_d_px = np.asarray(det_d_px, float)
+    if det_uv.ndim != 2 or det_uv.shape[1] != 2 or det_d_px.shape != (len(det_uv),):
+        raise ValueError("det_uv must be (D, 2) and det_d_px (D,)")
+    cat_xyz = np.asarray(cat_xyz, float)
+    cat_d_km = np.asarray(cat_d_km, float)
+    prior_C = np.asarray(prior_C, float)
+    out = Identification(mode="lost")
+    r_moon = 1737.4
+    alt = max(np.linalg.norm(prior_C) - r_moon, 30.0)
+    f = K[0, 0]
+    half_fov = np.arctan(np.hypot(width, height) / 2 / f)
+    alt_hi = alt + 3 * position_sigma_km
+    alt_lo = max(alt - 3 * position_sigma_km, 10.0)
+    reach_km = 3 * position_sigma_km + alt_hi * np.tan(min(half_fov, np.radians(80)))
+    up = prior_C / np.linalg.norm(prior_C)
+    region = index.center @ up >= np.cos(min(reach_km / r_moon, np.pi))
+    cat_region = np.flatnonzero(cat_xyz @ up >= np.linalg.norm(cat_xyz, axis=1)
+                                * np.cos(min(reach_km / r_moon, np.pi)))
+    p = index.params
+    tri_d = _image_triads(det_uv, det_d_px, n_det_max)
+    if len(tri_d) == 0 or not region.any():
+        out.reason = "fewer than 3 detections" if len(tri_d) == 0 else "no index triads near prior"
+        out.time_s = time.perf_counter() - t0
+        return out
+    # detections on the ground of a nadir-looking camera at the prior altitude (any yaw): this
+    # removes most of the sphere's curvature effect at wide angles before comparing triads
+    g_km, rng_km = _nadir_ground(det_uv, K, alt)
+    det_d_km = det_d_px * rng_km / f
+    pg = tangent_plane_many(g_km[tri_d], g_km[tri_d].mean(axis=1))
+    order, ratios, orient, gap = triad_invariants(pg)
+    tri_d = np.take_along_axis(tri_d, order, axis=1)
+    pg = np.take_along_axis(pg, order[:, :, None], axis=1)
+    side_g = np.max(np.linalg.norm(pg - np.roll(pg, 1, axis=1), axis=2), axis=1)
+    s_lo, s_hi = alt_lo / alt, alt_hi / alt  # true / assumed ground scale
+    ok = (gap >= p.min_ratio_gap) & (side_g * s_lo <= p.side_max_km) \
+        & (side_g * s_hi >= p.side_min_km) & np.all(np.isfinite(pg), axis=(1, 2))
+    tri_d, ratios, orient, side_g, pg = tri_d[ok], ratios[ok], orient[ok], side_g[ok], pg[ok]
+    q, e = index.lookup(ratios, orient, subset=region, tol=ratio_tol)
+    # scale and size consistency
+    scale = index.side_km[e] / side_g[q]
+    ok = (scale >= 0.7 * s_lo) & (scale <= 1.3 * s_hi)
+    q, e, scale = q[ok], e[ok], scale[ok]
+    dd = np.log(np.maximum(det_d_km[tri_d[q]], 1e-6) / side_g[q, None])
+    dc = np.log(cat_d_km[index.tri[e]] / index.side_km[e, None])
+    ok = np.all(np.abs(dd - dc) <= size_log_tol, axis=1)
+    q, e = q[ok], e[ok]
+    out.info = {"n_image_triads": int(len(tri_d)), "n_hits": int(len(q)),
+                "n_region_triads": int(region.sum())}
+    if len(q) == 0:
+        out.reason = "no triad of detections found in the index"
+        out.time_s = time.perf_counter() - t0
+        return out
+    ci = index.tri[e]
+    cen = cat_xyz[ci].mean(axis=1)
+    p2 = tangent_plane_many(cat_xyz[ci], cen)
+    # Vote on the nadir point: each hit maps the image's nadir (the sub-camera ground point
+    # of the nadir model) onto the catalogue; true hits agree to a few km, false ones scatter
+    zi = pg[q, :, 0] + 1j * pg[q, :, 1]
+    zc = p2[:, :, 0] + 1j * p2[:, :, 1]
+    m = (zc[:, 1] - zc[:, 0]) / (zi[:, 1] - zi[:, 0])
+    g0 = np.array([[1737.4, 0.0, 0.0]])
+    n_img = tangent_plane_many(np.repeat(g0[None], len(q), 0),
+                               g_km[tri_d[q]].mean(axis=1))[:, 0]
+    zn = m * (n_img[:, 0] + 1j * n_img[:, 1] - zi[:, 0]) + zc[:, 0]
+    cu = cen / np.linalg.norm(cen, axis=1, keepdims=True)
+    ee = np.cross(np.array([0.0, 0.0, 1.0]), cu)
+    ee /= np.maximum(np.linalg.norm(ee, axis=1, keepdims=True), 1e-12)
+    nn = np.cross(cu, ee)
+    nadir = cu * r_moon + zn.real[:, None] * ee - zn.imag[:, None] * nn
+    # the nadir lies below the camera: within the prior's horizontal uncertainty
+    sub = up * r_moon
+    near_prior = np.linalg.norm(nadir - sub, axis=1) <= 3 * position_sigma_km + nadir_tol_km
+    # cluster in (nadir, log scale, rotation): true hits share all three
+    ang = np.angle(m)
+    feat = np.c_[nadir, 100.0 * np.log(np.abs(m)), 60.0 * np.cos(ang), 60.0 * np.sin(ang)]
+    q, e, feat = q[near_prior], e[near_prior], feat[near_prior]
+    if len(q) == 0:
+        out.reason = "no triad hit puts the nadir near the prior position"
+        out.time_s = time.perf_counter() - t0
+        return out
+    dens = cKDTree(feat).query_ball_point(feat, nadir_tol_km, return_length=True)
+    best_h = int(np.argmax(dens))
+    keep = np.linalg.norm(feat - feat[best_h], axis=1) <= 2 * nadir_tol_km
+    q, e = q[keep], e[keep]
+    out.info["nadir_votes"] = int(dens[best_h])
+    out.info["n_voted_hits"] = int(len(q))
+    # votes on (detection, catalogue) pairs; hypotheses ranked by the votes of their pairs
+    pd = tri_d[q].reshape(-1)
+    pc = index.tri[e].reshape(-1).astype(np.int64)
+    code = pd.astype(np.int64) * (len(cat_xyz) + 1) + pc
+    uniq, inv, cnt = np.unique(code, return_inverse=True, return_counts=True)
+    score = cnt[inv].reshape(-1, 3).sum(axis=1)
+    rng = np.random.default_rng(seed)
+    rank = np.lexsort((rng.uniform(size=len(score)), -score))[:max_hypotheses]
+    tree = cKDTree(det_uv)
+    Xr = cat_xyz[cat_region]
+    best = (0, None)
+    need = max(min_inliers, int(np.ceil(accept_fraction * min(len(det_uv), len(cat_region)))))
+    Kc = np.ascontiguousarray(K, dtype=np.float64)
+    n_tried = 0
+    for h in rank:
+        n_tried += 1
+        di, ci = tri_d[q[h]], index.tri[e[h]]
+        o = cat_xyz[ci].mean(axis=0)
+        n_sol, rvecs, tvecs = cv2.solveP3P(np.ascontiguousarray(cat_xyz[ci] - o),
+                                           np.ascontiguousarray(det_uv[di]), Kc, None,
+                                           flags=cv2.SOLVEPNP_P3P)
+        for s in range(int(n_sol)):
+            R = cv2.Rodrigues(rvecs[s])[0]
+            t = tvecs[s].reshape(3) - R @ o
+            C = -R.T @ t
+            if np.linalg.norm(C - prior_C) > 4 * position_sigma_km + 1.0 or \
+                    np.linalg.norm(C) <= r_moon:
+                continue
+            uv, z = project_points(K, R, t, Xr)
+            vis = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < width) & (uv[:, 1] >= 0) \
+                & (uv[:, 1] < height) & (np.einsum("ij,ij->i", Xr, C - Xr) > 0)
+            if vis.sum() < min_inliers:
+                continue
+            dist, j = tree.query(uv[vis], distance_upper_bound=verify_px)
+            hit = np.isfinite(dist)
+            d_pred = cat_d_km[cat_region][vis][hit] * f / z[vis][hit]
+            good = np.abs(np.log(det_d_px[j[hit]] / d_pred)) <= size_log_gate
+            support = int(len(np.unique(j[hit][good])))
+            if support > best[0]:
+                best = (support, (R, t))
+        if best[0] >= need:
+            break
+    out.info.update({"n_hypotheses_tried": n_tried, "best_support": int(best[0])})
+    if best[1] is None or best[0] < min_inliers:
+        out.reason = f"no triad hypothesis verified (best support {best[0]})"
+        out.time_s = time.perf_counter() - t0
+        return out
+    R, t = best[1]
+    est0 = PoseEstimate(R=R, t=t, success=True, method="p3p-triad")
+    pairs, est = _refine_with_guided(
+        det_uv, det_d_px, cat_xyz, cat_d_km, K, est0, width=width, height=height,
+        max_error_px=max(max_error_px, verify_px), size_log_gate=size_log_gate,
+        min_inliers=min_inliers, seed=seed, method=method, n_rounds=3)
+    if est is est0 or len(pairs) == 0:
+        out.reason = "guided matching after the triad hypothesis failed"
+        out.time_s = time.perf_counter() - t0
+        return out
+    out.pairs, out.inlier, out.pose = pairs, est.inliers.copy(), est
+    out.n_candidates = int(len(pairs))
+    out.time_s = time.perf_counter() - t0
+    return out

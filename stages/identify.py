@@ -1,0 +1,240 @@
+"""Stage ``identify``: which catalogue crater each detected crater is.
+
+Reads the ``detect`` stage's ``craters.csv``, the sidecar's prior and camera, and the
+catalogue; chooses the tracking or the lost-in-space mode from the prior's uncertainty
+(:func:`pipeline.identification.choose_mode`), and writes
+
+* ``matches.csv``: ``detection, catalogue_id, inlier`` (detection = row of craters.csv), then
+  ``u_ideal_px, v_ideal_px, residual_px`` (ideal pinhole pixels, residual at the identify pose);
+* ``identify.json``: mode, counts, timings and the diagnostics of the mode;
+* ``debug.png``: the image with the detections (red), the matched catalogue craters projected
+  with the identify pose (green) and the unmatched predictions (blue).
+
+See ``docs/identify.md``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.catalogue import load_catalogue
+from pipeline.identification import (
+    choose_mode,
+    identify_lost,
+    identify_tracking,
+    predict_catalogue,
+)
+from pipeline.resection import project_points
+from pipeline.selenography import R_MOON_KM
+from pipeline.stage import Outcome, Stage, StageContext
+from pipeline.triad_index import (
+    INDEX_VERSION,
+    IndexParams,
+    build_triad_index,
+    load_index,
+    save_index,
+)
+from stages._fix_inputs import (
+    camera_of,
+    catalogue_near,
+    detections_of,
+    footprint_reach_km,
+    ideal_intrinsics,
+    require_prior,
+    write_matches,
+)
+
+
+@dataclass(frozen=True)
+class IdentifyConfig:
+    """Options of the identify stage (config section ``identify``)."""
+
+    mode: str = "auto"                 # auto | tracking | lost
+    max_shift_fraction: float = 0.25   # auto: tracking while 3-sigma prior shift < this x width
+    sigma_px: float = 1.0              # detection centre noise floor per coordinate, px
+    max_error_px: float = 4.0          # RANSAC / guided matching threshold, px
+    gate_alpha: float = 1e-4           # tracking: chi2 p-value of the position gates
+    size_sigma: float = 0.2            # sigma of log(detected / predicted diameter)
+    size_gate_sigma: float = 3.5       # size gate in those sigmas
+    min_inliers: int = 8
+    min_diameter_km: float = 0.0       # catalogue craters smaller than this are ignored
+    method: str = "pycolmap"           # pycolmap | opencv-usac_magsac | opencv-ransac
+    seed: int = 0
+    index_path: str = ""               # lost: a prebuilt index; "" = built and cached in OUT
+    index_d_min_km: float = 4.0
+    index_d_max_km: float = 80.0
+    index_side_min_km: float = 10.0
+    index_side_max_km: float = 70.0
+    index_max_neighbours: int = 20
+    lost_n_det_max: int = 30
+    lost_ratio_tol: float = 0.015
+    lost_size_log_tol: float = 0.35
+    lost_max_hypotheses: int = 4000
+    lost_verify_px: float = 6.0
+    lost_nadir_tol_km: float = 15.0
+    debug_picture: bool = True
+
+
+def index_params(cfg: IdentifyConfig) -> IndexParams:
+    """The triad index parameters of a config."""
+    return IndexParams(d_min_km=cfg.index_d_min_km, d_max_km=cfg.index_d_max_km,
+                       side_min_km=cfg.index_side_min_km, side_max_km=cfg.index_side_max_km,
+                       max_neighbours=cfg.index_max_neighbours)
+
+
+def index_cache_key(params: IndexParams, catalogue_digest: str) -> str:
+    """Key of a cached index: version, parameters and catalogue digest."""
+    text = json.dumps({"version": INDEX_VERSION, "params": asdict(params),
+                       "catalogue": catalogue_digest}, sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()[:12]
+
+
+def get_index(cfg: IdentifyConfig, cat, cat_path: Path, cache_root: Path, log):
+    """Load the configured index, or the cached one for this catalogue, or build and cache it."""
+    if cfg.index_path:
+        return load_index(cfg.index_path)
+    from pipeline.store import resource_digest
+
+    digest = resource_digest(cat_path)
+    params = index_params(cfg)
+    name = f"v{INDEX_VERSION}-{index_cache_key(params, digest)}.npz"
+    path = cache_root / "_cache" / "triad_index" / name
+    if path.is_file():
+        return load_index(path)
+    log.info("building the triad index of %s into %s", cat_path, path)
+    index = build_triad_index(cat.xyz_km, cat.column("diameter_km"), cat.column("id"),
+                              params=params, catalogue_digest=digest)
+    save_index(index, path)
+    return index
+
+
+class Identify(Stage):
+    """Identify detected craters in the catalogue (tracking or lost-in-space)."""
+
+    name = "identify"
+    version = 1
+    needs = ("detect",)
+    Config = IdentifyConfig
+    uses = ("image", "meta", "catalogue")
+
+    def run(self, ctx: StageContext) -> Outcome | None:
+        cfg: IdentifyConfig = ctx.config
+        camera = camera_of(ctx)
+        K = ideal_intrinsics(camera)
+        W, H = int(camera.width), int(camera.height)
+        det = detections_of(ctx, camera, K)
+        prior = require_prior(ctx)
+        C0 = np.asarray(prior.position_km, float)
+        R0 = np.asarray(prior.cam_from_world_rotation, float)
+        alt = float(np.linalg.norm(C0) - R_MOON_KM)
+        mode = cfg.mode
+        if mode == "auto":
+            mode = choose_mode(prior.position_sigma_km, prior.attitude_sigma_deg,
+                               altitude_km=alt, f_px=K[0, 0], width=W,
+                               max_shift_fraction=cfg.max_shift_fraction)
+        if mode not in ("tracking", "lost"):
+            from pipeline.errors import ConfigError
+
+            raise ConfigError(None, f"identify.mode must be auto, tracking or lost, got {mode!r}")
+        cat = load_catalogue(ctx.resources["catalogue"])
+        ids = cat.column("id")
+        reach = footprint_reach_km(C0, K, W, H, extra_km=4 * prior.position_sigma_km)
+        rows = catalogue_near(cat, C0, reach_km=reach, min_diameter_km=cfg.min_diameter_km)
+        xyz = cat.xyz_km[rows]
+        dkm = np.asarray(cat.column("diameter_km"), float)[rows]
+        summary = {"mode": mode, "n_detected": len(det), "n_catalogue_near": int(len(rows)),
+                   "config": asdict(cfg)}
+        if len(det) < cfg.min_inliers:
+            res = None
+            reason = f"only {len(det)} craters detected (< {cfg.min_inliers})"
+        elif mode == "tracking":
+            res = identify_tracking(
+                det.uv, det.diameter_px, xyz, dkm, K, width=W, height=H, prior_R=R0,
+                prior_C=C0, position_sigma_km=prior.position_sigma_km,
+                attitude_sigma_deg=prior.attitude_sigma_deg, sigma_px=cfg.sigma_px,
+                gate_alpha=cfg.gate_alpha, size_sigma=cfg.size_sigma,
+                size_gate_sigma=cfg.size_gate_sigma, max_error_px=cfg.max_error_px,
+                min_inliers=cfg.min_inliers, method=cfg.method, seed=cfg.seed)
+            reason = res.reason
+        else:
+            index = get_index(cfg, cat, ctx.resources["catalogue"], ctx.out.parents[2], ctx.log)
+            if len(index.ids) and len(index.ids) == len(ids) and not np.array_equal(
+                    index.ids.astype(object), ids):
+                from pipeline.errors import InputError
+
+                raise InputError(cfg.index_path, "triad index built from another catalogue")
+            res = identify_lost(
+                det.uv, det.diameter_px, cat.xyz_km, np.asarray(cat.column("diameter_km"),
+                                                                float), K, index,
+                width=W, height=H, prior_C=C0, position_sigma_km=prior.position_sigma_km,
+                n_det_max=cfg.lost_n_det_max, ratio_tol=cfg.lost_ratio_tol,
+                size_log_tol=cfg.lost_size_log_tol, max_hypotheses=cfg.lost_max_hypotheses,
+                verify_px=cfg.lost_verify_px, nadir_tol_km=cfg.lost_nadir_tol_km,
+                max_error_px=cfg.max_error_px,
+                min_inliers=cfg.min_inliers, method=cfg.method, seed=cfg.seed)
+            rows = np.arange(len(cat))  # lost mode indexes the whole catalogue
+            xyz = cat.xyz_km
+            dkm = np.asarray(cat.column("diameter_km"), float)
+            reason = res.reason
+        if res is not None and res:
+            pairs, inl, pose = res.pairs, res.inlier, res.pose
+            resid = np.linalg.norm(det.uv[pairs[:, 0]] - project_points(
+                K, pose.R, pose.t, xyz[pairs[:, 1]])[0], axis=1)
+            write_matches(ctx.out / "matches.csv", pairs[:, 0], ids[rows[pairs[:, 1]]], inl,
+                          {"u_ideal_px": det.uv[pairs[:, 0], 0],
+                           "v_ideal_px": det.uv[pairs[:, 0], 1], "residual_px": resid})
+            summary.update({"n_candidates": res.n_candidates, "n_matches": int(len(pairs)),
+                            "n_inliers": res.n_inliers, "time_s": res.time_s,
+                            "info": res.info, "status": "ok"})
+        else:
+            write_matches(ctx.out / "matches.csv", np.zeros(0, int), np.zeros(0, object),
+                          np.zeros(0, bool))
+            summary.update({"status": "no_fix", "reason": reason,
+                            "info": {} if res is None else res.info})
+        (ctx.out / "identify.json").write_text(json.dumps(summary, indent=2, default=float))
+        if cfg.debug_picture:
+            pose = res.pose if (res is not None and res) else None
+            _debug_picture(ctx, det, xyz, dkm, K, W, H, R0, C0, pose,
+                           res.pairs if pose is not None else None)
+        if res is None or not res:
+            return Outcome.no_fix(f"identify: {reason}")
+        return None
+
+
+def _debug_picture(ctx, det, xyz, dkm, K, W, H, R0, C0, pose, pairs) -> None:
+    """debug.png: detections, matched and predicted catalogue craters (ideal pixels)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from pipeline.imageio import read_image
+
+    try:
+        img, _ = read_image(ctx.image_path)
+    except Exception:  # noqa: BLE001 - a debug picture never fails the stage
+        img = np.zeros((H, W))
+    fig, ax = plt.subplots(figsize=(8, 8 * H / W), dpi=100)
+    ax.imshow(img, cmap="gray", extent=(0, img.shape[1], img.shape[0], 0))
+    ax.scatter(det.uv_raw[:, 0], det.uv_raw[:, 1], s=30, facecolors="none", edgecolors="r",
+               linewidths=0.8, label="detections")
+    R, C = (pose.R, pose.center_km) if pose is not None else (R0, C0)
+    idx, uv, _ = predict_catalogue(xyz, dkm, K, R, C, width=W, height=H)
+    ax.scatter(uv[:, 0], uv[:, 1], s=8, c="c", marker="+", linewidths=0.6,
+               label="catalogue (fix pose)" if pose is not None else "catalogue (prior)")
+    if pairs is not None and len(pairs):
+        m, _ = project_points(K, pose.R, pose.t, xyz[pairs[:, 1]])
+        ax.scatter(m[:, 0], m[:, 1], s=14, c="lime", marker="x", linewidths=0.8,
+                   label="matched")
+    ax.set_xlim(0, W)
+    ax.set_ylim(H, 0)
+    ax.legend(loc="lower right", fontsize=7)
+    ax.set_axis_off()
+    fig.tight_layout()
+    fig.savefig(ctx.out / "debug.png")
+    plt.close(fig)

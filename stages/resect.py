@@ -1,0 +1,191 @@
+"""Stage ``resect``: the camera pose from the identified craters, its covariance and Cramer-Rao
+bound, the integrity checks, and ``fix.json`` (schema ``selenofix.fix/1``).
+
+Reads ``craters.csv`` (detect), ``matches.csv`` (identify), the catalogue and the sidecar;
+estimates the pose with a robust resection on the matches (pycolmap by default), and writes
+``fix.json`` with ``status: fixed`` only when every integrity check passes, else
+``status: no_fix`` with the failed checks as the reason (no position claimed). See
+``docs/resect.md``.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, replace
+
+import numpy as np
+
+from pipeline.catalogue import load_catalogue
+from pipeline.resection import (
+    crlb_pose,
+    estimate_pose,
+    integrity_checks,
+    point_covariance_px,
+    refine_pose_weighted,
+    reprojection_residuals,
+    rotation_angle_deg,
+    whitened_system,
+)
+from pipeline.selenography import R_MOON_KM, xyz_to_latlon, xyz_to_seed
+from pipeline.sidecar import write_json_atomic
+from pipeline.stage import Outcome, Stage, StageContext
+from stages._fix_inputs import (
+    camera_of,
+    detections_of,
+    ideal_intrinsics,
+    read_matches,
+    require_prior,
+    sigma_model,
+)
+
+FIX_SCHEMA = "selenofix.fix/1"
+
+
+@dataclass(frozen=True)
+class ResectConfig:
+    """Options of the resect stage (config section ``resect``)."""
+
+    method: str = "pycolmap"          # pycolmap | opencv-usac_magsac | opencv-ransac
+    sigma_px: float = 1.0             # detection centre noise floor per coordinate, px
+    sigma_rel: float = 0.0            # ... plus this fraction of the detected diameter
+    cat_sigma_xy_rel: float = 0.01    # catalogue centre error along the surface, x diameter
+    cat_sigma_h_rel: float = 0.05     # catalogue centre height error (floor/rim), x diameter
+    cat_sigma_h_max_km: float = 1.5   # ... at most this, km (crater depths saturate)
+    cat_sigma_km: float = 0.05        # floor of both catalogue errors, km
+    weighted: bool = True             # weighted ML refinement under that noise model
+    max_error_px: float = 4.0         # RANSAC inlier threshold, px
+    min_inliers: int = 8
+    min_hull_fraction: float = 0.05   # inliers' convex hull / image area
+    chi2_alpha: float = 1e-4          # residual test p-value threshold
+    prior_alpha: float = 1e-4         # prior agreement p-value threshold
+    max_position_sigma_km: float = 5.0
+    max_position_sigma_gsd: float = 2.0  # ... and at most this many nadir GSDs (alt / f)
+    max_condition: float = 1e10
+    seed_unit_radius_km: float = 1738.1
+    seed: int = 0
+
+
+def _m(a) -> list:
+    return np.asarray(a, float).round(12).tolist()
+
+
+class Resect(Stage):
+    """Robust resection, covariance, CRLB and integrity: the fix."""
+
+    name = "resect"
+    version = 1
+    needs = ("detect", "identify")
+    Config = ResectConfig
+    uses = ("meta", "catalogue")
+
+    def run(self, ctx: StageContext) -> Outcome | None:
+        cfg: ResectConfig = ctx.config
+        camera = camera_of(ctx)
+        K = ideal_intrinsics(camera)
+        W, H = int(camera.width), int(camera.height)
+        det = detections_of(ctx, camera, K)
+        prior = require_prior(ctx)
+        rows, cat_ids, _ = read_matches(ctx.inputs["identify"] / "matches.csv")
+        fix = {"schema": FIX_SCHEMA, "image_id": ctx.image_id, "frame": "MOON_ME",
+               "n_detected": len(det), "n_candidates": int(len(rows)), "n_inliers": 0,
+               "method": cfg.method}
+        if len(rows) < cfg.min_inliers:
+            return self._no_fix(ctx, fix, f"only {len(rows)} matches from identify")
+        cat = load_catalogue(ctx.resources["catalogue"])
+        where = {cid: k for k, cid in enumerate(cat.column("id"))}
+        missing = [c for c in cat_ids if c not in where]
+        if missing:
+            return self._no_fix(ctx, fix, f"{len(missing)} matched ids not in the catalogue "
+                                          f"(e.g. {missing[0]!r})")
+        X = cat.xyz_km[[where[c] for c in cat_ids]]
+        uv = det.uv[rows]
+        sig = sigma_model(det.diameter_px[rows], sigma_px=cfg.sigma_px, sigma_rel=cfg.sigma_rel)
+        est = estimate_pose(uv, X, K, method=cfg.method, width=W, height=H,
+                            max_error_px=cfg.max_error_px, min_inliers=cfg.min_inliers,
+                            seed=cfg.seed)
+        if not est:
+            return self._no_fix(ctx, fix, f"resection failed: {est.reason}")
+        D_km = np.asarray(cat.column("diameter_km"), float)[[where[c] for c in cat_ids]]
+        s_xy = np.hypot(cfg.cat_sigma_km, cfg.cat_sigma_xy_rel * D_km)
+        s_h = np.hypot(cfg.cat_sigma_km, np.minimum(cfg.cat_sigma_h_rel * D_km,
+                                                    cfg.cat_sigma_h_max_km))
+        cov_px = point_covariance_px(X, K, est.R, est.t, sigma_px=sig, sigma_xy_km=s_xy,
+                                     sigma_h_km=s_h)
+        inl = est.inliers
+        n_in = int(inl.sum())
+        if cfg.weighted:
+            R1, t1, cov_w, chi2 = refine_pose_weighted(uv[inl], X[inl], K, est.R, est.t,
+                                                       cov_px[inl])
+            factor = max(1.0, chi2 / max(2 * n_in - 6, 1))
+            est = replace(est, R=R1, t=t1, cov=cov_w * factor,
+                          rms_px=float(np.sqrt(np.mean(np.sum(reprojection_residuals(
+                              uv[inl], X[inl], K, R1, t1) ** 2, axis=1)))))
+            cov_px = point_covariance_px(X, K, est.R, est.t, sigma_px=sig, sigma_xy_km=s_xy,
+                                         sigma_h_km=s_h)
+        gsd_km = max(float(np.linalg.norm(est.center_km)) - R_MOON_KM, 1e-3) / K[0, 0]
+        sigma_cap = min(cfg.max_position_sigma_km, cfg.max_position_sigma_gsd * gsd_km)
+        R0 = np.asarray(prior.cam_from_world_rotation, float)
+        C0 = np.asarray(prior.position_km, float)
+        checks = integrity_checks(
+            est, uv, X, K, width=W, height=H, sigma_px=sig, prior_center_km=C0,
+            prior_position_sigma_km=prior.position_sigma_km, prior_R=R0,
+            prior_attitude_sigma_deg=prior.attitude_sigma_deg, min_inliers=cfg.min_inliers,
+            min_hull_fraction=cfg.min_hull_fraction, chi2_alpha=cfg.chi2_alpha,
+            prior_alpha=cfg.prior_alpha, max_position_sigma_km=sigma_cap,
+            max_condition=cfg.max_condition, cov_px=cov_px if cfg.weighted else None)
+        if cfg.weighted:
+            J = whitened_system(uv[inl], X[inl], K, est.R, est.t, cov_px[inl])[1]
+            crlb = np.linalg.inv(J.T @ J)
+        else:
+            crlb = crlb_pose(X[inl], K, est.R, est.t, sigma_px=sig[inl])
+        C = est.center_km
+        lat, lon, h = xyz_to_latlon(C)
+        cov_c = est.cov[3:, 3:]
+        fix.update({
+            "n_inliers": est.n_inliers,
+            "reprojection_rms_px": float(est.rms_px),
+            "noise_sigma_px_estimated": float(est.sigma_px),
+            "integrity": {c.name: c.to_dict() for c in checks},
+            "crlb_position_km": _m(crlb[3:, 3:]),
+            "crlb_position_sigma_km": _m(np.sqrt(np.diag(crlb[3:, 3:]))),
+            "crlb_attitude_sigma_deg": _m(np.degrees(np.sqrt(np.diag(crlb[:3, :3])))),
+            "attitude_cov_rad2": _m(est.cov[:3, :3]),
+            "attitude_parameterisation": "R = Exp(phi) R_est, phi in the camera frame (rad)",
+            "gsd_nadir_km": gsd_km,
+            "prior_offset_km": float(np.linalg.norm(C - C0)),
+            "prior_offset_deg": rotation_angle_deg(est.R, R0),
+            "time_s": float(est.time_s),
+        })
+        failed = [c for c in checks if not c.passed]
+        if failed:
+            reason = "integrity: " + "; ".join(
+                f"{c.name} {c.value:.4g} vs {c.threshold:.4g}" for c in failed)
+            return self._no_fix(ctx, fix, reason)
+        fix.update({
+            "status": "fixed",
+            "position_km": _m(C), "position_cov_km2": _m(cov_c),
+            "position_sigma_km": _m(np.sqrt(np.diag(cov_c))),
+            "cam_from_world_rotation": _m(est.R),
+            "latitude_deg": float(lat), "longitude_deg": float(lon), "altitude_km": float(h),
+            "seed_xi_eta_zeta": _m(xyz_to_seed(C, unit_radius_km=cfg.seed_unit_radius_km)),
+            "seed_unit_radius_km": cfg.seed_unit_radius_km,
+        })
+        fix["config"] = asdict(cfg)
+        write_json_atomic(ctx.out / "fix.json", _ordered(fix))
+        return None
+
+    def _no_fix(self, ctx, fix: dict, reason: str) -> Outcome:
+        fix.update({"status": "no_fix", "reason": reason, "config": asdict(ctx.config)})
+        write_json_atomic(ctx.out / "fix.json", _ordered(fix))
+        return Outcome.no_fix(reason)
+
+
+_FIRST = ("schema", "image_id", "status", "reason", "frame", "position_km", "position_cov_km2",
+          "cam_from_world_rotation", "latitude_deg", "longitude_deg", "altitude_km",
+          "seed_xi_eta_zeta", "n_detected", "n_candidates", "n_inliers", "reprojection_rms_px")
+
+
+def _ordered(fix: dict) -> dict:
+    out = {k: fix[k] for k in _FIRST if k in fix}
+    out.update({k: v for k, v in fix.items() if k not in out})
+    return json.loads(json.dumps(out, default=float))

@@ -1,0 +1,205 @@
+"""Tests of pipeline.identification and pipeline.triad_index on synthetic crater fields."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pipeline.errors import InputError
+from pipeline.identification import (
+    choose_mode,
+    gate_candidates,
+    identify_lost,
+    identify_tracking,
+    predict_catalogue,
+)
+from pipeline.synthetic_views import (
+    intrinsics,
+    perturb_pose,
+    random_crater_field,
+    synthetic_view,
+    view_pose,
+)
+from pipeline.triad_index import (
+    IndexParams,
+    build_triad_index,
+    load_index,
+    save_index,
+    triad_invariants,
+)
+
+W = H = 1012
+K = intrinsics(672.2, W, H)
+
+
+@pytest.fixture(scope="module")
+def field():
+    rng = np.random.default_rng(10)
+    return random_crater_field(1200, -20.0, 145.0, 600.0, d_min_km=4.0, rng=rng)
+
+
+def _view(field, rng, **kw):
+    xyz, d = field
+    lat, lon = -20 + rng.uniform(-3, 3), 145 + rng.uniform(-3, 3)
+    R, C = view_pose(lat, lon, rng.uniform(80, 150), yaw_deg=rng.uniform(0, 360),
+                     tilt_deg=rng.normal(0, 2, 2))
+    return synthetic_view(xyz, d, R, C, K, width=W, height=H, rng=rng, **kw)
+
+
+def _correct(res, v):
+    p = res.pairs[res.inlier]
+    return np.mean(v.truth[p[:, 0]] == p[:, 1]), len(p)
+
+
+def test_choose_mode():
+    assert choose_mode(5.0, 1.0, altitude_km=110, f_px=672, width=1012) == "tracking"
+    assert choose_mode(200.0, 180.0, altitude_km=110, f_px=672, width=1012) == "lost"
+
+
+def test_gate_candidates_shapes_and_gates():
+    det = np.array([[100.0, 100.0], [300.0, 300.0]])
+    pred = np.array([[103.0, 100.0], [500.0, 500.0]])
+    cov = np.repeat(np.eye(2)[None] * 4.0, 2, axis=0)
+    pairs = gate_candidates(det, [10, 10], pred, [10, 10], cov)
+    assert pairs.tolist() == [[0, 0]]
+    assert len(gate_candidates(det, [10, 10], pred, [40, 10], cov)) == 0  # size gate
+    with pytest.raises(ValueError):
+        gate_candidates(det, [10, 10], pred, [10, 10], cov[:1])
+
+
+def test_predict_catalogue_hides_far_side(field):
+    xyz, d = field
+    R, C = view_pose(-20, 145, 100)
+    idx, uv, dpx = predict_catalogue(np.r_[xyz, -xyz], np.r_[d, d], K, R, C, width=W, height=H)
+    assert np.all(idx < len(xyz)) and len(idx) > 10
+    assert np.all((uv >= 0) & (uv <= W))
+
+
+def test_tracking_many_views(field):
+    """Priors 5 km / 1 deg off: every view identified, matches correct."""
+    xyz, d = field
+    rng = np.random.default_rng(20)
+    n_ok = 0
+    for k in range(15):
+        v = _view(field, rng, sigma_px=1.0, n_spurious=5)
+        Rp, Cp = perturb_pose(v.R, v.C, position_sigma_km=5, attitude_sigma_deg=1, rng=rng)
+        res = identify_tracking(v.uv, v.diameter_px, xyz, d, K, width=W, height=H,
+                                prior_R=Rp, prior_C=Cp, position_sigma_km=5,
+                                attitude_sigma_deg=1, seed=k)
+        if res:
+            frac, n = _correct(res, v)
+            assert frac >= 0.95 and n >= 8
+            assert np.linalg.norm(res.pose.center_km - v.C) < 0.5
+            n_ok += 1
+    assert n_ok >= 14
+
+
+def test_tracking_fails_cleanly_without_craters(field):
+    xyz, d = field
+    R, C = view_pose(-20, 145, 100)
+    res = identify_tracking(np.zeros((0, 2)), np.zeros(0), xyz, d, K, width=W, height=H,
+                            prior_R=R, prior_C=C, position_sigma_km=5, attitude_sigma_deg=1)
+    assert not res and res.reason
+
+
+def test_triad_invariants_similarity_invariant():
+    rng = np.random.default_rng(0)
+    p = rng.uniform(0, 100, (50, 3, 2))
+    ang = 0.7
+    Rm = np.array([[np.cos(ang), -np.sin(ang)], [np.sin(ang), np.cos(ang)]])
+    q = 3.0 * p @ Rm.T + 17.0
+    o1, r1, s1, _ = triad_invariants(p)
+    o2, r2, s2, _ = triad_invariants(q[:, [2, 0, 1]])
+    np.testing.assert_allclose(r1, r2, rtol=1e-9)
+    np.testing.assert_array_equal(s1, s2)
+    _, _, s3, _ = triad_invariants(p * [1, -1])  # a mirror flips the orientation
+    np.testing.assert_array_equal(s3, -s1)
+    with pytest.raises(ValueError):
+        triad_invariants(np.zeros((3, 2)))
+
+
+def test_index_roundtrip_and_version(field, tmp_path):
+    xyz, d = field
+    idx = build_triad_index(xyz, d, [f"c{i}" for i in range(len(xyz))],
+                            params=IndexParams(), catalogue_digest="abc")
+    assert len(idx) > 1000 and np.all(np.diff(idx.key) >= 0)
+    save_index(idx, tmp_path / "i.npz")
+    back = load_index(tmp_path / "i.npz")
+    np.testing.assert_array_equal(back.tri, idx.tri)
+    assert back.meta["catalogue_digest"] == "abc" and back.params == idx.params
+    (tmp_path / "bad.npz").write_bytes(b"nope")
+    with pytest.raises(InputError):
+        load_index(tmp_path / "bad.npz")
+
+
+def test_lost_in_space(field):
+    """Prior 100 km off (sigma 100 km), attitude unknown: identified, correct, fast enough."""
+    xyz, d = field
+    idx = build_triad_index(xyz, d)
+    rng = np.random.default_rng(30)
+    n_ok = 0
+    for k in range(8):
+        v = _view(field, rng, sigma_px=1.0, n_spurious=5)
+        Cp = v.C + rng.normal(0, 100, 3)
+        res = identify_lost(v.uv, v.diameter_px, xyz, d, K, idx, width=W, height=H,
+                            prior_C=Cp, position_sigma_km=100, seed=k)
+        if res:
+            frac, n = _correct(res, v)
+            assert frac >= 0.95 and n >= 8, (frac, n, res.info)
+            n_ok += 1
+    assert n_ok >= 6
+
+
+def test_real_catalogue_apollo15_area(repo_root):
+    """Views of the project's unified catalogue around the Apollo 15 frames (-20N 145E):
+    tracking from 10 km / 1 deg priors and lost-in-space from 100 km priors."""
+    from pipeline.catalogue import load_catalogue
+
+    path = repo_root / "data" / "catalogue" / "unified.parquet"
+    if not path.is_file():
+        pytest.skip("data/catalogue/unified.parquet not built in this checkout")
+    cat = load_catalogue(path)
+    up = view_pose(-20.5, 145.0, 0.0)[1]
+    near = np.flatnonzero(cat.xyz_km @ (up / np.linalg.norm(up)) >= 1737.4 * np.cos(0.35))
+    xyz = cat.xyz_km[near]
+    d = np.asarray(cat.column("diameter_km"), float)[near]
+    idx = build_triad_index(xyz, d)
+    rng = np.random.default_rng(40)
+    n_track = n_lost = 0
+    for k in range(4):
+        R, C = view_pose(-20.5 + rng.uniform(-2, 2), 145.0 + rng.uniform(-2, 2),
+                         rng.uniform(100, 130), yaw_deg=rng.uniform(0, 360),
+                         tilt_deg=rng.normal(0, 1, 2))
+        v = synthetic_view(xyz, d, R, C, K, width=W, height=H, sigma_px=1.0, rng=rng)
+        Rp, Cp = perturb_pose(R, C, position_sigma_km=10, attitude_sigma_deg=1, rng=rng)
+        res = identify_tracking(v.uv, v.diameter_px, xyz, d, K, width=W, height=H,
+                                prior_R=Rp, prior_C=Cp, position_sigma_km=10,
+                                attitude_sigma_deg=1, seed=k, min_inliers=8)
+        if res and _correct(res, v)[0] >= 0.95:
+            n_track += 1
+        lost = identify_lost(v.uv, v.diameter_px, xyz, d, K, idx, width=W, height=H,
+                             prior_C=C + rng.normal(0, 100, 3), position_sigma_km=100,
+                             seed=k, min_inliers=8)
+        if lost and _correct(lost, v)[0] >= 0.95:
+            n_lost += 1
+    assert n_track == 4 and n_lost >= 3
+
+
+def test_build_index_command(field, tmp_path):
+    import pyarrow.parquet as pq
+
+    from pipeline.catalogue import Catalogue
+    from pipeline.cli import main as cli_main
+    from pipeline.selenography import xyz_to_latlon
+
+    xyz, d = field
+    lat, lon, h = xyz_to_latlon(xyz)
+    pq.write_table(Catalogue.from_arrays(lat, lon, d, h_km=h).table, tmp_path / "c.parquet")
+    out = tmp_path / "idx.npz"
+    assert cli_main(["catalogue", "build-index", "--catalogue", str(tmp_path / "c.parquet"),
+                     "--out", str(out)]) == 0
+    index = load_index(out)
+    assert len(index) > 1000 and len(index.ids) == len(xyz)
+    assert index.meta["catalogue_digest"]
+    assert cli_main(["catalogue", "build-index", "--catalogue", str(tmp_path / "c.parquet"),
+                     "--out", str(tmp_path / "idx.bin")]) == 2

@@ -1,0 +1,106 @@
+"""Stage resect on a synthetic scene: fix.json fields, accuracy against the truth, no_fix."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+
+from pipeline.selenography import xyz_to_latlon
+from stages.identify import Identify
+from stages.resect import Resect
+from tests.stages.fixture_scene import context, make_scene
+
+
+def _identify(tmp_path):
+    ctx = context(tmp_path, Identify, "identify", debug_picture=False)
+    Identify().run(ctx)
+    shutil.copytree(ctx.out, tmp_path / "identify")
+
+
+def test_fix_json_is_complete_and_accurate(tmp_path):
+    sc = make_scene(tmp_path, seed=4)
+    _identify(tmp_path)
+    # the synthetic catalogue is exact: no catalogue position error in the noise model
+    ctx = context(tmp_path, Resect, "resect", cat_sigma_xy_rel=0.0, cat_sigma_h_rel=0.0,
+                  cat_sigma_km=1e-6)
+    assert Resect().run(ctx) is None
+    fix = json.loads((ctx.out / "fix.json").read_text())
+    assert fix["schema"] == "selenofix.fix/1" and fix["status"] == "fixed"
+    for k in ("position_km", "position_cov_km2", "cam_from_world_rotation", "latitude_deg",
+              "longitude_deg", "altitude_km", "seed_xi_eta_zeta", "n_detected", "n_candidates",
+              "n_inliers", "reprojection_rms_px", "crlb_position_km", "integrity"):
+        assert k in fix, k
+    C = np.array(fix["position_km"])
+    cov = np.array(fix["position_cov_km2"])
+    err = C - sc["C"]
+    assert np.linalg.norm(err) < 0.3  # 1 px noise, ~40 craters, 110 km altitude
+    assert err @ np.linalg.solve(cov, err) < 16.3  # chi2(3) at 99.9 %
+    lat, lon, h = xyz_to_latlon(sc["C"])
+    assert abs(fix["altitude_km"] - h) < 0.3
+    assert abs(fix["latitude_deg"] - lat) < 0.01
+    np.testing.assert_allclose(np.array(fix["seed_xi_eta_zeta"]) * 1738.1,
+                               C[[1, 2, 0]], rtol=1e-9)
+    assert all(c["passed"] for c in fix["integrity"].values())
+    crlb = np.array(fix["crlb_position_km"])
+    assert 0.5 < np.trace(cov) / np.trace(crlb) < 2.0
+
+
+def test_integrity_failure_gives_no_fix(tmp_path):
+    """A prior 40 km off with a 2 km sigma: the fix disagrees with it, no position claimed."""
+    make_scene(tmp_path, seed=5, position_sigma_km=2.0, prior_offset_km=[6.0, -5.0, 3.0])
+    _identify(tmp_path)
+    # now pretend the prior is much tighter than its real error
+    doc = json.loads((tmp_path / "IMG.json").read_text())
+    doc["prior"]["position_sigma_km"] = 0.5
+    (tmp_path / "IMG.json").write_text(json.dumps(doc))
+    ctx = context(tmp_path, Resect, "resect")
+    out = Resect().run(ctx)
+    fix = json.loads((ctx.out / "fix.json").read_text())
+    assert out.status == "no_fix" and fix["status"] == "no_fix"
+    assert "prior_position" in fix["reason"] and "position_km" not in fix
+
+
+def test_too_few_matches_is_no_fix(tmp_path):
+    make_scene(tmp_path, seed=6)
+    (tmp_path / "identify").mkdir()
+    (tmp_path / "identify" / "matches.csv").write_text("detection,catalogue_id,inlier\n")
+    ctx = context(tmp_path, Resect, "resect")
+    out = Resect().run(ctx)
+    assert out.status == "no_fix" and "matches" in out.reason
+
+
+def test_real_apollo_frame_end_to_end(tmp_path, repo_root):
+    """AS15-M-0297 (real Apollo 15 Metric frame) through correct, detect, identify, resect.
+
+    The fix reprojects its matched catalogue craters to ~1.5 px while the ISIS SPICE pose of
+    the cube reprojects the same craters to ~12 px; the two poses differ by 2-3 km and
+    0.2-0.9 deg (docs/resect.md), so the bound here is loose on purpose. With the default
+    catalogue height model the position sigma (~0.4 km) exceeds 2 GSD and the stage refuses
+    the fix; both outcomes are checked.
+    """
+    from pipeline.cli import main as cli_main
+
+    img = repo_root / "sample_images" / "AS15-M-0297.png"
+    truth_path = repo_root / "sample_images" / "AS15-M-0297.truth.json"
+    if not (img.is_file() and truth_path.is_file()):
+        import pytest
+
+        pytest.skip("sample_images/AS15-M-0297 not in this checkout")
+    assert cli_main(["run", str(img), "--out", str(tmp_path), "--to", "resect"]) == 0
+    fix = json.loads(next((tmp_path / "AS15-M-0297").glob("04_resect/v*/fix.json")).read_text())
+    truth = json.loads(truth_path.read_text())
+    # identification and resection work on the real frame: many craters at ~1.5 px
+    assert fix["n_inliers"] >= 12 and fix["reprojection_rms_px"] < 2.5
+    if fix["status"] == "no_fix":
+        # with the catalogue height model the position sigma exceeds 2 GSD: refused, honestly
+        assert fix["reason"].startswith("integrity: position_sigma"), fix["reason"]
+        assert "position_km" not in fix
+        return
+    err = np.linalg.norm(np.array(fix["position_km"]) - truth["position_km"])
+    assert err < 5.0
+    from pipeline.resection import rotation_angle_deg
+
+    assert rotation_angle_deg(np.array(fix["cam_from_world_rotation"]),
+                              np.array(truth["cam_from_world_rotation"])) < 1.5
