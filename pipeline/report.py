@@ -165,13 +165,22 @@ def write_image_report(image_dir: str | Path) -> Path:
 
     # footprint on the Moon
     poly = image_footprint(image_dir)
-    fig, ax = plt.subplots(figsize=(7, 3.6))
+    fig, (ax, zoom) = plt.subplots(2, 1, figsize=(7, 7.5),
+                                   gridspec_kw={"height_ratios": [1, 1.1], "hspace": 0.35})
     _moon_map(ax)
+    ax.set_title("footprint (from the fix, else the prior)", fontsize=9)
     if poly:
         p = np.array(poly + poly[:1])
-        ax.plot(p[:, 1], p[:, 0], "r-", lw=1.5)
-        ax.plot(p[:, 1].mean(), p[:, 0].mean(), "r+", ms=12)
-    ax.set_title("footprint (from the fix, else the prior)", fontsize=9)
+        lat0, lon0 = p[:, 0].mean(), p[:, 1].mean()
+        half = max(np.ptp(p[:, 0]), np.ptp(p[:, 1]), 2.0) * 1.5
+        _moon_map(zoom, extent=(lon0 - half, lon0 + half, lat0 - half / 2, lat0 + half / 2))
+        for a, ms in ((ax, 12), (zoom, 0)):
+            a.plot(p[:, 1], p[:, 0], "r-", lw=1.5)
+            if ms:
+                a.plot(lon0, lat0, "r+", ms=ms)
+        zoom.set_title("close-up on the WAC mosaic", fontsize=9)
+    else:
+        zoom.set_axis_off()
     map_png = _figure_png(fig)
     (image_dir / "footprint.json").write_text(json.dumps({"image_id": image_id,
                                                            "latlon_deg": poly}))
