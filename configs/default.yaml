@@ -3,6 +3,100 @@
 # Every key here is typed and checked; this file must agree with the defaults in the code
 # (tests/pipeline/test_config.py checks it).
 
+
+correct:
+  backend: opencv              # opencv | kornia (batched torch; GPU when present; pip install selenofix[gpu])
+  device: auto                 # kornia only: auto | cpu | cuda
+  interior: auto               # auto (fiducials for full Apollo Metric frames) | fiducials | none
+  fiducial_layout: data/correct/apollo15_metric_fiducials.json
+  fiducial_search_px: 12.0     # largest shift of a mark from its nominal place, px
+  max_fiducial_rms_px: 1.5     # above: the fit is refused and the nominal orientation kept
+  undistort: true              # resample onto an ideal distortion-free pinhole grid
+  interpolation: linear        # linear | cubic (opencv backend)
+  border_px: 4.0               # invalid band along the raw image's edges, px
+  mark_margin_px: 2            # invalid margin around fiducial/reseau marks and nodata, px
+  photometry: lunar_lambert    # lunar_lambert | lommel_seeliger | hapke | none
+  hapke_band_nm: 604           # WAC band of the Hapke parameters (data/photometry/hapke_wac.json)
+  reference_angles_deg: [30.0, 0.0, 30.0]   # incidence, emission, phase of the normalised image
+  contrast: local              # local (Gaussian mean/std) | clahe | global | none
+  contrast_sigma_px: 32.0      # scale of the local normalisation, px
+  clahe_clip: 2.0
+  mapping_step_px: 8           # grid step of mapping.npz, px
+
+detect:
+  min_diameter_px: 6.0
+  max_diameter_fraction: 0.8   # largest crater, as a fraction of the image's smaller side
+  scales_per_octave: 4         # template radii per factor 2
+  ncc_threshold: 0.3           # lowest template correlation of a candidate
+  ncc_sigma: 6.0               # ... at least ncc_sigma / template width (noise rejection)
+  min_confidence: 0.33         # lowest confidence reported (0..1)
+  max_candidates: 4000         # candidates kept for the rim fit, best first
+  fit_ellipse: true
+  n_rays: 48                   # rays of the rim fit
+  max_craters: 0               # keep at most this many, best first (0: all)
+  rectify: auto                # auto (oblique views seen along the vertical) | always | never
+  rectify_min_tilt_deg: 5.0
+  rectify_max_mpx: 4.0         # largest virtual nadir view, megapixels
+  template_depth_ratios: [0.2] # depth/diameter of the template craters
+  min_valid_fraction: 0.6      # valid share of a candidate's square (edge craters)
+  amplitude_ref: 0.8           # pattern strength (vs the image's texture) for full confidence
+
+identify:
+  mode: auto                         # auto | tracking | lost
+  max_shift_fraction: 0.25           # auto: tracking while 3-sigma prior shift < this x width
+  sigma_px: 1.0                      # detection centre noise floor per coordinate, px
+  max_error_px: 4.0                  # RANSAC / guided matching threshold, px
+  gate_alpha: 0.0001                 # tracking: chi2 p-value of the position gates
+  size_sigma: 0.2                    # sigma of log(detected / predicted diameter)
+  size_gate_sigma: 3.5               # size gate in those sigmas
+  min_inliers: 8
+  min_diameter_km: 0.0               # catalogue craters smaller than this are ignored
+  method: pycolmap                   # pycolmap | opencv-usac_magsac | opencv-ransac
+  seed: 0
+  index_path: ""                     # lost: a prebuilt index; "" = built and cached in OUT
+  index_d_min_km: 4.0
+  index_d_max_km: 80.0
+  index_side_min_km: 10.0
+  index_side_max_km: 70.0
+  index_max_neighbours: 20
+  lost_n_det_max: 30
+  lost_ratio_tol: 0.015
+  lost_size_log_tol: 0.35
+  lost_max_hypotheses: 4000
+  lost_verify_px: 6.0
+  lost_nadir_tol_km: 15.0
+  debug_picture: true
+
+resect:
+  method: pycolmap                   # pycolmap | opencv-usac_magsac | opencv-ransac
+  sigma_px: 1.0                      # detection centre noise floor per coordinate, px
+  sigma_rel: 0.0                     # ... plus this fraction of the detected diameter
+  cat_sigma_xy_rel: 0.01             # catalogue centre error along the surface, x diameter
+  cat_sigma_h_rel: 0.05              # catalogue centre height error (floor/rim), x diameter
+  cat_sigma_h_max_km: 1.5            # ... at most this, km (crater depths saturate)
+  cat_sigma_km: 0.05                 # floor of both catalogue errors, km
+  weighted: true                     # weighted ML refinement under that noise model
+  max_error_px: 4.0                  # RANSAC inlier threshold, px
+  min_inliers: 8
+  min_hull_fraction: 0.05            # inliers' convex hull / image area
+  chi2_alpha: 0.0001                 # residual test p-value threshold
+  prior_alpha: 0.0001                # prior agreement p-value threshold
+  max_position_sigma_km: 5.0
+  max_position_sigma_gsd: 2.0        # ... and at most this many nadir GSDs (alt / f)
+  max_condition: 10000000000.0
+  seed_unit_radius_km: 1738.1
+  seed: 0
+
+heights:
+  radius_r: 0.05               # selection radius / cube half-side, units of R (0.05 R = 87 km)
+  shape: sphere                # sphere | cube (axis-aligned in ME)
+  p: auto                      # IDW power, or auto: chosen by leave-one-out RMS over p_min..p_max
+  p_min: 0.5
+  p_max: 6.0
+  p_step: 0.25
+  min_ref: 3                   # fewest catalogue objects around a point for an estimate
+  include_new: true            # also the detections that are not in the catalogue
+
 body:
   radius_km: 1737.4            # the Moon as a sphere (IAU 2015 / LOLA); internal radius
   seed_unit_radius_km: 1738.1  # unit of the seed paper's xi, eta, zeta (output only)

@@ -1,0 +1,315 @@
+"""Benchmark of stage ``detect`` (with ``correct`` before it) on simulated and real frames.
+
+Simulated: images of the simulator's suites (``configs/suites.yaml``), truth = the visible
+catalogue craters with their projected rims, plus the distractor craters (not catalogued,
+projected with the true pose: a detection of one is not a false positive). Real: the Apollo
+15 Metric frames AS15-M-0297/0298 of ``sample_images/`` (truth = catalogue craters inside the
+footprint projected with the ISIS SPICE pose; that pose is itself off by several px, so the
+centre error is also given after a fitted 2-D similarity).
+
+Reported per set: recall, precision, F1 for craters >= 10 px, per diameter bin, median centre
+error (px), median |diameter error| (%), detection time per megapixel on one core. Baseline
+in the same run: scikit-image ``blob_log`` on the inverted corrected image (dark shadows as
+blobs, no Sun model), ratios ours / baseline.
+
+Usage::
+
+    python bench/bench_detect.py --out bench/results/detect.json [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from pipeline.camera import Pose, camera_from_sidecar  # noqa: E402
+from pipeline.detect_eval import project_craters, score  # noqa: E402
+
+FULL = {"maria": 3, "highlands": 3, "oblique": 2}
+QUICK = {"maria": 1, "highlands": 1}
+REAL = ("AS15-M-0297", "AS15-M-0298")
+FRESH_DEPTH_RATIO = 0.1
+
+
+OVERRIDES: list[str] = []
+
+
+def settings():
+    from pipeline.config import load_settings
+    from stages.correct import Correct
+    from stages.detect import Detect
+
+    return load_settings([], OVERRIDES, stage_configs={"correct": Correct.Config,
+                                                 "detect": Detect.Config}, default_file=None)
+
+
+def run_pipeline(image: Path, out: Path):
+    from pipeline.runner import run_image
+    from stages.correct import Correct
+    from stages.detect import Detect
+
+    # force: a code change does not change the stage key, and this measures the code
+    res = run_image(image, settings=settings(), out_dir=out, stages=[Correct, Detect], force=True)
+    iid = json.loads(image.with_suffix(".json").read_text())["image_id"]
+    base = out / iid
+    det = base / "02_detect" / "latest"
+    cor = base / "01_correct" / "latest"
+    if not det.is_dir():  # `latest` may be a one-line file naming the version directory
+        det = base / "02_detect" / (base / "02_detect" / "latest").read_text().strip()
+        cor = base / "01_correct" / (base / "01_correct" / "latest").read_text().strip()
+    rows = list(csv.DictReader(open(det / "craters.csv")))
+    uv = np.array([[float(r["u_px"]), float(r["v_px"])] for r in rows]).reshape(-1, 2)
+    d = np.array([float(r["diameter_px"]) for r in rows])
+    info = json.loads((det / "detect.json").read_text())
+    return res, uv, d, info, cor
+
+
+def baseline(cor: Path, *, min_diameter_px=6.0, max_diameter_px=400.0):
+    """skimage blob_log on the inverted corrected image; returns uv (raw ~ corrected), d, s."""
+    from skimage.feature import blob_log
+
+    from pipeline.correction import grid_corrected_to_raw
+    from pipeline.imageio import read_image
+
+    img, _ = read_image(cor / "corrected.tif")
+    small = cv2.resize(img, (img.shape[1] // 2, img.shape[0] // 2), interpolation=cv2.INTER_AREA)
+    t0 = time.perf_counter()
+    # a crater's shadow is a dark blob of about half its diameter: sigma = D / (4 sqrt 2)
+    s_min = min_diameter_px / 2 / (4 * math.sqrt(2))
+    s_max = max_diameter_px / 2 / (4 * math.sqrt(2))
+    blobs = blob_log(np.clip(-small, 0, None), min_sigma=max(s_min, 0.5), max_sigma=s_max,
+                     num_sigma=10, threshold=0.3, overlap=0.5)
+    dt = time.perf_counter() - t0
+    with np.load(cor / "mapping.npz", allow_pickle=False) as z:
+        grid = {k: z[k] for k in z.files}
+    uv = np.c_[blobs[:, 1] + 0.5, blobs[:, 0] + 0.5] * 2.0 if len(blobs) else np.zeros((0, 2))
+    uv = grid_corrected_to_raw(uv, grid) if len(uv) else uv
+    d = blobs[:, 2] * 4 * math.sqrt(2) * 2.0 if len(blobs) else np.zeros(0)
+    return uv, d, dt
+
+
+def sim_truth(folder: Path, iid: str):
+    tr = json.loads((folder / f"{iid}.truth.json").read_text())
+    cam = camera_from_sidecar(tr["camera"])
+    src = tr if "cam_from_world_rotation" in tr else tr["pose"]  # both truth layouts
+    R = np.array(src["cam_from_world_rotation"])
+    pose = Pose.from_center(R, np.array(src["position_km"]))
+    cr = [c for c in tr["craters"] if c["visible"]]
+    t_uv = np.array([[c["u_px"], c["v_px"]] for c in cr]).reshape(-1, 2)
+    t_d = np.array([c["diameter_px"] for c in cr])
+    t_dd = np.array([c["depth_km"] / c["diameter_km"] for c in cr])
+    others = [c for c in tr["craters"] if not c["visible"]]
+    o_uv = np.array([[c["u_px"], c["v_px"]] for c in others]).reshape(-1, 2)
+    o_d = np.array([c["diameter_px"] for c in others])
+    from pipeline.selenography import latlon_to_xyz
+
+    hid = tr.get("hidden_craters") or []
+    hfile = tr.get("hidden_craters_file")
+    if hfile and (folder / hfile).is_file():  # projected by the simulator itself
+        with open(folder / hfile) as fh:
+            hr = list(csv.DictReader(fh))
+        h_uv = np.array([[float(r["u_px"]), float(r["v_px"])] for r in hr]).reshape(-1, 2)
+        h_d = np.array([float(r["diameter_px"]) for r in hr])
+    elif hid:
+        lat = np.array([h["lat_deg"] for h in hid])
+        lon = np.array([h["lon_deg"] for h in hid])
+        dk = np.array([h["diameter_km"] for h in hid])
+        # on the rendered surface: the DEM height (a sphere would shift oblique projections)
+        from pipeline.dem import open_dem
+
+        dem_name = (tr.get("surface") or {}).get("dem") or "LDEM_4.LBL"
+        dem = open_dem(REPO / "data" / "dem" / dem_name)
+        h = np.nan_to_num(dem.height_km(lat, lon), nan=0.0)
+        X = latlon_to_xyz(lat, lon, h)
+        pr = project_craters(cam, pose, X, dk)
+        h_uv, h_d = np.c_[pr["u_px"], pr["v_px"]], pr["diameter_px"]
+    else:
+        h_uv, h_d = np.zeros((0, 2)), np.zeros(0)
+    return t_uv, t_d, np.r_[o_uv, h_uv], np.r_[o_d, h_d], (cam.width * cam.height), t_dd
+
+
+def real_truth(iid: str):
+    from pipeline.catalogue import load_catalogue
+
+    sc = json.loads((REPO / "sample_images" / f"{iid}.json").read_text())
+    tr = json.loads((REPO / "sample_images" / f"{iid}.truth.json").read_text())
+    cam = camera_from_sidecar(sc["camera"])
+    R = np.array(tr["cam_from_world_rotation"])
+    pose = Pose.from_center(R, np.array(tr["position_km"]))
+    cat = load_catalogue()
+    idx = cat.within_footprint(camera=cam, pose=pose)
+    X = np.c_[cat.column("x_km"), cat.column("y_km"), cat.column("z_km")][idx]
+    pr = project_craters(cam, pose, X, cat.column("diameter_km")[idx])
+    return np.c_[pr["u_px"], pr["v_px"]], pr["diameter_px"], cam.width * cam.height
+
+
+def similarity_residual(det_uv, det_d, t_uv, t_d):
+    """Median centre error after a RANSAC 2-D similarity between matches (pose error out)."""
+    from pipeline.crater_detection import match_craters
+
+    p = match_craters(det_uv, det_d, t_uv, t_d)
+    p = p[t_d[p[:, 1]] >= 10] if len(p) else p
+    if len(p) < 4:
+        return float("nan"), None
+    src, dst = t_uv[p[:, 1]].astype(np.float32), det_uv[p[:, 0]].astype(np.float32)
+    m, inl = cv2.estimateAffinePartial2D(src, dst, method=cv2.RANSAC,
+                                         ransacReprojThreshold=4.0)
+    if m is None:
+        return float("nan"), None
+    res = np.hypot(*((src @ m[:, :2].T + m[:, 2]) - dst).T)
+    return float(np.median(res)), m.tolist()
+
+
+def aggregate(rows):
+    keys = ("n_true", "n_det", "tp")
+    out = {k: int(sum(r["ours"][k] for r in rows)) for k in keys}
+    tp_det = sum(r["ours"]["precision"] * r["ours"]["n_det"] for r in rows
+                 if r["ours"]["n_det"])
+    out["recall"] = out["tp"] / out["n_true"] if out["n_true"] else float("nan")
+    out["precision"] = tp_det / out["n_det"] if out["n_det"] else float("nan")
+    rp = out["recall"] + out["precision"]
+    out["f1"] = 2 * out["recall"] * out["precision"] / rp if rp > 0 else float("nan")
+    for k in ("centre_err_px_median", "diameter_err_pct_median"):
+        out[k] = float(np.nanmedian([r["ours"][k] for r in rows]))
+    nb = len(rows[0]["ours"]["bins"])
+    bins = []
+    for b in range(nb):
+        nt = sum(r["ours"]["bins"][b]["n_true"] for r in rows)
+        nd = sum(r["ours"]["bins"][b]["n_det"] for r in rows)
+        rt = sum(r["ours"]["bins"][b]["n_true"] * np.nan_to_num(r["ours"]["bins"][b]["recall"])
+                 for r in rows)
+        pd = sum(r["ours"]["bins"][b]["n_det"] *
+                 np.nan_to_num(r["ours"]["bins"][b]["precision"]) for r in rows)
+        rec = rt / nt if nt else float("nan")
+        pre = pd / nd if nd else float("nan")
+        bins.append({"d_min_px": rows[0]["ours"]["bins"][b]["d_min_px"], "n_true": nt,
+                     "n_det": nd, "recall": rec, "precision": pre,
+                     "f1": 2 * rec * pre / (rec + pre) if nt and nd and rec + pre > 0
+                     else float("nan")})
+    out["bins"] = bins
+    bl = [r["baseline"] for r in rows]
+    btp = sum(b["tp"] for b in bl)
+    bnd = sum(b["n_det"] for b in bl)
+    bpd = sum(b["precision"] * b["n_det"] for b in bl if b["n_det"])
+    brec = btp / out["n_true"] if out["n_true"] else float("nan")
+    bpre = bpd / bnd if bnd else float("nan")
+    out["baseline"] = {"recall": brec, "precision": bpre,
+                       "f1": 2 * brec * bpre / (brec + bpre) if brec + bpre > 0 else float("nan")}
+    out["s_per_mpx"] = float(np.median([r["s_per_mpx"] for r in rows]))
+    out["baseline_s_per_mpx"] = float(np.median([r["baseline_s_per_mpx"] for r in rows]))
+    out["f1_ratio_vs_baseline"] = out["f1"] / out["baseline"]["f1"] \
+        if out["baseline"]["f1"] and np.isfinite(out["baseline"]["f1"]) else float("nan")
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default=str(REPO / "bench" / "results" / "detect.json"))
+    ap.add_argument("--quick", action="store_true",
+                    help="2 simulated images of 384 px + 1 real frame (< 60 s)")
+    ap.add_argument("--seed", type=int, default=5)
+    ap.add_argument("--cache", default=str(REPO / "bench" / "results" / "tmp" / "detect"))
+    ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                    help="configuration override (as selenofix run --set)")
+    args = ap.parse_args(argv)
+    OVERRIDES[:] = args.set
+    cv2.setNumThreads(1)
+    from pipeline.simulate import render_suite
+
+    cache = Path(args.cache)
+    plan = QUICK if args.quick else FULL
+    overrides = {"width": 384, "height": 384} if args.quick else None
+    results = {"simulated": [], "real": [], "quick": args.quick, "seed": args.seed}
+    t_all = time.perf_counter()
+    for suite, n in plan.items():
+        folder = cache / f"{suite}-{args.seed}-{'q384' if args.quick else 'f'}"
+        index = folder / "index.json"
+        if not index.exists() or json.loads(index.read_text()).get("n") != n:
+            render_suite(suite, n=n, seed=args.seed, out=folder, overrides=overrides)
+        for row in json.loads(index.read_text())["images"]:
+            image = folder / row["image"]
+            res, uv, d, info, cor = run_pipeline(image, cache / "runs")
+            t_uv, t_d, x_uv, x_d, npx, t_dd = sim_truth(folder, row["image_id"])
+            ours = score(uv, d, t_uv, t_d, extra_uv=x_uv, extra_d=x_d)
+            # the same, recall over the fresher craters only (depth/diameter >= 0.1; the
+            # simulator's population includes very shallow, barely visible ones)
+            fresh = t_dd >= FRESH_DEPTH_RATIO
+            ours_fresh = score(uv, d, t_uv[fresh], t_d[fresh],
+                               extra_uv=np.r_[x_uv, t_uv[~fresh]], extra_d=np.r_[x_d, t_d[~fresh]])
+            b_uv, b_d, b_dt = baseline(cor)
+            base = score(b_uv, b_d, t_uv, t_d, extra_uv=x_uv, extra_d=x_d)
+            results["simulated"].append({
+                "suite": suite, "image_id": row["image_id"], "status": res.status,
+                "sun_elevation_deg": row["sun_elevation_deg"], "gsd_km": row.get("gsd_km"),
+                "ours": ours, "ours_fresh": {k: ours_fresh[k] for k in
+                                             ("n_true", "tp", "recall", "precision")},
+                "baseline": base, "s_per_mpx": info["detect_s"] / (npx / 1e6),
+                "baseline_s_per_mpx": b_dt / (npx / 1e6), "warnings": info["warnings"]})
+            print(f"{row['image_id']}: recall {ours['recall']:.2f} precision "
+                  f"{ours['precision']:.2f} centre {ours['centre_err_px_median']:.2f} px "
+                  f"diam {ours['diameter_err_pct_median']:.1f} % (baseline F1 "
+                  f"{base['f1']:.2f})", flush=True)
+    for iid in REAL[:1] if args.quick else REAL:
+        image = REPO / "sample_images" / f"{iid}.png"
+        res, uv, d, info, cor = run_pipeline(image, cache / "runs")
+        t_uv, t_d, npx = real_truth(iid)
+        ours = score(uv, d, t_uv, t_d)
+        b_uv, b_d, b_dt = baseline(cor)
+        base = score(b_uv, b_d, t_uv, t_d)
+        sim_res, sim_m = similarity_residual(uv, d, t_uv, t_d)
+        ours["centre_err_px_after_similarity"] = sim_res
+        results["real"].append({"image_id": iid, "status": res.status, "ours": ours,
+                                "baseline": base, "similarity": sim_m,
+                                "s_per_mpx": info["detect_s"] / (npx / 1e6),
+                                "baseline_s_per_mpx": b_dt / (npx / 1e6)})
+        print(f"{iid}: recall {ours['recall']:.2f} (n={ours['n_true']}) centre "
+              f"{ours['centre_err_px_median']:.1f} px raw, {sim_res:.2f} px after similarity",
+              flush=True)
+    results["summary"] = {"simulated": aggregate(results["simulated"]),
+                          "real": aggregate(results["real"])}
+    fr = [r["ours_fresh"] for r in results["simulated"]]
+    n_f = sum(x["n_true"] for x in fr)
+    results["summary"]["simulated"]["recall_fresh"] = (sum(x["tp"] for x in fr) / n_f
+                                                       if n_f else float("nan"))
+    results["summary"]["simulated"]["n_true_fresh"] = n_f
+    results["summary"]["real"]["centre_err_px_after_similarity"] = float(np.nanmedian(
+        [r["ours"]["centre_err_px_after_similarity"] for r in results["real"]]))
+    results["wall_s"] = time.perf_counter() - t_all
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(_clean(results), indent=1) + "\n")
+    s = results["summary"]
+    for name in ("simulated", "real"):
+        a = s[name]
+        print(f"{name}: recall {a['recall']:.3f} precision {a['precision']:.3f} F1 {a['f1']:.3f}"
+              f" | centre {a['centre_err_px_median']:.2f} px | diam "
+              f"{a['diameter_err_pct_median']:.2f} % | {a['s_per_mpx']:.2f} s/Mpx | "
+              f"baseline F1 {a['baseline']['f1']:.3f}")
+    return 0
+
+
+def _clean(o):
+    if isinstance(o, dict):
+        return {k: _clean(v) for k, v in o.items()}
+    if isinstance(o, list | tuple):
+        return [_clean(v) for v in o]
+    if isinstance(o, np.generic):
+        o = o.item()
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    return o
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,156 @@
+"""Scoring crater detections against truth (benchmark and tests of stage ``detect``).
+
+:func:`project_craters` puts craters (ME centres and diameters) into an image with a known
+camera and pose: centre and rim ellipse (a circle of the crater's diameter on the sphere,
+projected through the camera with its distortion, ellipse fitted by OpenCV).
+:func:`score` matches detections to the truth one-to-one and reports recall, precision and F1
+per diameter bin, centre and diameter errors.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+from pipeline.crater_detection import match_craters
+from pipeline.selenography import R_MOON_KM
+
+__all__ = ["project_craters", "score", "DEFAULT_BINS"]
+
+#: Diameter bins, px (lower edges; the last is open).
+DEFAULT_BINS = (10.0, 20.0, 40.0, 80.0, 160.0)
+
+
+def project_craters(camera, pose, centres_km, diameters_km, *, radius_km: float = R_MOON_KM,
+                    n_rim: int = 36) -> dict[str, np.ndarray]:
+    """Project craters into an image.
+
+    Parameters
+    ----------
+    camera : camera object
+        :mod:`pipeline.camera` protocol (``project``, ``width``, ``height``).
+    pose : pipeline.camera.Pose
+    centres_km : array_like, shape (N, 3)
+        Crater centres (ME, km), on the surface.
+    diameters_km : array_like, shape (N,)
+    radius_km : float, optional
+    n_rim : int, optional
+        Rim points per crater.
+
+    Returns
+    -------
+    dict
+        ``index (M,)`` (rows of the input inside the image, in front of the camera and on the
+        visible hemisphere), ``u_px, v_px, a_px, b_px, angle_deg, diameter_px (M,)``.
+    """
+    from pipeline.camera import project_world
+
+    X = np.asarray(centres_km, float).reshape(-1, 3)
+    D = np.asarray(diameters_km, float).reshape(-1)
+    out = {k: [] for k in ("index", "u_px", "v_px", "a_px", "b_px", "angle_deg", "diameter_px")}
+    if len(X) == 0:
+        return {k: np.zeros(0, int if k == "index" else float) for k in out}
+    C = pose.center_km
+    up = X / np.linalg.norm(X, axis=1, keepdims=True)
+    facing = np.einsum("ij,ij->i", up, C - X) > 0
+    uvc, front = project_world(camera, pose, X)
+    w, h = camera.width, camera.height
+    inside = front & facing & np.all(np.isfinite(uvc), 1) & (uvc[:, 0] >= 0) & \
+        (uvc[:, 0] < w) & (uvc[:, 1] >= 0) & (uvc[:, 1] < h)
+    phi = np.linspace(0, 2 * np.pi, n_rim, endpoint=False)
+    ref = np.array([0.0, 0.0, 1.0])
+    for k in np.flatnonzero(inside):
+        n = up[k]
+        r0 = ref if abs(n[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+        t1 = np.cross(r0, n)
+        t1 /= np.linalg.norm(t1)
+        t2 = np.cross(n, t1)
+        alpha = 0.5 * D[k] / radius_km
+        rad = np.linalg.norm(X[k])
+        rim = rad * (math.cos(alpha) * n[None] + math.sin(alpha) *
+                     (np.cos(phi)[:, None] * t1 + np.sin(phi)[:, None] * t2))
+        uvr, fr = project_world(camera, pose, rim)
+        if not np.all(fr) or not np.all(np.isfinite(uvr)):
+            continue
+        (eu, ev), (d1, d2), th = cv2.fitEllipse(uvr.astype(np.float32))
+        out["index"].append(k)
+        out["u_px"].append(float(uvc[k, 0]))
+        out["v_px"].append(float(uvc[k, 1]))
+        out["a_px"].append(max(d1, d2) / 2.0)
+        out["b_px"].append(min(d1, d2) / 2.0)
+        out["angle_deg"].append((th + (90.0 if d2 > d1 else 0.0)) % 180.0)
+        out["diameter_px"].append((d1 + d2) / 2.0)
+    return {k: np.asarray(v, int if k == "index" else float) for k, v in out.items()}
+
+
+def score(det_uv, det_d, true_uv, true_d, *, min_diameter_px: float = 10.0,
+          bins=DEFAULT_BINS, extra_uv=None, extra_d=None) -> dict:
+    """Recall, precision, F1 (overall and per diameter bin), centre and diameter errors.
+
+    Recall counts the truth craters of at least ``min_diameter_px`` that a detection matches
+    (:func:`pipeline.crater_detection.match_craters`). Precision counts the detections of at
+    least ``min_diameter_px`` that match a truth crater of any size, or one of the ``extra``
+    craters (real craters not part of the truth asked for, e.g. simulated distractors), so a
+    correct detection of an uncatalogued crater is not a false positive.
+
+    Parameters
+    ----------
+    det_uv : array_like, shape (N, 2)
+    det_d : array_like, shape (N,)
+        Detected diameters, px.
+    true_uv : array_like, shape (M, 2)
+    true_d : array_like, shape (M,)
+    min_diameter_px : float, optional
+    bins : sequence of float, optional
+        Lower edges of the diameter bins, px.
+    extra_uv : array_like, shape (K, 2), optional
+    extra_d : array_like, shape (K,), optional
+
+    Returns
+    -------
+    dict
+        ``n_true, n_det, tp, recall, precision, f1, centre_err_px_median,
+        diameter_err_pct_median, diameter_bias_pct, bins`` (a list of per-bin dicts).
+    """
+    du, dd = np.asarray(det_uv, float).reshape(-1, 2), np.asarray(det_d, float).reshape(-1)
+    tu, td = np.asarray(true_uv, float).reshape(-1, 2), np.asarray(true_d, float).reshape(-1)
+    pairs = match_craters(du, dd, tu, td)
+    matched_det = np.zeros(len(du), bool)
+    matched_det[pairs[:, 0]] = True
+    matched_true = np.zeros(len(tu), bool)
+    matched_true[pairs[:, 1]] = True
+    if extra_uv is not None and len(np.asarray(extra_d).reshape(-1)):
+        rest = np.flatnonzero(~matched_det)
+        p2 = match_craters(du[rest], dd[rest], np.asarray(extra_uv, float).reshape(-1, 2),
+                           np.asarray(extra_d, float).reshape(-1))
+        matched_det[rest[p2[:, 0]]] = True
+    big_t = td >= min_diameter_px
+    big_d = dd >= min_diameter_px
+    tp_t = int(np.sum(matched_true & big_t))
+    n_true, n_det = int(big_t.sum()), int(big_d.sum())
+    recall = tp_t / n_true if n_true else float("nan")
+    precision = float(np.sum(matched_det & big_d)) / n_det if n_det else float("nan")
+    f1 = (2 * recall * precision / (recall + precision)
+          if n_true and n_det and recall + precision > 0 else float("nan"))
+    sel = pairs[big_t[pairs[:, 1]]] if len(pairs) else pairs
+    ce = np.hypot(*(du[sel[:, 0]] - tu[sel[:, 1]]).T) if len(sel) else np.zeros(0)
+    de = (dd[sel[:, 0]] / td[sel[:, 1]] - 1.0) * 100 if len(sel) else np.zeros(0)
+    edges = list(bins) + [np.inf]
+    per_bin = []
+    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+        bt = (td >= lo) & (td < hi)
+        bd = (dd >= lo) & (dd < hi)
+        r = float(np.sum(matched_true & bt)) / bt.sum() if bt.sum() else float("nan")
+        p = float(np.sum(matched_det & bd)) / bd.sum() if bd.sum() else float("nan")
+        f = 2 * r * p / (r + p) if bt.sum() and bd.sum() and r + p > 0 else float("nan")
+        per_bin.append({"d_min_px": lo, "d_max_px": hi if np.isfinite(hi) else None,
+                        "n_true": int(bt.sum()), "n_det": int(bd.sum()), "recall": r,
+                        "precision": p, "f1": f})
+    return {"n_true": n_true, "n_det": n_det, "tp": tp_t, "recall": recall,
+            "precision": precision, "f1": f1,
+            "centre_err_px_median": float(np.median(ce)) if len(ce) else float("nan"),
+            "diameter_err_pct_median": float(np.median(np.abs(de))) if len(de) else float("nan"),
+            "diameter_bias_pct": float(np.median(de)) if len(de) else float("nan"),
+            "bins": per_bin}

@@ -1,0 +1,268 @@
+"""Stage ``detect``: craters under a known Sun, found in the corrected image.
+
+Reads stage ``correct``'s ``corrected.tif``, ``mask.tif``, ``mapping.npz`` and
+``mapping.json`` (the Sun's azimuth and elevation in the corrected image); writes
+
+* ``craters.csv``: ``u_px, v_px, a_px, b_px, angle_deg, diameter_px, diameter_km,
+  confidence`` (then ``u_corr_px, v_corr_px, ncc, rim_agreement``), centres and ellipses in
+  the **raw** image's pixel coordinates (mapped back through the correction), one row per
+  crater, best first;
+* ``detect.json``: counts, the Sun used, warnings, timings;
+* ``overlay.png``: the raw image with the fitted rims.
+
+An unusable image (blank, saturated, all-NaN, tiny, no crater-like pattern) gives an empty
+``craters.csv`` and the stage ends ``no_fix`` with the reason. Science lives in
+:mod:`pipeline.crater_detection`.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import time
+from dataclasses import asdict, dataclass
+from typing import Literal
+
+import numpy as np
+
+from pipeline.crater_detection import COLUMNS, Craters, detect_craters
+from pipeline.errors import StageError
+from pipeline.stage import Outcome, Stage, StageContext
+
+EXTRA_COLUMNS = ("u_corr_px", "v_corr_px", "ncc", "rim_agreement")
+
+
+@dataclass(frozen=True)
+class DetectConfig:
+    """Options of stage ``detect`` (section ``detect`` of the configuration)."""
+
+    min_diameter_px: float = 6.0
+    max_diameter_fraction: float = 0.8
+    scales_per_octave: int = 4
+    ncc_threshold: float = 0.3
+    ncc_sigma: float = 6.0
+    min_confidence: float = 0.33
+    max_candidates: int = 4000
+    fit_ellipse: bool = True
+    n_rays: int = 48
+    max_craters: int = 0
+    rectify: Literal["auto", "always", "never"] = "auto"
+    rectify_min_tilt_deg: float = 5.0
+    rectify_max_mpx: float = 4.0
+    template_depth_ratios: tuple[float, ...] = (0.2,)
+    min_valid_fraction: float = 0.6
+    amplitude_ref: float = 0.8
+
+
+class Detect(Stage):
+    """Crater detection in the corrected image; results in raw-image pixels."""
+
+    name = "detect"
+    version = 1
+    needs = ("correct",)
+    Config = DetectConfig
+    uses = ("image", "meta")
+
+    def run(self, ctx: StageContext):
+        from pipeline.imageio import read_image
+
+        cfg: DetectConfig = ctx.config
+        src = ctx.inputs["correct"]
+        try:
+            img, _ = read_image(src / "corrected.tif")
+            mask, _ = read_image(src / "mask.tif")
+            meta = json.loads((src / "mapping.json").read_text())
+            with np.load(src / "mapping.npz", allow_pickle=False) as z:
+                grid = {k: z[k] for k in z.files}
+        except (OSError, ValueError, KeyError) as exc:
+            raise StageError(f"{src}: unreadable output of stage correct ({exc})") from None
+        valid = mask > 0
+        az, el = meta.get("sun_azimuth_deg"), meta.get("sun_elevation_deg")
+        view = _detection_view(img, valid, meta, cfg, ctx)
+        t0 = time.perf_counter()
+        if az is None or el is None or not math.isfinite(az):
+            craters = Craters.empty("the Sun's direction in the image is unknown (prior pose)")
+        elif el <= 0:
+            craters = Craters.empty(f"the Sun is below the horizon ({el:.1f} deg)")
+        else:
+            dimg, dmask = view["image"], view["mask"]
+            craters = detect_craters(
+                np.where(dmask, dimg, np.nan), sun_azimuth_deg=view["sun_azimuth_deg"],
+                sun_elevation_deg=el, mask=dmask, gsd_km=view["gsd_km"],
+                min_diameter_px=cfg.min_diameter_px,
+                max_diameter_px=cfg.max_diameter_fraction * min(img.shape),
+                scales_per_octave=cfg.scales_per_octave, ncc_threshold=cfg.ncc_threshold,
+                ncc_sigma=cfg.ncc_sigma, min_confidence=cfg.min_confidence,
+                max_candidates=cfg.max_candidates, fit_ellipse=cfg.fit_ellipse,
+                n_rays=cfg.n_rays, template_depth_ratios=cfg.template_depth_ratios,
+                min_valid_fraction=cfg.min_valid_fraction, amplitude_ref=cfg.amplitude_ref)
+        t_detect = time.perf_counter() - t0
+        if cfg.max_craters > 0 and len(craters) > cfg.max_craters:
+            craters = craters.take(np.arange(cfg.max_craters))
+        rows = _to_raw(craters, grid, meta, ctx, view)
+        _write_csv(ctx.out / "craters.csv", rows)
+        from pipeline.imageio import write_png
+
+        raw, _ = read_image(ctx.image_path)
+        write_png(ctx.out / "overlay.png", _overlay(raw, rows, az))
+        report = {"schema": "selenofix.detect/1", "image_id": ctx.image_id,
+                  "n_detected": len(rows["u_px"]), "warnings": craters.warnings,
+                  "stats": craters.stats, "sun_azimuth_deg": az, "sun_elevation_deg": el,
+                  "rectified": view["H"] is not None, "tilt_deg": view["tilt_deg"],
+                  "detection_view_shape": list(view["image"].shape),
+                  "detect_s": round(t_detect, 3), "config": asdict(cfg)}
+        (ctx.out / "detect.json").write_text(json.dumps(report, indent=1) + "\n")
+        if len(rows["u_px"]) == 0:
+            why = "; ".join(craters.warnings) or "nothing crater-like found"
+            ctx.log.warning("%s: detect: %s", ctx.image_id, why)
+            if not why.startswith("no craters detected"):
+                why = f"no craters detected: {why}"
+            return Outcome.no_fix(why)
+        ctx.log.info("%s: %d craters detected in %.2f s", ctx.image_id, len(rows["u_px"]),
+                     t_detect)
+        return None
+
+
+def _pose_and_camera(meta: dict, ctx: StageContext):
+    from pipeline.camera import FrameCamera, Pose
+
+    cam = meta.get("corrected_camera", {})
+    prior = ctx.sidecar.prior
+    R = np.asarray(prior.cam_from_world_rotation)
+    pose = Pose(R, -R @ np.asarray(prior.position_km))
+    ideal = FrameCamera(int(cam["width"]), int(cam["height"]), cam["fx"], cam["fy"], cam["cx"],
+                        cam["cy"])
+    return pose, ideal
+
+
+def _detection_view(img, valid, meta: dict, cfg: DetectConfig, ctx: StageContext) -> dict:
+    """The image detection runs on: the corrected one, or its nadir view when it is oblique."""
+    from pipeline.camera import intersect_sphere, rays_world
+    from pipeline.crater_detection import nadir_homography, sun_direction_in_image, warp_homography
+
+    view = {"image": img, "mask": valid, "H": None, "tilt_deg": None,
+            "sun_azimuth_deg": meta.get("sun_azimuth_deg"), "gsd_km": None}
+    gsd = meta.get("gsd_km")
+    if cfg.rectify == "never" or gsd is None or not math.isfinite(gsd):
+        return view
+    pose, ideal = _pose_and_camera(meta, ctx)
+    o, d = rays_world(ideal, pose, np.array([[ideal.cx, ideal.cy]]))
+    G = intersect_sphere(o, d, radius_km=ctx.settings.body.radius_km)[0]
+    if not np.all(np.isfinite(G)):
+        return view
+    try:
+        H, shape, Kv, Rv, tilt = nadir_homography(ideal.K, pose.R, pose.center_km, G,
+                                                  shape=img.shape, gsd_km=gsd,
+                                                  max_pixels=int(cfg.rectify_max_mpx * 1e6))
+    except ValueError:
+        return view
+    view["tilt_deg"] = tilt
+    if cfg.rectify == "auto" and tilt < cfg.rectify_min_tilt_deg:
+        return view
+    C = pose.center_km
+
+    def project(X):
+        Xc = (np.asarray(X) - C) @ Rv.T
+        p = Xc @ Kv.T
+        return p[:, :2] / p[:, 2:]
+
+    az, _ = sun_direction_in_image(project, G, ctx.sidecar.sun_direction)
+    wimg = warp_homography(np.where(valid, img, np.nan), H, shape)
+    wmask = warp_homography(valid.astype(np.float32), H, shape, nearest=True, border_value=0)
+    wmask = (wmask > 0.5) & np.isfinite(wimg)
+    view.update(image=np.nan_to_num(wimg, nan=0.0), mask=wmask, H=H, sun_azimuth_deg=az,
+                gsd_km=float((C - G) @ (G / np.linalg.norm(G)) / Kv[0, 0]))
+    return view
+
+
+def _to_raw(craters: Craters, grid: dict, meta: dict, ctx: StageContext, view: dict) -> dict:
+    """Map centres and rim ellipses from the detection view to the raw image; km sizes."""
+    import cv2
+
+    from pipeline.camera import intersect_sphere, rays_world
+    from pipeline.correction import grid_corrected_to_raw
+    from pipeline.crater_detection import apply_homography
+
+    n = len(craters)
+    out = {c: np.zeros(0) for c in (*COLUMNS, *EXTRA_COLUMNS)}
+    if n == 0:
+        return out
+    Hi = None if view["H"] is None else np.linalg.inv(view["H"])
+
+    def to_corrected(uv):
+        return uv if Hi is None else apply_homography(Hi, uv)
+
+    uc_v, vc_v = craters.u_px, craters.v_px
+    corr_c = to_corrected(np.c_[uc_v, vc_v])
+    centre = grid_corrected_to_raw(corr_c, grid)
+    # the rim ellipse: 24 points mapped to the raw image, ellipse refitted
+    t = np.linspace(0, 2 * np.pi, 24, endpoint=False)
+    ang = np.radians(craters.angle_deg)[:, None]
+    ex = craters.a_px[:, None] * np.cos(t)[None]
+    ey = craters.b_px[:, None] * np.sin(t)[None]
+    pu = uc_v[:, None] + ex * np.cos(ang) - ey * np.sin(ang)
+    pv = vc_v[:, None] + ex * np.sin(ang) + ey * np.cos(ang)
+    rim = grid_corrected_to_raw(to_corrected(np.c_[pu.ravel(), pv.ravel()]), grid)
+    rim = rim.reshape(n, 24, 2)
+    a = craters.a_px.copy()
+    b = craters.b_px.copy()
+    angle = craters.angle_deg.copy()
+    for k in range(n):
+        (_, _), (d1, d2), th = cv2.fitEllipse(rim[k].astype(np.float32))
+        a[k], b[k] = max(d1, d2) / 2.0, min(d1, d2) / 2.0
+        angle[k] = (th + (90.0 if d2 > d1 else 0.0)) % 180.0
+    if view["gsd_km"] is not None:
+        d_km = craters.diameter_px * view["gsd_km"]
+    else:
+        # the local GSD of the corrected image (prior pose, sphere)
+        pose, ideal = _pose_and_camera(meta, ctx)
+        uc, vc = corr_c[:, 0], corr_c[:, 1]
+        pts = np.concatenate([np.c_[uc, vc], np.c_[uc + 1.0, vc], np.c_[uc, vc + 1.0]])
+        o, d = rays_world(ideal, pose, pts)
+        X = intersect_sphere(o, d, radius_km=ctx.settings.body.radius_km).reshape(3, n, 3)
+        gsd = 0.5 * (np.linalg.norm(X[1] - X[0], axis=1) + np.linalg.norm(X[2] - X[0], axis=1))
+        d_km = craters.diameter_px * gsd
+    out.update(u_px=centre[:, 0], v_px=centre[:, 1], a_px=a, b_px=b, angle_deg=angle,
+               diameter_px=a + b, diameter_km=d_km, confidence=craters.confidence,
+               u_corr_px=corr_c[:, 0], v_corr_px=corr_c[:, 1],
+               ncc=craters.extra.get("ncc", np.full(n, np.nan)),
+               rim_agreement=craters.extra.get("rim_agreement", np.full(n, np.nan)))
+    return out
+
+
+def _write_csv(path, rows: dict) -> None:
+    cols = (*COLUMNS, *EXTRA_COLUMNS)
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh, lineterminator="\n")
+        w.writerow(cols)
+        for i in range(len(rows["u_px"])):
+            w.writerow([_fmt(rows[c][i]) for c in cols])
+
+
+def _fmt(x) -> str:
+    x = float(x)
+    return "nan" if not math.isfinite(x) else f"{x:.4f}"
+
+
+def _overlay(raw, rows: dict, sun_az) -> np.ndarray:
+    """Raw image with the rims (green; yellow below confidence 0.5) and the Sun's direction."""
+    import cv2
+
+    vals = raw[np.isfinite(raw)]
+    lo, hi = (np.percentile(vals, [1, 99]) if vals.size else (0.0, 1.0))
+    g = np.clip((np.nan_to_num(raw, nan=lo) - lo) / max(hi - lo, 1e-6) * 255, 0, 255)
+    img = cv2.cvtColor(g.astype(np.uint8), cv2.COLOR_GRAY2RGB)
+    for i in range(len(rows["u_px"])):
+        col = (0, 255, 0) if rows["confidence"][i] >= 0.5 else (255, 220, 0)
+        c = (int(round((rows["u_px"][i] - 0.5) * 16)), int(round((rows["v_px"][i] - 0.5) * 16)))
+        ax = (int(round(rows["a_px"][i] * 16)), int(round(rows["b_px"][i] * 16)))
+        cv2.ellipse(img, c, ax, float(rows["angle_deg"][i]), 0, 360, col, 1, cv2.LINE_AA, 4)
+    if sun_az is not None and math.isfinite(sun_az):
+        h, w = raw.shape
+        c = (w // 2, h // 2)
+        L = min(h, w) // 10
+        tip = (int(c[0] + L * math.cos(math.radians(sun_az))),
+               int(c[1] + L * math.sin(math.radians(sun_az))))
+        cv2.arrowedLine(img, c, tip, (255, 160, 0), 2, cv2.LINE_AA, tipLength=0.25)
+    return img

@@ -1,0 +1,174 @@
+"""Tests of pipeline.crater_detection on synthetic scenes with known craters and on a real frame."""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pipeline.crater_detection import (
+    crater_template,
+    detect_craters,
+    match_craters,
+    nadir_homography,
+    sun_direction_in_image,
+    warp_homography,
+)
+from pipeline.crater_scene import crater_scene, random_craters
+from pipeline.detect_eval import score
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="module")
+def scene():
+    rng = np.random.default_rng(11)
+    shape = (640, 640)
+    craters = random_craters(shape, 70, min_diameter_px=8, max_diameter_px=160, rng=rng)
+    img = crater_scene(shape, craters, sun_azimuth_deg=140.0, sun_elevation_deg=25.0,
+                       roughness=0.4, noise=0.02, albedo_variation=0.05, seed=3)
+    return img, craters
+
+
+def test_known_craters_are_found_precisely(scene):
+    img, cr = scene
+    det = detect_craters(img, sun_azimuth_deg=140.0, sun_elevation_deg=25.0, gsd_km=0.1)
+    s = score(np.c_[det.u_px, det.v_px], det.diameter_px, cr[:, :2], cr[:, 2])
+    # the issue's targets for craters >= 10 px
+    assert s["recall"] >= 0.9
+    assert s["precision"] >= 0.9
+    assert s["centre_err_px_median"] <= 0.5
+    assert s["diameter_err_pct_median"] <= 5.0
+    assert np.allclose(det.diameter_km, det.diameter_px * 0.1)
+    assert np.all((det.confidence > 0) & (det.confidence <= 1))
+    assert np.all(det.b_px <= det.a_px + 1e-9)
+
+
+def test_the_sun_model_matters(scene):
+    """With the Sun on the wrong side the crescents do not fit: far fewer craters."""
+    img, cr = scene
+    right = detect_craters(img, sun_azimuth_deg=140.0, sun_elevation_deg=25.0)
+    wrong = detect_craters(img, sun_azimuth_deg=320.0, sun_elevation_deg=25.0)
+    s_r = score(np.c_[right.u_px, right.v_px], right.diameter_px, cr[:, :2], cr[:, 2])
+    s_w = score(np.c_[wrong.u_px, wrong.v_px], wrong.diameter_px, cr[:, :2], cr[:, 2])
+    assert s_w["recall"] < 0.5 * s_r["recall"]
+
+
+def test_one_megapixel_in_about_a_second():
+    import cv2
+
+    rng = np.random.default_rng(2)
+    cr = random_craters((1000, 1000), 60, min_diameter_px=8, max_diameter_px=150, rng=rng)
+    img = crater_scene((1000, 1000), cr, sun_azimuth_deg=30.0, sun_elevation_deg=30.0,
+                       noise=0.02, seed=1)
+    n = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        detect_craters(img, sun_azimuth_deg=30.0, sun_elevation_deg=30.0)  # templates cached
+        t0 = time.perf_counter()
+        det = detect_craters(img, sun_azimuth_deg=30.0, sun_elevation_deg=30.0)
+        dt = time.perf_counter() - t0
+    finally:
+        cv2.setNumThreads(n)
+    assert len(det) > 40
+    # target < 1 s on one core; the shared test machine gets a margin
+    assert dt < 2.5
+
+
+@pytest.mark.parametrize("kind", ["blank", "saturated", "nan", "tiny", "flat"])
+def test_bad_input_gives_an_empty_list_with_a_warning(kind):
+    rng = np.random.default_rng(0)
+    img = {"blank": np.full((200, 200), 7.0),
+           "saturated": np.where(rng.uniform(size=(200, 200)) < 0.8, 255.0, 100.0),
+           "nan": np.full((200, 200), np.nan),
+           "tiny": rng.normal(size=(10, 10)),
+           "flat": 100 + rng.normal(0, 1, (300, 300))}[kind]
+    det = detect_craters(img, sun_azimuth_deg=0.0, sun_elevation_deg=20.0)
+    assert len(det) == 0
+    assert det.warnings and isinstance(det.warnings[0], str)
+
+
+def test_shape_checks():
+    with pytest.raises(ValueError, match=r"\(H, W\)"):
+        detect_craters(np.zeros((3, 4, 5)), sun_azimuth_deg=0.0)
+    with pytest.raises(ValueError, match="mask"):
+        detect_craters(np.zeros((64, 64)), sun_azimuth_deg=0.0, mask=np.ones((8, 8), bool))
+    with pytest.raises(ValueError, match="positive"):
+        crater_template(0.0, sun_azimuth_deg=0, sun_elevation_deg=20)
+
+
+def test_template_is_dark_on_the_sun_side():
+    t = crater_template(6.0, sun_azimuth_deg=0.0, sun_elevation_deg=20.0)  # Sun towards +u
+    k = t.shape[0] // 2
+    inner = 3
+    assert t[k, k + inner] < 0.2 * t[k, k - inner]  # shadow near the Sun-side wall
+    assert t.shape[0] % 2 == 1
+
+
+def test_sun_direction_in_image_simple_projection():
+    # orthographic "camera": u = y_world, v = -z_world (looking down -x onto x = R)
+    def project(X):
+        X = np.asarray(X)
+        return np.c_[X[:, 1], -X[:, 2]]
+
+    g = np.array([1737.4, 0.0, 0.0])
+    sun = np.array([math.cos(math.radians(30)), math.sin(math.radians(30)), 0.0])
+    az, el = sun_direction_in_image(project, g, sun)
+    assert abs(az - 0.0) < 1e-6 and abs(el - 60.0) < 1e-6
+
+
+def test_nadir_homography_makes_a_tilted_view_fronto_parallel():
+    R0 = np.array([[0, 1.0, 0], [0, 0, -1.0], [-1.0, 0, 0]])  # looking down -x
+    t = math.radians(25)
+    tilt = np.array([[1, 0, 0], [0, math.cos(t), -math.sin(t)], [0, math.sin(t), math.cos(t)]])
+    R = tilt @ R0
+    C = np.array([1737.4 + 100.0, 0, 0])
+    K = np.array([[500.0, 0, 256], [0, 500.0, 256], [0, 0, 1]])
+    d = R.T @ np.array([0, 0, 1.0])
+    tt = -(C[0] - 1737.4) / d[0]
+    G = C + tt * d
+    G = G / np.linalg.norm(G) * 1737.4
+    H, shape, Kv, Rv, tilt_deg = nadir_homography(K, R, C, G, shape=(512, 512), gsd_km=0.2)
+    # 25 deg off nadir, plus the curvature between the nadir and the ground point seen
+    expect = math.degrees(math.acos(float(-(G / np.linalg.norm(G)) @ R[2])))
+    assert 25.0 < tilt_deg and abs(tilt_deg - expect) < 1e-6
+    # a small ground circle around G projects to a near circle in the virtual view
+    n = G / np.linalg.norm(G)
+    e1 = np.cross(n, [0, 0, 1.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(n, e1)
+    ph = np.linspace(0, 2 * np.pi, 36, endpoint=False)
+    X = G + 5.0 * (np.cos(ph)[:, None] * e1 + np.sin(ph)[:, None] * e2)
+    Xc = (X - C) @ Rv.T
+    uv = (Xc @ Kv.T)[:, :2] / (Xc @ Kv.T)[:, 2:]
+    r = np.hypot(*(uv - uv.mean(0)).T)
+    assert r.std() / r.mean() < 0.01
+    assert abs(2 * r.mean() * 0.2 - 10.0) < 0.3
+    out = warp_homography(np.ones((512, 512)), H, shape)
+    assert out.shape == shape and np.isfinite(out).mean() > 0.3
+
+
+def test_match_craters_one_to_one():
+    det = np.array([[10.0, 10], [10.5, 10], [50, 50]])
+    tru = np.array([[10.2, 10.1], [80, 80]])
+    p = match_craters(det, [10, 10, 10], tru, [10, 10])
+    assert p.tolist() == [[0, 0]]
+
+
+def test_real_apollo_frame_against_the_catalogue(tmp_path):
+    """AS15-M-0297: most catalogue craters >= 10 px are found (true pose, SPICE-level error)."""
+    from bench.bench_detect import real_truth, run_pipeline
+
+    res, uv, d, info, _ = run_pipeline(REPO / "sample_images" / "AS15-M-0297.png", tmp_path)
+    assert res.status in ("partial", "fixed", "ok")
+    t_uv, t_d, _ = real_truth("AS15-M-0297")
+    s = score(uv, d, t_uv, t_d)
+    assert s["n_true"] >= 25
+    assert s["recall"] >= 0.6
+    assert s["diameter_err_pct_median"] <= 8.0
+    meta = json.loads(next(tmp_path.glob("*/02_detect/v*/detect.json")).read_text())
+    assert meta["n_detected"] == len(uv)

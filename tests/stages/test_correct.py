@@ -1,0 +1,102 @@
+"""Stage correct through the runner: the real Apollo frame and a simulated distorted frame."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pipeline.config import load_settings
+from pipeline.imageio import read_image
+from pipeline.runner import run_image
+from stages.correct import Correct
+
+REPO = Path(__file__).resolve().parents[2]
+SAMPLE = REPO / "sample_images" / "AS15-M-0297.png"
+
+
+def _settings(*overrides):
+    return load_settings([], list(overrides), stage_configs={"correct": Correct.Config},
+                         default_file=None)
+
+
+def _stage_dir(out: Path, name: str = "01_correct") -> Path:
+    return next(out.glob(f"*/{name}/v*"))
+
+
+def test_apollo_frame_outputs(tmp_path):
+    res = run_image(SAMPLE, settings=_settings(), out_dir=tmp_path, stages=[Correct])
+    assert [s.name for s in res.stages] == ["correct"]
+    d = _stage_dir(tmp_path)
+    for f in ("corrected.tif", "mask.tif", "mapping.npz", "mapping.json", "debug.png",
+              "manifest.json"):
+        assert (d / f).is_file(), f
+    img, _ = read_image(d / "corrected.tif")
+    mask, _ = read_image(d / "mask.tif")
+    assert img.shape == (1012, 1012) and mask.shape == img.shape
+    meta = json.loads((d / "mapping.json").read_text())
+    fit = meta["fiducials"]["fit"]
+    assert fit["success"] and fit["n_used"] == 4 and fit["rms_px"] < 0.5
+    # the fiducial marks are masked out, the rest is valid
+    assert 0.9 < meta["valid_fraction"] < 1.0
+    assert mask[5, 500] == 0 and mask[506, 506] == 1
+    # the Sun comes from the left in this afternoon frame (local time 16 h), 20-25 deg high
+    assert 150 < meta["sun_azimuth_deg"] % 360 < 200
+    assert 18 < meta["sun_elevation_deg"] < 26
+    assert 0.16 < meta["gsd_km"] < 0.19
+    # the mapping goes back to raw pixels within the (small) distortion of this frame
+    with np.load(d / "mapping.npz", allow_pickle=False) as z:
+        assert np.abs(z["raw_u"] - z["grid_u"][None]).max() < 3.0
+    assert meta["max_displacement_px"] < 3.0
+
+
+def test_no_fiducials_and_no_photometry(tmp_path):
+    res = run_image(SAMPLE, settings=_settings("correct.interior=none",
+                                               "correct.photometry=none",
+                                               "correct.contrast=global"),
+                    out_dir=tmp_path, stages=[Correct])
+    assert res.stages[0].action == "computed"
+    meta = json.loads((_stage_dir(tmp_path) / "mapping.json").read_text())
+    assert "fiducials" not in meta and meta["photometry"] == "none"
+
+
+def test_kornia_backend_runs_the_stage(tmp_path):
+    from pipeline import correction_kornia as ck
+
+    if not ck.available():
+        pytest.skip("torch/kornia not installed (pip install selenofix[gpu])")
+    # a small contrast scale keeps kornia's CPU Gaussian (kernel 8 sigma + 1) fast
+    run_image(SAMPLE, settings=_settings("correct.contrast_sigma_px=8"), out_dir=tmp_path / "cv",
+              stages=[Correct])
+    run_image(SAMPLE, settings=_settings("correct.backend=kornia", "correct.device=cpu",
+                                         "correct.contrast_sigma_px=8"),
+              out_dir=tmp_path / "k", stages=[Correct])
+    a, _ = read_image(_stage_dir(tmp_path / "cv") / "corrected.tif")
+    b, _ = read_image(_stage_dir(tmp_path / "k") / "corrected.tif")
+    assert np.max(np.abs(a - b)) < 0.02
+
+
+def test_kornia_refuses_clahe(tmp_path):
+    from pipeline import correction_kornia as ck
+    from pipeline.errors import InputError
+
+    if not ck.available():
+        pytest.skip("torch/kornia not installed")
+    with pytest.raises(InputError, match="kornia"):
+        run_image(SAMPLE, settings=_settings("correct.backend=kornia", "correct.contrast=clahe"),
+                  out_dir=tmp_path, stages=[Correct])
+
+
+def test_image_and_camera_size_must_agree(tmp_path):
+    from pipeline.errors import InputError
+
+    img = tmp_path / "AS15-M-0297.png"
+    import cv2
+
+    cv2.imwrite(str(img), np.zeros((100, 100), np.uint8))
+    shutil.copy(SAMPLE.with_suffix(".json"), tmp_path / "AS15-M-0297.json")
+    with pytest.raises(InputError, match="camera"):
+        run_image(img, settings=_settings(), out_dir=tmp_path / "out", stages=[Correct])

@@ -1,0 +1,86 @@
+"""Stage detect through the runner: the real Apollo frame, and bad input ending no_fix."""
+
+from __future__ import annotations
+
+import csv
+import shutil
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from pipeline.config import load_settings
+from pipeline.crater_detection import COLUMNS
+from pipeline.runner import run_image
+from stages.correct import Correct
+from stages.detect import Detect
+
+REPO = Path(__file__).resolve().parents[2]
+SAMPLE = REPO / "sample_images" / "AS15-M-0297.png"
+
+
+def _settings(*overrides):
+    return load_settings([], list(overrides), stage_configs={"correct": Correct.Config,
+                                                              "detect": Detect.Config},
+                         default_file=None)
+
+
+def _rows(out: Path):
+    path = next(out.glob("*/02_detect/v*/craters.csv"))
+    with open(path) as fh:
+        return list(csv.DictReader(fh)), path
+
+
+def test_apollo_frame_craters_csv(tmp_path):
+    res = run_image(SAMPLE, settings=_settings(), out_dir=tmp_path, stages=[Correct, Detect])
+    assert [s.action for s in res.stages] == ["computed", "computed"]
+    rows, path = _rows(tmp_path)
+    assert list(rows[0].keys())[: len(COLUMNS)] == list(COLUMNS)
+    assert len(rows) > 30
+    u = np.array([float(r["u_px"]) for r in rows])
+    uc = np.array([float(r["u_corr_px"]) for r in rows])
+    d_px = np.array([float(r["diameter_px"]) for r in rows])
+    d_km = np.array([float(r["diameter_km"]) for r in rows])
+    conf = np.array([float(r["confidence"]) for r in rows])
+    assert np.all((u >= 0) & (u <= 1012))
+    # raw and corrected centres differ by the small correction of this frame only
+    assert np.max(np.abs(u - uc)) < 3.0
+    # about 0.176 km per px at the centre of this frame
+    assert 0.15 < np.median(d_km / d_px) < 0.2
+    assert np.all(np.diff(conf) <= 1e-9)  # best first
+    assert (path.parent / "overlay.png").is_file()
+
+
+@pytest.mark.parametrize("kind", ["blank", "saturated", "flat"])
+def test_bad_image_ends_no_fix(tmp_path, kind):
+    rng = np.random.default_rng(1)
+    img = {"blank": np.full((1012, 1012), 120, np.uint8),
+           "saturated": np.full((1012, 1012), 255, np.uint8),
+           "flat": np.clip(120 + rng.normal(0, 2, (1012, 1012)), 0, 255).astype(np.uint8)}[kind]
+    path = tmp_path / "AS15-M-0297.png"
+    cv2.imwrite(str(path), img)
+    shutil.copy(SAMPLE.with_suffix(".json"), tmp_path / "AS15-M-0297.json")
+    res = run_image(path, settings=_settings(), out_dir=tmp_path / "out",
+                    stages=[Correct, Detect])
+    assert res.status == "no_fix"
+    assert "no craters detected" in res.reason
+    rows, _ = _rows(tmp_path / "out")
+    assert rows == []
+
+
+def test_oblique_simulated_frame_is_rectified(tmp_path):
+    """A 45 deg off-nadir simulated frame: detection in the nadir view, results in raw px."""
+    from bench.bench_detect import run_pipeline, sim_truth
+    from pipeline.detect_eval import score
+    from pipeline.simulate import render_suite
+
+    rows = render_suite("oblique", n=1, seed=1, out=tmp_path, overrides={"width": 384,
+                                                                        "height": 384})
+    res, uv, d, info, _ = run_pipeline(tmp_path / rows[0]["image"], tmp_path / "runs")
+    assert info["rectified"] and info["tilt_deg"] > 20
+    t_uv, t_d, x_uv, x_d, _, _ = sim_truth(tmp_path, rows[0]["image_id"])
+    s = score(uv, d, t_uv, t_d, extra_uv=x_uv, extra_d=x_d)
+    assert s["tp"] >= 10
+    assert s["precision"] >= 0.8
+    assert s["centre_err_px_median"] <= 1.0
