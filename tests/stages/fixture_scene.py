@@ -69,7 +69,7 @@ def make_scene(root: Path, *, seed: int = 0, position_sigma_km: float = 5.0,
 
 def context(root: Path, stage_cls, name: str, **overrides) -> StageContext:
     """A StageContext for ``stage_cls`` over the scene under ``root``."""
-    settings = load_settings(stage_configs={stage_cls.name: stage_cls.Config})
+    settings = load_settings()
     cfg = stage_cls.Config(**overrides)
     out = root / "OUT" / "SYN-1" / f"0x_{name}" / ".tmp-test"
     out.mkdir(parents=True, exist_ok=True)

@@ -68,16 +68,3 @@ def test_bad_mode_is_a_config_error(tmp_path):
     with pytest.raises(ConfigError):
         Identify().run(ctx)
     assert np.isfinite(1.0)
-
-
-def test_config_sections_file_matches_the_dataclasses(repo_root):
-    from dataclasses import asdict
-
-    import yaml
-
-    from stages.resect import ResectConfig
-
-    path = repo_root / "configs" / "_sections_identify_resect.yaml"
-    doc = yaml.safe_load(path.read_text())
-    assert doc["identify"] == asdict(Identify.Config())
-    assert doc["resect"] == asdict(ResectConfig())
