@@ -100,3 +100,8 @@ suites:
       gsd_m: [1800, 2200]
       off_nadir_deg: [0, 15]      # from ~2800 km the Moon spans +-22 deg
       look_azimuth_deg: [0, 360]
+
+  archive:              # make bench: a simulated archive for the batch benchmark (issue 8)
+    config: {width: 512, height: 512, fov_deg: 40.0}
+    scene: {region: nearside, gsd_m: [300, 400], off_nadir_deg: [0, 15],
+            look_azimuth_deg: [0, 360], sun_elevation_deg: [10, 40], sun_azimuth_deg: [0, 360]}
