@@ -262,16 +262,27 @@ def write_batch_report(out_dir: str | Path) -> Path:
              "<p>" + ", ".join(f'{n} <span class="{s}">{s}</span>'
                                for s, n in sorted(counts.items())) + "</p>"]
 
-    fig, ax = plt.subplots(figsize=(9, 4.6))
-    _moon_map(ax)
+    polys = []
     for r in rows:
         fp = out_dir / str(r["image_id"]) / "footprint.json"
         if fp.is_file():
             poly = json.loads(fp.read_text()).get("latlon_deg")
             if poly:
-                p = np.array(poly + poly[:1])
-                color = "lime" if r["status"] == "fixed" else "red"
-                ax.plot(p[:, 1], p[:, 0], "-", color=color, lw=1)
+                polys.append((np.array(poly + poly[:1]), r["status"] == "fixed"))
+    every = np.concatenate([p for p, _ in polys]) if polys else np.zeros((0, 2))
+    close = len(every) and max(np.ptp(every[:, 0]), np.ptp(every[:, 1])) < 60
+    fig, axes = plt.subplots(1, 2 if close else 1, figsize=(13 if close else 9, 4.6),
+                             squeeze=False)
+    ax = axes[0, 0]
+    _moon_map(ax)
+    if close:
+        lat0, lon0 = every[:, 0].mean(), every[:, 1].mean()
+        half = max(np.ptp(every[:, 0]), np.ptp(every[:, 1]), 2.0) * 0.75 + 2
+        _moon_map(axes[0, 1], extent=(lon0 - half, lon0 + half, lat0 - half, lat0 + half))
+        axes[0, 1].set_title("close-up", fontsize=9)
+    for p, fixed in polys:
+        for a in axes[0]:
+            a.plot(p[:, 1], p[:, 0], "-", color="lime" if fixed else "red", lw=1)
     ax.set_title("footprints (green fixed, red not)", fontsize=9)
     parts.append(f'<h2>Footprints</h2><img alt="footprints" src="{_figure_png(fig)}">')
 
