@@ -171,14 +171,92 @@ def suite_lost(cat_xyz, cat_d, n, seed):
     return rows, {"n_triads": len(index), "build_s": t_index}
 
 
+def _latest(stage_dir: Path) -> Path:
+    """A stage's current version directory (``latest`` is a link or a one-line file)."""
+    link = stage_dir / "latest"
+    return link if link.is_dir() else stage_dir / link.read_text().strip()
+
+
+def _latest_file(image_dir: Path, stage: str, name: str) -> Path | None:
+    try:
+        f = _latest(next(image_dir.glob(stage))) / name
+    except (StopIteration, OSError):
+        return None
+    return f if f.is_file() else None
+
+
+def spice_residuals(run_dir: Path, image_id: str, camera, R, C, sun_azimuth_deg: float) -> dict:
+    """Matched detections against the reference pose: detected minus projected (raw pixels).
+
+    The mean vector (px), its components along and across the Sun's image direction, its
+    correlation with the detected diameter, and a least-squares split of the residuals into a
+    common shift plus a common height of the catalogue centres (km): the systematic pattern
+    that no pose fitted to the same craters can show in its own residuals.
+    """
+    from pipeline.camera import Pose, project_world
+    from stages._fix_inputs import read_craters, read_matches
+
+    uv, dpx = read_craters(_latest_file(run_dir, "02_detect", "craters.csv"))
+    rows, ids, inl = read_matches(_latest_file(run_dir, "03_identify", "matches.csv"))
+    cat = load_catalogue(REPO / "data" / "catalogue" / "unified.parquet")
+    where = {c: k for k, c in enumerate(cat.column("id"))}
+    keep = [k for k in range(len(ids)) if inl[k] and ids[k] in where]
+    X = cat.xyz_km[[where[ids[k]] for k in keep]]
+    det = uv[rows[keep]]
+    pose = Pose.from_center(R, C)
+    proj = project_world(camera, pose, X)[0]
+    r = det - proj
+    az = np.radians(sun_azimuth_deg)
+    s = np.array([np.cos(az), np.sin(az)])
+    m = r.mean(axis=0)
+    up = X / np.linalg.norm(X, axis=1, keepdims=True)
+    g = project_world(camera, pose, X + up)[0] - proj  # px per km of common height
+    A = np.column_stack([np.tile([1.0, 0.0], len(X)), np.tile([0.0, 1.0], len(X)),
+                         g.reshape(-1)])
+    coef, *_ = np.linalg.lstsq(A, r.reshape(-1), rcond=None)
+    e = r.reshape(-1) - A @ coef
+    along = r @ s
+    return {"n": len(keep), "rms_px": float(np.sqrt(np.mean(np.sum(r**2, axis=1)))),
+            "mean_px": m.tolist(), "mean_norm_px": float(np.hypot(*m)),
+            "mean_direction_deg": float(np.degrees(np.arctan2(m[1], m[0]))),
+            "sun_azimuth_deg": float(sun_azimuth_deg),
+            "along_sun_px": float(along.mean()),
+            "across_sun_px": float(np.mean(r @ np.array([-s[1], s[0]]))),
+            "corr_along_sun_vs_diameter": float(np.corrcoef(along, dpx[rows[keep]])[0, 1]),
+            "fit_shift_px": coef[:2].tolist(), "fit_common_height_km": float(coef[2]),
+            "rms_after_fit_px": float(np.sqrt(np.mean(np.sum(e.reshape(-1, 2)**2, axis=1))))}
+
+
+def _score_fix(fix: dict, R, C, gsd_km: float) -> dict:
+    Cf = np.array(fix["position_km"])
+    cov = np.array(fix["position_cov_km2"])
+    e = Cf - C
+    m = float(np.sqrt(e @ np.linalg.solve(cov, e)))
+    return {"err_km": float(np.linalg.norm(e)), "err_gsd": float(np.linalg.norm(e) / gsd_km),
+            "err_cam_km": (R @ e).tolist(),
+            "att_deg": rotation_angle_deg(np.array(fix["cam_from_world_rotation"]), R),
+            "mahalanobis": m, "sigma_km": fix.get("position_sigma_km"),
+            "wrong": bool(m > 5 or np.linalg.norm(e) > 10 * gsd_km)}
+
+
 def suite_apollo(position_km=10.0, attitude_deg=1.0, seed=0):
-    """The real frames through the whole pipeline; error against the ISIS SPICE pose."""
+    """The real frames through the whole pipeline; error against the ISIS SPICE pose.
+
+    Each frame is run with the default resect settings, then resect alone again with the
+    ``position_sigma`` cap lifted (``uncapped``: what the estimate and its covariance are) and
+    with the systematic nuisances off (``plain``: the model before them)."""
+    from scipy.spatial.transform import Rotation
+
+    from pipeline.camera import camera_from_sidecar
     from pipeline.cli import main as cli_main
     from pipeline.runner import run_image  # noqa: F401  (fails early when absent)
 
     rng = np.random.default_rng(seed)
     rows = []
     tmp = Path(tempfile.mkdtemp(prefix="bench_fix_"))
+    variants = {"default": [], "uncapped": ["--set", "resect.max_position_sigma_gsd=1000"],
+                "plain": ["--set", "resect.bias_sigma_px=0", "--set",
+                          "resect.height_sigma_km=0"]}
     try:
         for img in sorted((REPO / "sample_images").glob("AS15-M-*.truth.json")):
             iid = img.name.split(".")[0]
@@ -188,44 +266,61 @@ def suite_apollo(position_km=10.0, attitude_deg=1.0, seed=0):
             d = rng.normal(size=3)
             Cp = C + position_km * d / np.linalg.norm(d)
             ax = rng.normal(size=3)
-            from scipy.spatial.transform import Rotation
-
             Rp = Rotation.from_rotvec(np.radians(attitude_deg) * ax / np.linalg.norm(ax)) \
                 .as_matrix() @ R
             meta["prior"].update(position_km=Cp.tolist(), cam_from_world_rotation=Rp.tolist(),
                                  position_sigma_km=position_km, attitude_sigma_deg=attitude_deg)
             mp = tmp / f"{iid}.json"
             mp.write_text(json.dumps(meta))
-            t0 = time.perf_counter()
-            code = cli_main(["run", str(REPO / "sample_images" / f"{iid}.png"), "--meta",
-                             str(mp), "--out", str(tmp / "out"), "--to", "resect"])
-            dt = time.perf_counter() - t0
-            fix_path = tmp / "out" / iid / "fix.json"
-            fix = json.loads(fix_path.read_text()) if fix_path.is_file() else {}
-            row = {"image_id": iid, "exit": code, "status": fix.get("status"),
-                   "reason": fix.get("reason", ""), "time_s_pipeline": dt,
-                   "n_detected": fix.get("n_detected"), "n_inliers": fix.get("n_inliers")}
-            if fix.get("status") == "fixed":
-                Cf = np.array(fix["position_km"])
-                Rf = np.array(fix["cam_from_world_rotation"])
-                cov = np.array(fix["position_cov_km2"])
-                e = Cf - C
-                row.update(err_km=float(np.linalg.norm(e)), err_cam_km=(R @ e).tolist(),
-                           att_deg=rotation_angle_deg(Rf, R),
-                           mahalanobis=float(np.sqrt(e @ np.linalg.solve(cov, e))),
-                           rms_px=fix["reprojection_rms_px"],
-                           sigma_km=fix.get("position_sigma_km"))
+            row = {"image_id": iid}
+            for name, extra in variants.items():
+                t0 = time.perf_counter()
+                args = ["run", str(REPO / "sample_images" / f"{iid}.png"), "--meta", str(mp),
+                        "--out", str(tmp / "out"), "--to", "resect", "--no-report", "--quiet",
+                        *extra]
+                if name != "default":
+                    args += ["--from", "resect"]
+                code = cli_main(args)
+                dt = time.perf_counter() - t0
+                fix_path = _latest_file(tmp / "out" / iid, "04_resect", "fix.json")
+                fix = json.loads(fix_path.read_text()) if fix_path else {}
+                v = {"exit": code, "status": fix.get("status"), "reason": fix.get("reason", ""),
+                     "time_s_pipeline": dt, "n_detected": fix.get("n_detected"),
+                     "n_inliers": fix.get("n_inliers"), "rms_px": fix.get("reprojection_rms_px"),
+                     "crlb_sigma_km": fix.get("crlb_position_sigma_km")}
+                if fix.get("status") == "fixed":
+                    v.update(_score_fix(fix, R, C, fix["gsd_nadir_km"]))
+                row[name] = v
+            try:
+                dj = json.loads(_latest_file(tmp / "out" / iid, "02_detect", "detect.json")
+                                .read_text())
+                row["spice_residuals"] = spice_residuals(
+                    tmp / "out" / iid, iid, camera_from_sidecar(meta["camera"]), R, C,
+                    dj["sun_azimuth_deg"])
+            except (AttributeError, TypeError, KeyError, ValueError) as exc:
+                row["spice_residuals"] = {"error": f"{type(exc).__name__}: {exc}"}
             rows.append(row)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return rows
 
 
+# The simulator's measured systematics (docs/resect.md): common detector offset <= 0.5 px,
+# rim plane 0.02 D above the catalogue height: the nuisance priors for the rendered suite.
+SIM_NUISANCE = ["--set", "resect.bias_sigma_px=0.5", "--set", "resect.height_sigma_km=0.1"]
+
+
 def suite_simulated(name: str, n: int, seed: int):
-    """Rendered images of a simulator suite through the whole pipeline; error vs truth."""
+    """Rendered images of a simulator suite through the whole pipeline; error vs truth.
+
+    Resect runs with the default (real-frame) systematic model and again with the priors
+    measured on the simulator (``SIM_NUISANCE``) and with none (``plain``)."""
     from pipeline.cli import main as cli_main
 
-    rows = []
+    variants = {"default": [], "sim_nuisance": SIM_NUISANCE,
+                "plain": ["--set", "resect.bias_sigma_px=0", "--set",
+                          "resect.height_sigma_km=0"]}
+    rows = {k: [] for k in variants}
     tmp = Path(tempfile.mkdtemp(prefix="bench_fix_sim_"))
     try:
         cli_main(["simulate", "suite", name, "--n", str(n), "--seed", str(seed), "--out",
@@ -233,36 +328,48 @@ def suite_simulated(name: str, n: int, seed: int):
         for png in sorted((tmp / "img").glob(f"{name}-*.png")):
             iid = png.stem
             truth = json.loads((tmp / "img" / f"{iid}.truth.json").read_text())
-            t0 = time.perf_counter()
-            cli_main(["run", str(png), "--out", str(tmp / "out"), "--to", "resect"])
-            dt = time.perf_counter() - t0
-            fix = json.loads((tmp / "out" / iid / "fix.json").read_text())
             gsd = truth["gsd_km"]["centre"]
-            row = {"image_id": iid, "status": fix.get("status"), "time_s_pipeline": dt,
-                   "reason": fix.get("reason", "")[:120], "gsd_m": gsd * 1000,
-                   "n_truth_craters": len(truth.get("craters", [])),
-                   "n_inliers": fix.get("n_inliers")}
-            if fix.get("status") == "fixed":
-                e = np.array(fix["position_km"]) - np.array(truth["position_km"])
-                cov = np.array(fix["position_cov_km2"])
-                m = float(np.sqrt(e @ np.linalg.solve(cov, e)))
-                row.update(err_m=float(np.linalg.norm(e) * 1000),
-                           err_gsd=float(np.linalg.norm(e) / gsd), mahalanobis=m,
-                           att_deg=rotation_angle_deg(np.array(fix["cam_from_world_rotation"]),
-                                                      np.array(truth["cam_from_world_rotation"])),
-                           wrong=bool(m > 5 or np.linalg.norm(e) > 10 * gsd))
-            rows.append(row)
+            R = np.array(truth["cam_from_world_rotation"])
+            C = np.array(truth["position_km"])
+            for vname, extra in variants.items():
+                t0 = time.perf_counter()
+                args = ["run", str(png), "--out", str(tmp / "out"), "--to", "resect",
+                        "--no-report", "--quiet", *extra]
+                if vname != "default":
+                    args += ["--from", "resect"]
+                cli_main(args)
+                dt = time.perf_counter() - t0
+                fp = _latest_file(tmp / "out" / iid, "04_resect", "fix.json")
+                if fp is None:
+                    fp = tmp / "out" / iid / "fix.json"
+                fix = json.loads(fp.read_text()) if fp.is_file() else {}
+                row = {"image_id": iid, "status": fix.get("status"), "time_s_pipeline": dt,
+                       "reason": fix.get("reason", "")[:120], "gsd_m": gsd * 1000,
+                       "n_truth_craters": len(truth.get("craters", [])),
+                       "n_inliers": fix.get("n_inliers")}
+                if fix.get("status") == "fixed":
+                    row.update(_score_fix(fix, R, C, gsd))
+                    row["err_m"] = row["err_km"] * 1000
+                rows[vname].append(row)
+                if vname == "default" and not (tmp / "out" / iid / "04_resect").is_dir():
+                    for other in list(variants)[1:]:  # stopped before resect: same outcome
+                        rows[other].append(dict(row))
+                    break
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    fixed = [r for r in rows if r["status"] == "fixed"]
-    summ = {"suite": name, "n_images": len(rows),
-            "fix_rate": len(fixed) / len(rows) if rows else 0.0,
+    out = {"suite": name}
+    for vname, rr in rows.items():
+        fixed = [r for r in rr if r["status"] == "fixed"]
+        out[vname] = {
+            "n_images": len(rr), "fix_rate": len(fixed) / len(rr) if rr else 0.0,
             "wrong_fixes": sum(r["wrong"] for r in fixed),
             "median_err_m": float(np.median([r["err_m"] for r in fixed])) if fixed else None,
             "median_err_gsd": float(np.median([r["err_gsd"] for r in fixed])) if fixed else None,
             "median_att_deg": float(np.median([r["att_deg"] for r in fixed])) if fixed else None,
-            "rows": rows}
-    return summ
+            "mean_nees": float(np.mean([r["mahalanobis"] ** 2 for r in fixed]))
+            if fixed else None,
+            "rows": rr}
+    return out
 
 
 def main(argv=None) -> int:
@@ -286,7 +393,7 @@ def main(argv=None) -> int:
     lost_rows, lost_info = suite_lost(xyz, dkm, n_lost, args.seed + 1)
     res["lost"] = {**_summary(lost_rows), **lost_info}
     try:
-        res["simulated"] = suite_simulated("highlands", 2 if args.quick else 12, args.seed)
+        res["simulated"] = suite_simulated("highlands", 1 if args.quick else 12, args.seed)
     except Exception as exc:  # noqa: BLE001 - needs the simulator and the detect stage
         res["simulated"] = {"error": f"{type(exc).__name__}: {exc}"}
     try:

@@ -86,6 +86,10 @@ resect:
   max_condition: 10000000000.0
   seed_unit_radius_km: 1738.1
   seed: 0
+  bias_sigma_px: 8.0                 # prior of a common image-plane shift (systematics), px
+  height_sigma_km: 1.0               # prior of a common crater-height offset, km
+  bias_alpha: 0.0001                 # p-value of the common-shift check
+  cat_rim_height_rel: 0.0            # rim-plane height above the catalogue height, x diameter
 
 heights:
   radius_r: 0.05               # selection radius / cube half-side, units of R (0.05 R = 87 km)

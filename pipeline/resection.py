@@ -54,8 +54,10 @@ __all__ = [
     "rotation_angle_deg",
     "hull_fraction",
     "integrity_checks",
+    "bias_check",
     "point_covariance_px",
     "refine_pose_weighted",
+    "refine_pose_with_bias",
     "whitened_system",
 ]
 
@@ -523,7 +525,7 @@ def integrity_checks(
     prior_attitude_sigma_deg: float | None = None, min_inliers: int = 8,
     min_hull_fraction: float = 0.05, chi2_alpha: float = 1e-4,
     prior_alpha: float = 1e-4, max_position_sigma_km: float = 5.0,
-    max_condition: float = 1e10, cov_px=None,
+    max_condition: float = 1e10, cov_px=None, bias_px=None,
 ) -> list[Check]:
     """Integrity checks of a resection; a fix is declared only when all pass.
 
@@ -557,6 +559,9 @@ def integrity_checks(
     cov_px : array_like (N, 2, 2), optional
         Full image covariance of each correspondence (:func:`point_covariance_px`); when
         given it replaces ``sigma_px`` in the chi2 and conditioning checks.
+    bias_px : array_like (2,), optional
+        A common image bias estimated with the pose (:func:`refine_pose_with_bias`): the
+        residuals of the chi2 test are taken after removing it (``2n - 8`` dof).
 
     Returns
     -------
@@ -578,8 +583,12 @@ def integrity_checks(
         cov_px = np.asarray(cov_px, float)
         if cov_px.shape != (len(uv), 2, 2):
             raise ValueError(f"cov_px must be ({len(uv)}, 2, 2), got {cov_px.shape}")
+    if bias_px is not None:
+        dof -= 2
     if n and dof > 0:
         r = reprojection_residuals(uv[inl], X[inl], K, est.R, est.t)
+        if bias_px is not None:
+            r = r - np.asarray(bias_px, float).reshape(1, 2)
         if cov_px is None:
             chi2 = float(np.sum((r / sig[:, None]) ** 2))
         else:
@@ -625,6 +634,41 @@ def integrity_checks(
     checks.append(Check("conditioning", cond, max_condition, cond <= max_condition,
                         "condition number of the column-scaled weighted Jacobian"))
     return checks
+
+
+def bias_check(bias_px, cov_bias_px2, *, bias_sigma_px: float,
+               alpha: float = 1e-4) -> Check:
+    """Is the common image bias estimated with the pose inside its prior?
+
+    Parameters
+    ----------
+    bias_px : array_like (2,)
+        Estimated common bias (detected minus projected), pixels.
+    cov_bias_px2 : array_like (2, 2)
+        Its posterior covariance, pixels^2.
+    bias_sigma_px : float
+        The prior standard deviation per component, pixels.
+    alpha : float
+        Fails when the p-value of ``b^T M^-1 b`` (2 dof) is below this, with ``M`` the
+        covariance of the estimate under the prior, ``bias_sigma^2 I - cov_bias`` (the
+        shrinkage of a Gaussian posterior mean), floored at ``cov_bias``.
+
+    Returns
+    -------
+    Check
+        ``bias``: a systematic offset larger than the noise model allows means the covariance
+        does not cover the error, so no fix is declared.
+    """
+    b = np.asarray(bias_px, float).reshape(2)
+    Cb = np.asarray(cov_bias_px2, float).reshape(2, 2)
+    M = float(bias_sigma_px) ** 2 * np.eye(2) - Cb
+    if np.any(np.linalg.eigvalsh(M) <= 0):
+        M = Cb
+    m2 = float(b @ np.linalg.solve(M, b))
+    p = float(stats.chi2.sf(m2, 2))
+    return Check("bias", p, alpha, p >= alpha,
+                 f"p-value of the common bias ({b[0]:.2f}, {b[1]:.2f}) px, "
+                 f"Mahalanobis^2={m2:.2f} (2 dof), prior sigma {bias_sigma_px:g} px")
 
 
 def point_covariance_px(X, K, R, t, *, sigma_px=1.0, sigma_xy_km=0.0,
@@ -727,3 +771,107 @@ def refine_pose_weighted(uv, X, K, R, t, cov_px, *, n_iter: int = 10,
         cov = np.full((6, 6), np.inf)
     C = Cl + o
     return R, -R @ C, cov, float(r @ r)
+
+
+def _height_columns(X, K, R, t) -> np.ndarray:
+    """d(u, v) / d(h) of each point moved along its local vertical, (N, 2), px per km."""
+    Xc = X @ R.T + t
+    x, y, z = Xc.T
+    dpi = np.zeros((len(X), 2, 3))
+    dpi[:, 0, 0] = K[0, 0] / z
+    dpi[:, 0, 1] = K[0, 1] / z
+    dpi[:, 0, 2] = -(K[0, 0] * x + K[0, 1] * y) / z**2
+    dpi[:, 1, 1] = K[1, 1] / z
+    dpi[:, 1, 2] = -K[1, 1] * y / z**2
+    return np.einsum("nij,nj->ni", dpi @ R, X / np.linalg.norm(X, axis=1, keepdims=True))
+
+
+def refine_pose_with_bias(uv, X, K, R, t, cov_px, *, bias_sigma_px: float,
+                          height_sigma_km: float = 0.0, n_iter: int = 15, tol: float = 1e-10):
+    """Weighted Gauss-Newton refinement with common systematic errors as nuisances.
+
+    Every detection is modelled as ``uv_i = pi(X_i + h up_i) + b + e_i`` with
+    ``e_i ~ N(0, cov_px_i)``, one image-plane 2-vector ``b`` shared by all points
+    (prior ``N(0, bias_sigma_px^2 I)``: a systematic centre offset common to the frame, from
+    the detector's shading at low Sun, the interior orientation or the reference pose) and one
+    height ``h`` shared by all catalogue centres (prior ``N(0, height_sigma_km^2)``: the rim
+    plane a detected ellipse centre belongs to against the catalogue's DEM height; equivalent
+    to a common altitude error). It is the ML estimate under the full, correlated noise
+    covariance: a common error does not average out over the points, and the marginal pose
+    covariance returned here says so (both are nearly degenerate with the camera position).
+
+    Parameters
+    ----------
+    uv : (N, 2) ideal pixels; X : (N, 3) km (MOON_ME, origin the Moon's centre)
+    K : (3, 3); R, t : starting ``cam_from_world``
+    cov_px : (N, 2, 2)
+        Covariance of each correspondence (:func:`point_covariance_px`), pixels^2.
+    bias_sigma_px : float
+        Prior standard deviation of each component of the common bias, pixels (> 0).
+    height_sigma_km : float
+        Prior standard deviation of the common height, km (0: no height term).
+    n_iter : int
+    tol : float
+        Stop when the step (rad, km, px) is smaller than this.
+
+    Returns
+    -------
+    R, t : refined pose
+    nuisance : ndarray (3,)
+        Estimated ``(b_u, b_v)`` (detected minus projected, pixels) and ``h`` (km; 0 when not
+        estimated).
+    cov : ndarray (9, 9)
+        ``(J^T W J + prior)^-1`` of ``(phi, C, b, h)`` (not scaled); its 6x6 block is the pose
+        covariance with the nuisances marginalised (the ``h`` row is zero when not estimated).
+    chi2 : float
+        Data plus prior terms at the solution (``2N - 6`` degrees of freedom).
+    """
+    uv, X = _check_pairs(uv, X)
+    R, t = _check_pose(R, t)
+    sb, sh = float(bias_sigma_px), float(height_sigma_km)
+    if not sb > 0 or sh < 0:
+        raise ValueError(f"bias_sigma_px must be > 0 and height_sigma_km >= 0, got {sb}, {sh}")
+    cov_px = np.asarray(cov_px, float)
+    if cov_px.shape != (len(uv), 2, 2):
+        raise ValueError(f"cov_px must be ({len(uv)}, 2, 2), got {cov_px.shape}")
+    n = len(uv)
+    o = np.median(X, axis=0)
+    Cl = -R.T @ t - o
+    up = X / np.linalg.norm(X, axis=1, keepdims=True)
+    q = np.zeros(3)  # b_u, b_v, h
+    npar = 9 if sh > 0 else 8
+    Lt = np.transpose(np.linalg.cholesky(np.linalg.inv(cov_px)), (0, 2, 1))
+    prior_J = np.zeros((npar - 6, npar))
+    prior_J[0, 6], prior_J[1, 7] = 1.0 / sb, 1.0 / sb
+    if sh > 0:
+        prior_J[2, 8] = 1.0 / sh
+    scale = np.array([sb, sb, sh if sh > 0 else 1.0])[: npar - 6]
+
+    def system(R, Cl, q):
+        Xh = X - o + q[2] * up
+        tl = -R @ Cl
+        r = reprojection_residuals(uv, Xh, K, R, tl) - q[:2]
+        J = [reprojection_jacobian(Xh, K, R, tl), np.broadcast_to(np.eye(2), (n, 2, 2))]
+        if sh > 0:
+            J.append(_height_columns(Xh + o, K, R, -R @ (Cl + o))[:, :, None])
+        J = np.concatenate(J, axis=2)
+        rw = np.einsum("nij,nj->ni", Lt, r).reshape(-1)
+        Jw = (Lt @ J).reshape(-1, npar)
+        return np.concatenate([rw, -q[: npar - 6] / scale]), np.vstack([Jw, prior_J])
+
+    for _ in range(n_iter):
+        r, J = system(R, Cl, q)
+        step, *_ = np.linalg.lstsq(J, r, rcond=None)
+        R = Rotation.from_rotvec(step[:3]).as_matrix() @ R
+        Cl = Cl + step[3:6]
+        q[: npar - 6] += step[6:]
+        if np.max(np.abs(step)) < tol:
+            break
+    r, J = system(R, Cl, q)
+    cov = np.zeros((9, 9))
+    try:
+        cov[:npar, :npar] = np.linalg.inv(J.T @ J)
+    except np.linalg.LinAlgError:
+        cov[:] = np.inf
+    C = Cl + o
+    return R, -R @ C, q.copy(), cov, float(r @ r)

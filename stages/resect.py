@@ -10,18 +10,22 @@ estimates the pose with a robust resection on the matches (pycolmap by default),
 
 from __future__ import annotations
 
+import csv
 import json
 from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
+from pipeline.camera import Pose, project_world
 from pipeline.catalogue import load_catalogue
 from pipeline.resection import (
+    bias_check,
     crlb_pose,
     estimate_pose,
     integrity_checks,
     point_covariance_px,
     refine_pose_weighted,
+    refine_pose_with_bias,
     reprojection_residuals,
     rotation_angle_deg,
     whitened_system,
@@ -52,7 +56,13 @@ class ResectConfig:
     cat_sigma_h_rel: float = 0.05     # catalogue centre height error (floor/rim), x diameter
     cat_sigma_h_max_km: float = 1.5   # ... at most this, km (crater depths saturate)
     cat_sigma_km: float = 0.05        # floor of both catalogue errors, km
+    cat_rim_height_rel: float = 0.0   # the matched point is raised by this x D above the
+    #                                   catalogue's centre height (the rim plane of the ellipse)
     weighted: bool = True             # weighted ML refinement under that noise model
+    bias_sigma_px: float = 8.0        # prior sigma of a common image-plane bias (nuisance), px;
+    #                                   0: none (values measured on the real frames: docs/resect.md)
+    height_sigma_km: float = 1.0      # prior sigma of a common height of the matched centres, km
+    bias_alpha: float = 1e-4          # the estimated common bias must be consistent with it
     max_error_px: float = 4.0         # RANSAC inlier threshold, px
     min_inliers: int = 8
     min_hull_fraction: float = 0.05   # inliers' convex hull / image area
@@ -73,7 +83,7 @@ class Resect(Stage):
     """Robust resection, covariance, CRLB and integrity: the fix."""
 
     name = "resect"
-    version = 1
+    version = 2
     needs = ("detect", "identify")
     Config = ResectConfig
     uses = ("meta", "catalogue")
@@ -98,6 +108,10 @@ class Resect(Stage):
             return self._no_fix(ctx, fix, f"{len(missing)} matched ids not in the catalogue "
                                           f"(e.g. {missing[0]!r})")
         X = cat.xyz_km[[where[c] for c in cat_ids]]
+        D_km = np.asarray(cat.column("diameter_km"), float)[[where[c] for c in cat_ids]]
+        if cfg.cat_rim_height_rel:
+            X = X + (cfg.cat_rim_height_rel * D_km)[:, None] * X / np.linalg.norm(
+                X, axis=1, keepdims=True)
         uv = det.uv[rows]
         sig = sigma_model(det.diameter_px[rows], sigma_px=cfg.sigma_px, sigma_rel=cfg.sigma_rel)
         est = estimate_pose(uv, X, K, method=cfg.method, width=W, height=H,
@@ -105,7 +119,6 @@ class Resect(Stage):
                             seed=cfg.seed)
         if not est:
             return self._no_fix(ctx, fix, f"resection failed: {est.reason}")
-        D_km = np.asarray(cat.column("diameter_km"), float)[[where[c] for c in cat_ids]]
         s_xy = np.hypot(cfg.cat_sigma_km, cfg.cat_sigma_xy_rel * D_km)
         s_h = np.hypot(cfg.cat_sigma_km, np.minimum(cfg.cat_sigma_h_rel * D_km,
                                                     cfg.cat_sigma_h_max_km))
@@ -113,10 +126,22 @@ class Resect(Stage):
                                      sigma_h_km=s_h)
         inl = est.inliers
         n_in = int(inl.sum())
-        if cfg.weighted:
+        bias = np.zeros(2)
+        cov_b = None
+        height_km = height_sig = 0.0
+        if cfg.weighted and cfg.bias_sigma_px > 0:
+            R1, t1, nuis, cov9, chi2 = refine_pose_with_bias(
+                uv[inl], X[inl], K, est.R, est.t, cov_px[inl], bias_sigma_px=cfg.bias_sigma_px,
+                height_sigma_km=cfg.height_sigma_km)
+            factor = max(1.0, chi2 / max(2 * n_in - 6, 1))
+            cov_w, cov_b = cov9[:6, :6], cov9[6:8, 6:8] * factor
+            bias, height_km = nuis[:2], float(nuis[2])
+            height_sig = float(np.sqrt(cov9[8, 8] * factor))
+        elif cfg.weighted:
             R1, t1, cov_w, chi2 = refine_pose_weighted(uv[inl], X[inl], K, est.R, est.t,
                                                        cov_px[inl])
             factor = max(1.0, chi2 / max(2 * n_in - 6, 1))
+        if cfg.weighted:
             est = replace(est, R=R1, t=t1, cov=cov_w * factor,
                           rms_px=float(np.sqrt(np.mean(np.sum(reprojection_residuals(
                               uv[inl], X[inl], K, R1, t1) ** 2, axis=1)))))
@@ -126,16 +151,27 @@ class Resect(Stage):
         sigma_cap = min(cfg.max_position_sigma_km, cfg.max_position_sigma_gsd * gsd_km)
         R0 = np.asarray(prior.cam_from_world_rotation, float)
         C0 = np.asarray(prior.position_km, float)
+        X_h = X + height_km * X / np.linalg.norm(X, axis=1, keepdims=True)
         checks = integrity_checks(
-            est, uv, X, K, width=W, height=H, sigma_px=sig, prior_center_km=C0,
+            est, uv, X_h, K, width=W, height=H, sigma_px=sig, prior_center_km=C0,
             prior_position_sigma_km=prior.position_sigma_km, prior_R=R0,
             prior_attitude_sigma_deg=prior.attitude_sigma_deg, min_inliers=cfg.min_inliers,
             min_hull_fraction=cfg.min_hull_fraction, chi2_alpha=cfg.chi2_alpha,
             prior_alpha=cfg.prior_alpha, max_position_sigma_km=sigma_cap,
-            max_condition=cfg.max_condition, cov_px=cov_px if cfg.weighted else None)
+            max_condition=cfg.max_condition, cov_px=cov_px if cfg.weighted else None,
+            bias_px=bias if cov_b is not None else None)
+        if cov_b is not None:
+            checks.append(bias_check(bias, cov_b, bias_sigma_px=cfg.bias_sigma_px,
+                                     alpha=cfg.bias_alpha))
         if cfg.weighted:
             J = whitened_system(uv[inl], X[inl], K, est.R, est.t, cov_px[inl])[1]
-            crlb = np.linalg.inv(J.T @ J)
+            info = J.T @ J
+            if cov_b is not None:  # the nuisances marginalised: the bound of this model
+                crlb = refine_pose_with_bias(
+                    uv[inl], X[inl], K, est.R, est.t, cov_px[inl], n_iter=0,
+                    bias_sigma_px=cfg.bias_sigma_px, height_sigma_km=cfg.height_sigma_km)[3][:6, :6]
+            else:
+                crlb = np.linalg.inv(info)
         else:
             crlb = crlb_pose(X[inl], K, est.R, est.t, sigma_px=sig[inl])
         C = est.center_km
@@ -152,10 +188,15 @@ class Resect(Stage):
             "attitude_cov_rad2": _m(est.cov[:3, :3]),
             "attitude_parameterisation": "R = Exp(phi) R_est, phi in the camera frame (rad)",
             "gsd_nadir_km": gsd_km,
+            "bias_px": _m(bias),
+            "bias_sigma_px": _m(np.sqrt(np.diag(cov_b))) if cov_b is not None else None,
+            "height_bias_km": height_km, "height_bias_sigma_km": height_sig,
             "prior_offset_km": float(np.linalg.norm(C - C0)),
             "prior_offset_deg": rotation_angle_deg(est.R, R0),
             "time_s": float(est.time_s),
         })
+        _write_residuals(ctx.out / "residuals.csv", camera, rows[inl], cat_ids[inl],
+                         det.uv_raw[rows[inl]], X[inl], est.R, est.t)
         failed = [c for c in checks if not c.passed]
         if failed:
             reason = "integrity: " + "; ".join(
@@ -179,6 +220,22 @@ class Resect(Stage):
         write_json_atomic(ctx.out / "fix.json", _ordered(fix))
         return Outcome.no_fix(reason)
 
+
+def _write_residuals(path, camera, det_rows, cat_ids, uv_raw, X, R, t) -> None:
+    """``residuals.csv``: each inlier, detected minus reprojected (the fix's pose, through the
+    camera model) in raw image pixels."""
+    proj, _ = project_world(camera, Pose(R, t), X)
+    d = uv_raw - proj
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(RESIDUAL_COLUMNS)
+        for k in range(len(det_rows)):
+            w.writerow([int(det_rows[k]), cat_ids[k], *(f"{v:.4f}" for v in (
+                uv_raw[k, 0], uv_raw[k, 1], d[k, 0], d[k, 1], proj[k, 0], proj[k, 1]))])
+
+
+RESIDUAL_COLUMNS = ("detection", "catalogue_id", "u_px", "v_px", "du_px", "dv_px",
+                    "u_proj_px", "v_proj_px")
 
 _FIRST = ("schema", "image_id", "status", "reason", "frame", "position_km", "position_cov_km2",
           "cam_from_world_rotation", "latitude_deg", "longitude_deg", "altitude_km",

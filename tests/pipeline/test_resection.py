@@ -254,3 +254,59 @@ def test_real_isis_control_network_resection(repo_root):
         assert 0.2 < rotation_angle_deg(est.R, pose.R) < 1.2
         n_done += 1
     assert n_done >= 5
+
+
+def test_common_bias_nuisance_covers_a_systematic_offset():
+    """Detections all shifted by one unknown 2D offset (|b| ~ 8 px) and catalogue centres all
+    ~1 km below the detected rim plane (the pattern measured on the real Apollo frames,
+    docs/resect.md): the plain weighted fit claims its usual covariance and is wrong by many
+    sigma; with the nuisance (bias, height) priors of that size its marginal covariance
+    covers the error (NEES near 3), and the nuisance estimate is consistent."""
+    from pipeline.resection import (
+        bias_check,
+        point_covariance_px,
+        refine_pose_weighted,
+        refine_pose_with_bias,
+    )
+
+    rng = np.random.default_rng(7)
+    R, C = view_pose(-20.0, 145.0, 118.0, yaw_deg=30.0, tilt_deg=(2.0, -1.0))
+    xyz, d = random_crater_field(120, -20.0, 145.0, 118.0, rng=rng)
+    v = synthetic_view(xyz, d, R, C, K, width=W, height=H, sigma_px=1.0, p_detect=1.0,
+                       n_spurious=0, rng=rng)
+    X = xyz[v.truth][:25]
+    up = X / np.linalg.norm(X, axis=1, keepdims=True)
+    sb, sh = 8.0, 1.0
+    m_plain, m_nuis, b_ok = [], [], []
+    for _ in range(40):
+        b = rng.normal(0, sb, 2)
+        h = rng.normal(0, sh)
+        uv = project_points(K, R, -R @ C, X + h * up)[0] + b + rng.normal(0, 1.0, (len(X), 2))
+        est = estimate_pose_pycolmap(uv, X, K, width=W, height=H, max_error_px=50.0)
+        cp = point_covariance_px(X, K, est.R, est.t, sigma_px=1.0)
+        R1, t1, cov1, _ = refine_pose_weighted(uv, X, K, est.R, est.t, cp)
+        e1 = -R1.T @ t1 - C
+        m_plain.append(e1 @ np.linalg.solve(cov1[3:, 3:], e1))
+        R2, t2, q, cov2, chi2 = refine_pose_with_bias(uv, X, K, est.R, est.t, cp,
+                                                      bias_sigma_px=sb, height_sigma_km=sh)
+        e2 = -R2.T @ t2 - C
+        m_nuis.append(e2 @ np.linalg.solve(cov2[3:6, 3:6], e2))
+        b_ok.append(bias_check(q[:2], cov2[6:8, 6:8], bias_sigma_px=sb).passed)
+        assert chi2 / (2 * len(X) - 6) < 2.0
+    assert np.median(m_plain) > 25.0  # the plain covariance is far too small (> 5 sigma)
+    assert 1.5 < np.mean(m_nuis) < 4.5  # consistent: expected 3
+    assert np.mean(b_ok) > 0.95
+    # without the height term: 8 parameters, the h row empty, h stays 0
+    q0, cov0 = refine_pose_with_bias(uv, X, K, est.R, est.t, cp, bias_sigma_px=sb)[2:4]
+    assert q0[2] == 0.0 and np.all(cov0[8] == 0.0) and np.all(np.isfinite(cov0[:8, :8]))
+    with pytest.raises(ValueError):
+        refine_pose_with_bias(uv, X, K, R, -R @ C, cp, bias_sigma_px=0.0)
+
+
+def test_bias_check_refuses_an_offset_beyond_its_prior():
+    from pipeline.resection import bias_check
+
+    cov = np.eye(2) * 0.5
+    assert bias_check([1.0, -2.0], cov, bias_sigma_px=3.0).passed
+    c = bias_check([20.0, 15.0], cov, bias_sigma_px=3.0, alpha=1e-4)
+    assert not c.passed and c.name == "bias"

@@ -22,9 +22,10 @@ def _identify(tmp_path):
 def test_fix_json_is_complete_and_accurate(tmp_path):
     sc = make_scene(tmp_path, seed=4)
     _identify(tmp_path)
-    # the synthetic catalogue is exact: no catalogue position error in the noise model
+    # the synthetic catalogue is exact and the detections unbiased: no catalogue position
+    # error and no common systematic in the noise model
     ctx = context(tmp_path, Resect, "resect", cat_sigma_xy_rel=0.0, cat_sigma_h_rel=0.0,
-                  cat_sigma_km=1e-6)
+                  cat_sigma_km=1e-6, bias_sigma_px=0.0)
     assert Resect().run(ctx) is None
     fix = json.loads((ctx.out / "fix.json").read_text())
     assert fix["schema"] == "selenofix.fix/1" and fix["status"] == "fixed"
@@ -45,6 +46,33 @@ def test_fix_json_is_complete_and_accurate(tmp_path):
     assert all(c["passed"] for c in fix["integrity"].values())
     crlb = np.array(fix["crlb_position_km"])
     assert 0.5 < np.trace(cov) / np.trace(crlb) < 2.0
+
+
+def test_residuals_csv_and_the_default_systematic_model(tmp_path):
+    """Default noise model (a common 8 px image bias and 1 km height as nuisances, measured on
+    the real frames): the covariance covers such a systematic, so on this 110 km view it is
+    larger than 2 GSD and the fix is refused; residuals.csv is written either way."""
+    import csv
+
+    make_scene(tmp_path, seed=4)
+    _identify(tmp_path)
+    ctx = context(tmp_path, Resect, "resect")
+    out = Resect().run(ctx)
+    fix = json.loads((ctx.out / "fix.json").read_text())
+    assert out.status == "no_fix" and fix["reason"].startswith("integrity: position_sigma")
+    assert fix["integrity"]["bias"]["passed"]
+    assert max(fix["crlb_position_sigma_km"]) > 0.5
+    with open(ctx.out / "residuals.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == fix["n_inliers"]
+    for k in ("detection", "catalogue_id", "u_px", "v_px", "du_px", "dv_px"):
+        assert k in rows[0]
+    d = np.array([[float(r["du_px"]), float(r["dv_px"])] for r in rows])
+    # at the fix's pose the residuals carry the estimated common bias (weakly determined: it
+    # trades against the position); without it they are at the 1 px noise
+    np.testing.assert_allclose(d.mean(axis=0), fix["bias_px"], atol=0.5)
+    r = d - np.array(fix["bias_px"])
+    assert 0.5 < np.sqrt(np.mean(np.sum(r**2, axis=1))) < 2.5
 
 
 def test_integrity_failure_gives_no_fix(tmp_path):
@@ -75,10 +103,10 @@ def test_real_apollo_frame_end_to_end(tmp_path, repo_root):
     """AS15-M-0297 (real Apollo 15 Metric frame) through correct, detect, identify, resect.
 
     The fix reprojects its matched catalogue craters to ~1.5 px while the ISIS SPICE pose of
-    the cube reprojects the same craters to ~12 px; the two poses differ by 2-3 km and
-    0.2-0.9 deg (docs/resect.md), so the bound here is loose on purpose. With the default
-    catalogue height model the position sigma (~0.4 km) exceeds 2 GSD and the stage refuses
-    the fix; both outcomes are checked.
+    the cube reprojects the same craters to ~12 px (a common 11 px shift plus a 1 km common
+    height, docs/resect.md); any pose fitted to them is 1.9 km (10.7 GSD) from SPICE. With the
+    default systematic model the position sigma (~1.3 km) exceeds 2 GSD and the stage
+    refuses the fix; a declared fix must be within 5 sigma and 10 GSD of SPICE.
     """
     from pipeline.cli import main as cli_main
 
@@ -93,14 +121,16 @@ def test_real_apollo_frame_end_to_end(tmp_path, repo_root):
     truth = json.loads(truth_path.read_text())
     # identification and resection work on the real frame: many craters at ~1.5 px
     assert fix["n_inliers"] >= 12 and fix["reprojection_rms_px"] < 2.5
+    res = next((tmp_path / "AS15-M-0297").glob("04_resect/v*/residuals.csv"))
+    assert len(res.read_text().splitlines()) == fix["n_inliers"] + 1
     if fix["status"] == "no_fix":
-        # with the catalogue height model the position sigma exceeds 2 GSD: refused, honestly
+        # the SPICE pose is 10-13 GSD from any fix of these craters (docs/resect.md): with the
+        # systematic model the position sigma exceeds 2 GSD, refused, honestly
         assert fix["reason"].startswith("integrity: position_sigma"), fix["reason"]
         assert "position_km" not in fix
         return
-    err = np.linalg.norm(np.array(fix["position_km"]) - truth["position_km"])
-    assert err < 5.0
-    from pipeline.resection import rotation_angle_deg
-
-    assert rotation_angle_deg(np.array(fix["cam_from_world_rotation"]),
-                              np.array(truth["cam_from_world_rotation"])) < 1.5
+    # a declared fix must not be a wrong one: within 5 sigma of SPICE and 10 GSD
+    e = np.array(fix["position_km"]) - truth["position_km"]
+    cov = np.array(fix["position_cov_km2"])
+    assert e @ np.linalg.solve(cov, e) < 25.0
+    assert np.linalg.norm(e) < 10 * fix["gsd_nadir_km"]
