@@ -1,0 +1,129 @@
+"""Stage heights on the real AS15-M-0297 geometry: catalogue craters projected with the SPICE
+pose are placed back on the DEM and get the seed's IDW height comparison."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pipeline.camera import Pose, camera_from_sidecar, project_world
+from pipeline.catalogue import load_catalogue
+from pipeline.config import load_settings, resolve_resource
+from pipeline.dem import open_dem
+from pipeline.heights_comparison import heights_comparison
+from pipeline.selenography import latlon_to_xyz
+from pipeline.sidecar import load_sidecar
+from pipeline.stage import StageContext
+from stages.heights import Heights, HeightsConfig, octant_table
+
+REPO = Path(__file__).resolve().parents[2]
+IMAGE = REPO / "sample_images" / "AS15-M-0297.png"
+
+
+def _read(path: Path) -> list[dict]:
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    root = tmp_path_factory.mktemp("heights")
+    sidecar = load_sidecar(IMAGE.with_suffix(".json"))
+    truth = json.loads(IMAGE.with_name("AS15-M-0297.truth.json").read_text())
+    camera = camera_from_sidecar(sidecar.camera, path=sidecar.path)
+    pose = Pose.from_dict(truth)
+    cat = load_catalogue()
+    rows = cat.within_footprint(camera=camera, pose=pose, min_diameter_km=5.0)
+    X = latlon_to_xyz(cat.column("lat_deg")[rows].astype(float),
+                      cat.column("lon_deg")[rows].astype(float),
+                      cat.column("h_km")[rows].astype(float))
+    uv, front = project_world(camera, pose, X)
+    inside = front & np.all((uv > 20) & (uv < 990), axis=1)
+    rows, uv = rows[inside], uv[inside]
+    assert len(rows) >= 10
+    for name in ("detect", "identify", "resect"):
+        (root / name).mkdir()
+    with open(root / "detect" / "craters.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["u_px", "v_px", "a_px", "b_px", "angle_deg", "diameter_px", "diameter_km",
+                    "confidence"])
+        for (u, v), d in zip(uv, cat.column("diameter_km")[rows], strict=True):
+            w.writerow([u, v, 10, 10, 0, 20, d, 0.9])
+    ids = cat.column("id")[rows]
+    with open(root / "identify" / "matches.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["detection", "catalogue_id", "inlier"])
+        for i, cid in enumerate(ids[:-2]):  # the last two stay unmatched: "new" objects
+            w.writerow([i, cid, 1])
+    fix = {"schema": "selenofix.fix/1", "status": "fixed", "frame": "MOON_ME",
+           "position_km": truth["position_km"],
+           "cam_from_world_rotation": truth["cam_from_world_rotation"]}
+    (root / "resect" / "fix.json").write_text(json.dumps(fix))
+    return {"root": root, "rows": rows, "ids": ids, "cat": cat, "sidecar": sidecar}
+
+
+def _run(scene, **overrides):
+    root = scene["root"]
+    out = root / f"out-{len(list(root.glob('out-*')))}"
+    out.mkdir()
+    settings = load_settings()
+    ctx = StageContext(image_id="AS15-M-0297", image_path=IMAGE,
+                       meta_path=IMAGE.with_suffix(".json"), sidecar=scene["sidecar"],
+                       config=HeightsConfig(**overrides), settings=settings,
+                       inputs={n: root / n for n in ("detect", "identify", "resect")}, out=out,
+                       resources={"catalogue": resolve_resource(settings.catalogue.path),
+                                  "dem": resolve_resource(settings.dem.path)})
+    assert Heights().run(ctx) is None
+    return out
+
+
+def test_points_land_on_their_craters_and_heights_match_direct_computation(scene):
+    out = _run(scene)
+    rows = _read(out / "heights.csv")
+    assert len(rows) == len(scene["rows"])
+    cat, dem = scene["cat"], open_dem(resolve_resource("data/dem/LDEM_4.LBL"))
+    lat_c = cat.column("lat_deg")[scene["rows"]]
+    lon_c = cat.column("lon_deg")[scene["rows"]]
+    for r in rows:
+        i = int(r["detection"])
+        # the ray through the projected centre meets the DEM where the crater is
+        assert abs(float(r["lat_deg"]) - lat_c[i]) < 0.01
+        assert abs(float(r["lon_deg"]) - lon_c[i]) < 0.01
+        assert r["kind"] == ("identified" if i < len(scene["rows"]) - 2 else "new")
+        assert int(r["octant"]) == 6  # 20 S, 145 E: south, 90..180 E
+        exclude = [int(scene["rows"][i])] if r["kind"] == "identified" else []
+        direct = heights_comparison(float(r["lat_deg"]), float(r["lon_deg"]), cat, dem,
+                                    radius_r=0.05, exclude=exclude,
+                                    p_grid=np.round(np.arange(0.5, 6.126, 0.25), 6))
+        assert float(r["h_idw_km"]) == pytest.approx(direct["H_N_km"], abs=2e-5)
+        assert float(r["p"]) == pytest.approx(direct["P"])
+        assert float(r["delta_km"]) == pytest.approx(direct["H_km"] - direct["H_N_km"],
+                                                     abs=2e-5)
+    octants = _read(out / "octants.csv")
+    expected = octant_table([{k: (float(v) if k not in ("kind", "catalogue_id") else v)
+                              for k, v in r.items()} for r in rows])
+    assert [int(o["octant"]) for o in octants] == [e["octant"] for e in expected] == [6]
+    assert float(octants[0]["delta_km"]) == pytest.approx(expected[0]["delta_km"], abs=1e-5)
+    assert (out / "heights.png").stat().st_size > 1000
+
+
+def test_fixed_power_and_cube_selection(scene):
+    rows = _read(_run(scene, p=2.0, shape="cube") / "heights.csv")
+    assert rows and all(float(r["p"]) == 2.0 for r in rows)
+
+
+def test_no_fix_gives_empty_tables(scene):
+    root = scene["root"]
+    fix_path = root / "resect" / "fix.json"
+    saved = fix_path.read_text()
+    fix_path.write_text(json.dumps({"schema": "selenofix.fix/1", "status": "no_fix",
+                                    "reason": "test"}))
+    try:
+        out = _run(scene)
+    finally:
+        fix_path.write_text(saved)
+    assert _read(out / "heights.csv") == [] and _read(out / "octants.csv") == []
