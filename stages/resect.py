@@ -43,6 +43,22 @@ from stages._fix_inputs import (
 )
 
 FIX_SCHEMA = "selenofix.fix/1"
+_CHECK_TEXT = {
+    "inliers": "{v:.0f} inliers, fewer than {t:.0f}",
+    "spread": "inliers cover {v:.3g} of the image, less than {t:.3g}",
+    "residuals_chi2": "residuals too large for the noise model (p = {v:.2g} < {t:.2g})",
+    "prior_position": "position disagrees with the prior (p = {v:.2g} < {t:.2g})",
+    "prior_attitude": "attitude disagrees with the prior (p = {v:.2g} < {t:.2g})",
+    "position_sigma": "position sigma {v:.3g} km over the limit {t:.3g} km",
+    "conditioning": "ill-conditioned geometry (condition {v:.3g} > {t:.3g})",
+    "bias": "common image shift beyond its prior (p = {v:.2g} < {t:.2g})",
+}
+
+
+def _describe(check) -> str:
+    """One readable phrase for a failed integrity check (its name, value and threshold)."""
+    text = _CHECK_TEXT.get(check.name, check.name + " {v:.4g} vs {t:.4g}")
+    return f"{check.name}: {text.format(v=check.value, t=check.threshold)}"
 
 
 @dataclass(frozen=True)
@@ -199,8 +215,7 @@ class Resect(Stage):
                          det.uv_raw[rows[inl]], X[inl], est.R, est.t)
         failed = [c for c in checks if not c.passed]
         if failed:
-            reason = "integrity: " + "; ".join(
-                f"{c.name} {c.value:.4g} vs {c.threshold:.4g}" for c in failed)
+            reason = "integrity: " + "; ".join(_describe(c) for c in failed)
             return self._no_fix(ctx, fix, reason)
         fix.update({
             "status": "fixed",
