@@ -34,10 +34,14 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from pipeline.camera import Pose, camera_from_sidecar  # noqa: E402
-from pipeline.detect_eval import project_craters, score  # noqa: E402
+from pipeline.detect_eval import project_craters, score, sun_frame_offsets  # noqa: E402
 
 FULL = {"maria": 3, "highlands": 3, "oblique": 2}
 QUICK = {"maria": 1, "highlands": 1}
+#: suites of bench/detect_suites.yaml (a separate set: the Sun of the real Apollo frames)
+LOWSUN_FILE = REPO / "bench" / "detect_suites.yaml"
+FULL_LOWSUN = {"lowsun": 6}
+QUICK_LOWSUN = {"lowsun": 1}
 REAL = ("AS15-M-0297", "AS15-M-0298")
 FRESH_DEPTH_RATIO = 0.1
 
@@ -171,6 +175,39 @@ def similarity_residual(det_uv, det_d, t_uv, t_d):
     return float(np.median(res)), m.tolist()
 
 
+def sun_azimuth_raw(cor: Path) -> float:
+    """Direction towards the Sun in the corrected (~ raw) image, deg (``correct``'s value)."""
+    return float(json.loads((cor / "mapping.json").read_text())["sun_azimuth_deg"])
+
+
+def offsets_summary(rows):
+    """Pooled along/across-Sun centre offsets (px) of a set's rows, with const + slope * D."""
+    al = np.concatenate([r["_off"]["along_px"] for r in rows]) if rows else np.zeros(0)
+    ac = np.concatenate([r["_off"]["across_px"] for r in rows]) if rows else np.zeros(0)
+    D = np.concatenate([r["_off"]["diameter_px"] for r in rows]) if rows else np.zeros(0)
+    out = {"n": int(len(D))}
+    if not len(D):
+        return out
+    out.update(along_median_px=float(np.median(al)), along_mean_px=float(np.mean(al)),
+               across_median_px=float(np.median(ac)),
+               along_median_pct_d=float(np.median(al / D) * 100))
+    if len(D) >= 3 and np.ptp(D) > 0:
+        A = np.c_[np.ones_like(D), D]
+        for name, y in (("along", al), ("across", ac)):
+            c = np.linalg.lstsq(A, y, rcond=None)[0]
+            out[f"{name}_const_px"], out[f"{name}_slope"] = float(c[0]), float(c[1])
+    by = []
+    for lo, hi in ((10, 20), (20, 40), (40, 80), (80, 160), (160, np.inf)):
+        sel = (D >= lo) & (D < hi)
+        if sel.any():
+            by.append({"d_min_px": lo, "n": int(sel.sum()),
+                       "along_median_px": float(np.median(al[sel])),
+                       "along_median_pct_d": float(np.median(al[sel] / D[sel]) * 100),
+                       "across_median_px": float(np.median(ac[sel]))})
+    out["bins"] = by
+    return out
+
+
 def aggregate(rows):
     keys = ("n_true", "n_det", "tp")
     out = {k: int(sum(r["ours"][k] for r in rows)) for k in keys}
@@ -213,11 +250,40 @@ def aggregate(rows):
     return out
 
 
+def run_simulated(folder: Path, row: dict, suite: str, cache: Path) -> dict:
+    """correct + detect on one simulated frame, scored against its truth."""
+    image = folder / row["image"]
+    res, uv, d, info, cor = run_pipeline(image, cache / "runs")
+    t_uv, t_d, x_uv, x_d, npx, t_dd = sim_truth(folder, row["image_id"])
+    ours = score(uv, d, t_uv, t_d, extra_uv=x_uv, extra_d=x_d)
+    # the same, recall over the fresher craters only (depth/diameter >= 0.1; the
+    # simulator's population includes very shallow, barely visible ones)
+    fresh = t_dd >= FRESH_DEPTH_RATIO
+    ours_fresh = score(uv, d, t_uv[fresh], t_d[fresh],
+                       extra_uv=np.r_[x_uv, t_uv[~fresh]], extra_d=np.r_[x_d, t_d[~fresh]])
+    off = sun_frame_offsets(uv, d, t_uv, t_d, sun_azimuth_deg=sun_azimuth_raw(cor))
+    b_uv, b_d, b_dt = baseline(cor)
+    base = score(b_uv, b_d, t_uv, t_d, extra_uv=x_uv, extra_d=x_d)
+    print(f"{row['image_id']}: recall {ours['recall']:.2f} precision "
+          f"{ours['precision']:.2f} centre {ours['centre_err_px_median']:.2f} px "
+          f"diam {ours['diameter_err_pct_median']:.1f} % along-Sun "
+          f"{off['along_median_px']:+.2f} px (baseline F1 {base['f1']:.2f})", flush=True)
+    return {"suite": suite, "image_id": row["image_id"], "status": res.status,
+            "sun_elevation_deg": row["sun_elevation_deg"], "gsd_km": row.get("gsd_km"),
+            "ours": ours, "ours_fresh": {k: ours_fresh[k] for k in
+                                         ("n_true", "tp", "recall", "precision")},
+            "sun_offsets": {k: v for k, v in off.items() if not isinstance(v, np.ndarray)},
+            "_off": off,
+            "baseline": base, "s_per_mpx": info["detect_s"] / (npx / 1e6),
+            "baseline_s_per_mpx": b_dt / (npx / 1e6), "warnings": info["warnings"]}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default=str(REPO / "bench" / "results" / "detect.json"))
     ap.add_argument("--quick", action="store_true",
-                    help="2 simulated images of 384 px + 1 real frame (< 60 s)")
+                    help="2 simulated images of 384 px, 1 low-Sun one of 768 px + 1 real "
+                         "frame (< 60 s)")
     ap.add_argument("--seed", type=int, default=5)
     ap.add_argument("--cache", default=str(REPO / "bench" / "results" / "tmp" / "detect"))
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
@@ -232,34 +298,22 @@ def main(argv=None) -> int:
     overrides = {"width": 384, "height": 384} if args.quick else None
     results = {"simulated": [], "real": [], "quick": args.quick, "seed": args.seed}
     t_all = time.perf_counter()
-    for suite, n in plan.items():
-        folder = cache / f"{suite}-{args.seed}-{'q384' if args.quick else 'f'}"
-        index = folder / "index.json"
-        if not index.exists() or json.loads(index.read_text()).get("n") != n:
-            render_suite(suite, n=n, seed=args.seed, out=folder, overrides=overrides)
-        for row in json.loads(index.read_text())["images"]:
-            image = folder / row["image"]
-            res, uv, d, info, cor = run_pipeline(image, cache / "runs")
-            t_uv, t_d, x_uv, x_d, npx, t_dd = sim_truth(folder, row["image_id"])
-            ours = score(uv, d, t_uv, t_d, extra_uv=x_uv, extra_d=x_d)
-            # the same, recall over the fresher craters only (depth/diameter >= 0.1; the
-            # simulator's population includes very shallow, barely visible ones)
-            fresh = t_dd >= FRESH_DEPTH_RATIO
-            ours_fresh = score(uv, d, t_uv[fresh], t_d[fresh],
-                               extra_uv=np.r_[x_uv, t_uv[~fresh]], extra_d=np.r_[x_d, t_d[~fresh]])
-            b_uv, b_d, b_dt = baseline(cor)
-            base = score(b_uv, b_d, t_uv, t_d, extra_uv=x_uv, extra_d=x_d)
-            results["simulated"].append({
-                "suite": suite, "image_id": row["image_id"], "status": res.status,
-                "sun_elevation_deg": row["sun_elevation_deg"], "gsd_km": row.get("gsd_km"),
-                "ours": ours, "ours_fresh": {k: ours_fresh[k] for k in
-                                             ("n_true", "tp", "recall", "precision")},
-                "baseline": base, "s_per_mpx": info["detect_s"] / (npx / 1e6),
-                "baseline_s_per_mpx": b_dt / (npx / 1e6), "warnings": info["warnings"]})
-            print(f"{row['image_id']}: recall {ours['recall']:.2f} precision "
-                  f"{ours['precision']:.2f} centre {ours['centre_err_px_median']:.2f} px "
-                  f"diam {ours['diameter_err_pct_median']:.1f} % (baseline F1 "
-                  f"{base['f1']:.2f})", flush=True)
+    sets = [("simulated", plan, None)]
+    sets.append(("lowsun", QUICK_LOWSUN if args.quick else FULL_LOWSUN, LOWSUN_FILE))
+    results["lowsun"] = []
+    for set_name, set_plan, suite_file in sets:
+        for suite, n in set_plan.items():
+            # (the low-Sun frames keep their 768 px in --quick too: a 384 px one has
+            # almost no catalogue craters)
+            small = args.quick and set_name == "simulated"
+            tag = 'q384' if small else ('q768' if args.quick else 'f')
+            folder = cache / f"{suite}-{args.seed}-{tag}"
+            index = folder / "index.json"
+            if not index.exists() or json.loads(index.read_text()).get("n") != n:
+                render_suite(suite, n=n, seed=args.seed, out=folder,
+                             overrides=overrides if small else None, path=suite_file)
+            for row in json.loads(index.read_text())["images"]:
+                results[set_name].append(run_simulated(folder, row, suite, cache))
     for iid in REAL[:1] if args.quick else REAL:
         image = REPO / "sample_images" / f"{iid}.png"
         res, uv, d, info, cor = run_pipeline(image, cache / "runs")
@@ -269,7 +323,11 @@ def main(argv=None) -> int:
         base = score(b_uv, b_d, t_uv, t_d)
         sim_res, sim_m = similarity_residual(uv, d, t_uv, t_d)
         ours["centre_err_px_after_similarity"] = sim_res
+        off = sun_frame_offsets(uv, d, t_uv, t_d, sun_azimuth_deg=sun_azimuth_raw(cor))
         results["real"].append({"image_id": iid, "status": res.status, "ours": ours,
+                                "sun_offsets": {k: v for k, v in off.items()
+                                                if not isinstance(v, np.ndarray)},
+                                "_off": off,
                                 "baseline": base, "similarity": sim_m,
                                 "s_per_mpx": info["detect_s"] / (npx / 1e6),
                                 "baseline_s_per_mpx": b_dt / (npx / 1e6)})
@@ -277,7 +335,13 @@ def main(argv=None) -> int:
               f"{ours['centre_err_px_median']:.1f} px raw, {sim_res:.2f} px after similarity",
               flush=True)
     results["summary"] = {"simulated": aggregate(results["simulated"]),
+                          "lowsun": aggregate(results["lowsun"]),
                           "real": aggregate(results["real"])}
+    results["sun_offsets"] = {k: offsets_summary(results[k])
+                              for k in ("simulated", "lowsun", "real")}
+    for k in ("simulated", "lowsun", "real"):
+        for r in results[k]:
+            r.pop("_off", None)
     fr = [r["ours_fresh"] for r in results["simulated"]]
     n_f = sum(x["n_true"] for x in fr)
     results["summary"]["simulated"]["recall_fresh"] = (sum(x["tp"] for x in fr) / n_f
@@ -290,12 +354,19 @@ def main(argv=None) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(_clean(results), indent=1) + "\n")
     s = results["summary"]
-    for name in ("simulated", "real"):
+    for name in ("simulated", "lowsun", "real"):
         a = s[name]
         print(f"{name}: recall {a['recall']:.3f} precision {a['precision']:.3f} F1 {a['f1']:.3f}"
               f" | centre {a['centre_err_px_median']:.2f} px | diam "
               f"{a['diameter_err_pct_median']:.2f} % | {a['s_per_mpx']:.2f} s/Mpx | "
               f"baseline F1 {a['baseline']['f1']:.3f}")
+        o = results["sun_offsets"][name]
+        if o["n"]:
+            print(f"  along-Sun offset: median {o['along_median_px']:+.2f} px "
+                  f"({o['along_median_pct_d']:+.2f} % of D), const "
+                  f"{o.get('along_const_px', float('nan')):+.2f} px + "
+                  f"{o.get('along_slope', float('nan')):+.4f} D; across median "
+                  f"{o['across_median_px']:+.2f} px (n={o['n']})")
     return 0
 
 

@@ -195,10 +195,11 @@ def crater_template(radius_px: float, *, sun_azimuth_deg: float, sun_elevation_d
 
 
 @functools.lru_cache(maxsize=256)
-def _cached_template(radius_px, sun_azimuth_deg, sun_elevation_deg, depth_ratio=0.2):
+def _cached_template(radius_px, sun_azimuth_deg, sun_elevation_deg, depth_ratio=0.2,
+                     rim_ratio=0.04):
     t = crater_template(radius_px, sun_azimuth_deg=sun_azimuth_deg,
                         sun_elevation_deg=sun_elevation_deg, depth_ratio=depth_ratio,
-                        oversample=2)
+                        rim_ratio=rim_ratio, oversample=2)
     t.setflags(write=False)
     return t
 
@@ -261,9 +262,10 @@ def detect_craters(image, *, sun_azimuth_deg: float, sun_elevation_deg: float = 
                    mask=None, gsd_km: float | None = None, min_diameter_px: float = 6.0,
                    max_diameter_px: float | None = None, scales_per_octave: int = 4,
                    ncc_threshold: float = 0.3, ncc_sigma: float = 6.0,
-                   min_confidence: float = 0.33, max_candidates: int = 4000,
+                   min_confidence: float = 0.35, max_candidates: int = 4000,
                    fit_ellipse: bool = True, n_rays: int = 48,
-                   template_depth_ratios=(0.2,), min_valid_fraction: float = 0.6,
+                   template_depth_ratios=(0.2,), shallow_depth_ratios=(0.05,),
+                   shallow_min_diameter_px: float = 16.0, min_valid_fraction: float = 0.6,
                    amplitude_ref: float = 0.8) -> Craters:
     """Detect craters in an image lit from a known direction.
 
@@ -299,6 +301,11 @@ def detect_craters(image, *, sun_azimuth_deg: float, sun_elevation_deg: float = 
     template_depth_ratios : sequence of float, optional
         Depth/diameter of the template craters; several give one correlation each per scale
         (the best is kept), e.g. (0.2, 0.08) for fresh and degraded craters.
+    shallow_depth_ratios : sequence of float, optional
+        Further templates of degraded craters (depth/diameter, with a rim of a fifth of the
+        depth), correlated only for craters of at least ``shallow_min_diameter_px`` (on the
+        coarser pyramid levels, where they cost little).
+    shallow_min_diameter_px : float, optional
     min_valid_fraction : float, optional
         Candidates whose bounding square of the rim holds fewer valid pixels (inside the
         image and the mask) than this fraction are dropped; 0.6 keeps craters cut by the
@@ -355,9 +362,12 @@ def detect_craters(image, *, sun_azimuth_deg: float, sun_elevation_deg: float = 
         lim, lvalid_frac = levels[lev]["image"], levels[lev]["valid"]
         rl = r / 2.0**lev
         score = None
-        for dr in template_depth_ratios:
+        family = [(float(dr), 0.04) for dr in template_depth_ratios]
+        if 2.0 * r >= shallow_min_diameter_px:
+            family += [(float(dr), 0.2 * float(dr)) for dr in shallow_depth_ratios]
+        for dr, rr in family:
             tmpl = _cached_template(round(rl, 3), round(sun_azimuth_deg % 360.0, 2),
-                                    round(sun_elevation_deg, 2), round(float(dr), 4))
+                                    round(sun_elevation_deg, 2), round(dr, 4), round(rr, 4))
             k = tmpl.shape[0] // 2
             if lim.shape[0] <= tmpl.shape[0] or lim.shape[1] <= tmpl.shape[1]:
                 break

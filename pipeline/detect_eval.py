@@ -4,7 +4,10 @@
 camera and pose: centre and rim ellipse (a circle of the crater's diameter on the sphere,
 projected through the camera with its distortion, ellipse fitted by OpenCV).
 :func:`score` matches detections to the truth one-to-one and reports recall, precision and F1
-per diameter bin, centre and diameter errors.
+per diameter bin, centre and diameter errors. :func:`sun_frame_offsets` splits the centre
+errors of matched craters into their components along and across the direction towards the
+Sun and fits ``offset = constant + slope * D`` to tell a detector bias (which grows with the
+crater, a fraction of D) from a pose error (a constant shift in px).
 """
 
 from __future__ import annotations
@@ -17,7 +20,7 @@ import numpy as np
 from pipeline.crater_detection import match_craters
 from pipeline.selenography import R_MOON_KM
 
-__all__ = ["project_craters", "score", "DEFAULT_BINS"]
+__all__ = ["project_craters", "score", "sun_frame_offsets", "DEFAULT_BINS"]
 
 #: Diameter bins, px (lower edges; the last is open).
 DEFAULT_BINS = (10.0, 20.0, 40.0, 80.0, 160.0)
@@ -154,3 +157,55 @@ def score(det_uv, det_d, true_uv, true_d, *, min_diameter_px: float = 10.0,
             "diameter_err_pct_median": float(np.median(np.abs(de))) if len(de) else float("nan"),
             "diameter_bias_pct": float(np.median(de)) if len(de) else float("nan"),
             "bins": per_bin}
+
+
+def sun_frame_offsets(det_uv, det_d, true_uv, true_d, *, sun_azimuth_deg: float,
+                      min_diameter_px: float = 10.0) -> dict:
+    """Centre errors of matched craters in the Sun's frame of the image.
+
+    Parameters
+    ----------
+    det_uv : array_like, shape (N, 2)
+    det_d : array_like, shape (N,)
+        Detected diameters, px.
+    true_uv : array_like, shape (M, 2)
+    true_d : array_like, shape (M,)
+    sun_azimuth_deg : float
+        Direction towards the Sun in the image, ``atan2(dv, du)``, degrees.
+    min_diameter_px : float, optional
+        Only truth craters at least this large are used.
+
+    Returns
+    -------
+    dict
+        ``along_px, across_px, diameter_px (K,)`` per matched pair (detected minus true;
+        ``along`` > 0: the detection lies towards the Sun; ``across``: 90 deg counter-clockwise
+        from it in (u, v)), and the summary ``n, along_median_px, across_median_px,
+        along_median_frac_d`` (along / D), ``along_const_px, along_slope`` and
+        ``across_const_px, across_slope`` (least squares ``offset = const + slope * D``:
+        a detector bias shows as a slope, a pose error as a constant).
+    """
+    du, dd = np.asarray(det_uv, float).reshape(-1, 2), np.asarray(det_d, float).reshape(-1)
+    tu, td = np.asarray(true_uv, float).reshape(-1, 2), np.asarray(true_d, float).reshape(-1)
+    if len(du) != len(dd) or len(tu) != len(td):
+        raise ValueError("det_uv/det_d and true_uv/true_d must have matching lengths")
+    pairs = match_craters(du, dd, tu, td)
+    pairs = pairs[td[pairs[:, 1]] >= min_diameter_px] if len(pairs) else pairs.reshape(0, 2)
+    a = math.radians(sun_azimuth_deg)
+    s = np.array([math.cos(a), math.sin(a)])
+    c = np.array([-s[1], s[0]])
+    off = du[pairs[:, 0]] - tu[pairs[:, 1]] if len(pairs) else np.zeros((0, 2))
+    D = td[pairs[:, 1]] if len(pairs) else np.zeros(0)
+    along, across = off @ s, off @ c
+    out = {"along_px": along, "across_px": across, "diameter_px": D, "n": int(len(D))}
+    nan = float("nan")
+    out["along_median_px"] = float(np.median(along)) if len(D) else nan
+    out["across_median_px"] = float(np.median(across)) if len(D) else nan
+    out["along_median_frac_d"] = float(np.median(along / D)) if len(D) else nan
+    for name, y in (("along", along), ("across", across)):
+        if len(D) >= 3 and np.ptp(D) > 0:
+            coef = np.linalg.lstsq(np.c_[np.ones_like(D), D], y, rcond=None)[0]
+        else:
+            coef = (nan, nan)
+        out[f"{name}_const_px"], out[f"{name}_slope"] = float(coef[0]), float(coef[1])
+    return out

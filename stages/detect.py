@@ -42,7 +42,7 @@ class DetectConfig:
     scales_per_octave: int = 4
     ncc_threshold: float = 0.3
     ncc_sigma: float = 6.0
-    min_confidence: float = 0.33
+    min_confidence: float = 0.35
     max_candidates: int = 4000
     fit_ellipse: bool = True
     n_rays: int = 48
@@ -51,6 +51,8 @@ class DetectConfig:
     rectify_min_tilt_deg: float = 5.0
     rectify_max_mpx: float = 4.0
     template_depth_ratios: tuple[float, ...] = (0.2,)
+    shallow_depth_ratios: tuple[float, ...] = (0.05,)
+    shallow_min_diameter_px: float = 16.0
     min_valid_fraction: float = 0.6
     amplitude_ref: float = 0.8
 
@@ -96,6 +98,8 @@ class Detect(Stage):
                 ncc_sigma=cfg.ncc_sigma, min_confidence=cfg.min_confidence,
                 max_candidates=cfg.max_candidates, fit_ellipse=cfg.fit_ellipse,
                 n_rays=cfg.n_rays, template_depth_ratios=cfg.template_depth_ratios,
+                shallow_depth_ratios=cfg.shallow_depth_ratios,
+                shallow_min_diameter_px=cfg.shallow_min_diameter_px,
                 min_valid_fraction=cfg.min_valid_fraction, amplitude_ref=cfg.amplitude_ref)
         t_detect = time.perf_counter() - t0
         if cfg.max_craters > 0 and len(craters) > cfg.max_craters:

@@ -19,7 +19,7 @@ from pipeline.crater_detection import (
     warp_homography,
 )
 from pipeline.crater_scene import crater_scene, random_craters
-from pipeline.detect_eval import score
+from pipeline.detect_eval import score, sun_frame_offsets
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -172,3 +172,45 @@ def test_real_apollo_frame_against_the_catalogue(tmp_path):
     assert s["diameter_err_pct_median"] <= 8.0
     meta = json.loads(next(tmp_path.glob("*/02_detect/v*/detect.json")).read_text())
     assert meta["n_detected"] == len(uv)
+    # the centres' offset from the SPICE projections is a shift of the whole frame (about 10
+    # px, away from the Sun): the same for small and large craters, i.e. the pose's error, not
+    # a shading bias of the detector (which would grow with the diameter)
+    off = sun_frame_offsets(uv, d, t_uv, t_d, sun_azimuth_deg=meta["sun_azimuth_deg"])
+    assert off["n"] >= 15
+    assert -14.0 < off["along_const_px"] < -6.0
+    assert abs(off["along_slope"]) < 0.1
+
+
+@pytest.mark.parametrize("az,el", [(140.0, 20.0), (0.0, 15.0)])
+def test_no_along_sun_centre_bias_under_a_low_sun(az, el):
+    """Centres are not pulled towards or away from the Sun (incidence 70-75 deg)."""
+    rng = np.random.default_rng(11)
+    cr = random_craters((512, 512), 50, min_diameter_px=10, max_diameter_px=120, rng=rng)
+    img = crater_scene((512, 512), cr, sun_azimuth_deg=az, sun_elevation_deg=el,
+                       roughness=0.4, noise=0.02, albedo_variation=0.05, seed=3)
+    det = detect_craters(img, sun_azimuth_deg=az, sun_elevation_deg=el)
+    off = sun_frame_offsets(np.c_[det.u_px, det.v_px], det.diameter_px, cr[:, :2], cr[:, 2],
+                            sun_azimuth_deg=az)
+    assert off["n"] >= 40
+    assert abs(off["along_median_px"]) < 0.25
+    assert abs(off["across_median_px"]) < 0.25
+    assert abs(off["along_median_frac_d"]) < 0.01
+
+
+def test_sun_frame_offsets_tell_a_shift_from_a_bias():
+    rng = np.random.default_rng(2)
+    t_uv = rng.uniform(50, 950, (40, 2))
+    t_d = rng.uniform(10, 150, 40)
+    sun = np.array([0.0, 1.0])  # towards +v (azimuth 90 deg)
+    shifted = sun_frame_offsets(t_uv + 5.0 * sun, t_d, t_uv, t_d, sun_azimuth_deg=90.0)
+    assert shifted["n"] == 40
+    assert shifted["along_const_px"] == pytest.approx(5.0)
+    assert shifted["along_slope"] == pytest.approx(0.0, abs=1e-9)
+    assert shifted["across_median_px"] == pytest.approx(0.0, abs=1e-9)
+    biased = sun_frame_offsets(t_uv - 0.03 * t_d[:, None] * sun, t_d, t_uv, t_d,
+                               sun_azimuth_deg=90.0)
+    assert biased["along_slope"] == pytest.approx(-0.03)
+    assert biased["along_const_px"] == pytest.approx(0.0, abs=1e-9)
+    assert biased["along_median_frac_d"] == pytest.approx(-0.03)
+    with pytest.raises(ValueError):
+        sun_frame_offsets(t_uv, t_d[:3], t_uv, t_d, sun_azimuth_deg=0.0)
