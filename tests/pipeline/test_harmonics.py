@@ -103,7 +103,6 @@ def test_raster_fallback_for_grids_that_do_not_tile_the_sphere():
     assert m1 == "quadrature"
 
 
-@pytest.mark.skipif(not LDEM4.exists(), reason="data/dem/LDEM_4.LBL not in the project")
 def test_ldem4_cof_matches_published_lola():
     from pipeline.dem import open_dem
 
@@ -132,7 +131,6 @@ def test_ulcn2005_matches_its_published_harmonic_model(shared_data):
     assert coef.c[0, 0] + 1737.4 == pytest.approx(1737.0258, abs=0.01)
 
 
-@pytest.mark.skipif(not LDEM4.exists(), reason="data/dem/LDEM_4.LBL not in the project")
 def test_cli_cof_json(capsys):
     from pipeline.cli import main
 
@@ -146,7 +144,6 @@ def test_cli_cof_json(capsys):
     assert main(["catalogue", "cof", "--degree", "0"]) == 2
 
 
-@pytest.mark.skipif(not UNIFIED.is_file(), reason="data/catalogue/unified.parquet not built")
 def test_cli_cof_catalogue(capsys):
     from pipeline.cli import main
 

@@ -156,8 +156,7 @@ def test_real_catalogue_apollo15_area(repo_root):
     from pipeline.catalogue import load_catalogue
 
     path = repo_root / "data" / "catalogue" / "unified.parquet"
-    if not path.is_file():
-        pytest.skip("data/catalogue/unified.parquet not built in this checkout")
+    assert path.is_file(), "the project ships data/catalogue/unified.parquet"
     cat = load_catalogue(path)
     up = view_pose(-20.5, 145.0, 0.0)[1]
     near = np.flatnonzero(cat.xyz_km @ (up / np.linalg.norm(up)) >= 1737.4 * np.cos(0.35))

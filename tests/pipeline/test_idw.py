@@ -107,8 +107,6 @@ def test_loo_needs_two_objects_and_checks_shapes():
         select_reference(np.zeros(3), np.zeros((3, 3)), radius_km=1.0, shape="ball")
 
 
-@pytest.mark.skipif(not (UNIFIED.is_file() and LDEM4.exists()),
-                    reason="catalogue or LDEM_4 not in the project")
 def test_cli_heights_real_point(tmp_path, capsys):
     from pipeline.cli import main
 

@@ -224,8 +224,7 @@ def test_real_isis_control_network_resection(repo_root):
     from stages._fix_inputs import ideal_intrinsics
 
     net = repo_root / "data" / "isis" / "apollo_network"
-    if not (net / "measures.csv").is_file():
-        pytest.skip("data/isis/apollo_network not in this checkout")
+    assert (net / "measures.csv").is_file(), "the project ships data/isis/apollo_network"
     images = json.loads((net / "images.json").read_text())
     rows = list(csv.DictReader(open(net / "measures.csv")))
     n_done = 0

@@ -201,7 +201,6 @@ def test_crossmatch_mutual_nearest():
 # --------------------------------------------------------------------------- real data, CLI
 
 
-@pytest.mark.skipif(not UNIFIED.is_file(), reason="data/catalogue/unified.parquet not built")
 def test_real_catalogue_pair_lroc_iau(tmp_path):
     from pipeline.cli import main
 

@@ -112,10 +112,7 @@ def test_real_apollo_frame_end_to_end(tmp_path, repo_root):
 
     img = repo_root / "sample_images" / "AS15-M-0297.png"
     truth_path = repo_root / "sample_images" / "AS15-M-0297.truth.json"
-    if not (img.is_file() and truth_path.is_file()):
-        import pytest
-
-        pytest.skip("sample_images/AS15-M-0297 not in this checkout")
+    assert img.is_file() and truth_path.is_file(), "the project ships sample_images/AS15-M-0297"
     assert cli_main(["run", str(img), "--out", str(tmp_path), "--to", "resect"]) == 0
     fix = json.loads(next((tmp_path / "AS15-M-0297").glob("04_resect/v*/fix.json")).read_text())
     truth = json.loads(truth_path.read_text())
