@@ -1,6 +1,6 @@
 # selenofix: one command each on a fresh clone (install happens when needed).
 #   make run IMAGE=sample_images/AS15-M-0297.png   [OUT=runs] [FROM=stage] [TO=stage] [FORCE=1] [ARGS='--set detect.x=1']
-#   make test | make bench | make lint | make clean
+#   make test | make bench | make lint | make clean | make samples catalogue figures (need ../shared/data)
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
@@ -45,3 +45,16 @@ lint: $(STAMP_TEST)
 clean:
 	rm -rf runs .pytest_cache .ruff_cache build *.egg-info
 	find . -name __pycache__ -type d -prune -exec rm -rf {} +
+
+# Derived data (need ../shared/data beside the checkout); each writes its provenance.
+.PHONY: samples catalogue figures
+samples: $(STAMP)
+	$(BIN)/python scripts/derive_dem_data.py
+	$(BIN)/python scripts/derive_isis_data.py
+	$(BIN)/python scripts/make_sample_images.py
+
+catalogue: $(STAMP)
+	$(BIN)/python scripts/derive_catalogue.py
+
+figures: $(STAMP)
+	$(BIN)/python scripts/make_simulator_figures.py
