@@ -8,8 +8,11 @@ into place with its manifest. Nothing is written for an image before its inputs 
 
 from __future__ import annotations
 
+import json
 import logging
+import os
 import shutil
+import tempfile
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -200,7 +203,6 @@ def run_image(
                 f"(key {keys[stage.name]}); run without --from to compute it")
 
     image_dir.mkdir(parents=True, exist_ok=True)
-    (image_dir / "config.yaml").parent.mkdir(parents=True, exist_ok=True)
     _write_text_atomic(image_dir / "config.yaml", dump_settings(settings))
     result = ImageResult(image_id=image_id, status="partial", image_dir=image_dir)
     inputs: dict[str, Path] = {}
@@ -250,8 +252,6 @@ def _fix_in(result: ImageResult) -> Path | None:
 
 
 def _read_json(path: Path) -> dict[str, Any]:
-    import json
-
     with open(path, encoding="utf-8") as fh:
         return json.load(fh)
 
@@ -261,9 +261,6 @@ def _write_fix(image_dir: Path, fix: dict[str, Any]) -> None:
 
 
 def _write_text_atomic(path: Path, text: str) -> None:
-    import os
-    import tempfile
-
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
     with os.fdopen(fd, "w", encoding="utf-8") as fh:
         fh.write(text)
