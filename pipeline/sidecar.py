@@ -10,14 +10,13 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from pipeline.atomic import atomic_write
 from pipeline.errors import InputError
 
 SCHEMA = "selenofix.image/1"
@@ -231,18 +230,9 @@ def load_sidecar(path: str | Path) -> Sidecar:
 
 def write_json_atomic(path: str | Path, doc: Any) -> None:
     """Write a JSON document atomically (temporary file in the same folder, then rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            json.dump(doc, fh, indent=2, allow_nan=False, default=_to_jsonable)
-            fh.write("\n")
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_write(path) as fh:
+        json.dump(doc, fh, indent=2, allow_nan=False, default=_to_jsonable)
+        fh.write("\n")
 
 
 def _to_jsonable(obj: Any) -> Any:

@@ -14,14 +14,13 @@ from __future__ import annotations
 
 import csv
 import json
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
 import numpy as np
 
+from pipeline.atomic import atomic_write
 from pipeline.camera import Pose, camera_from_sidecar, intersect_dem, rays_world
 from pipeline.catalogue import load_catalogue
 from pipeline.dem import open_dem
@@ -75,13 +74,11 @@ def octant_table(rows: list[dict]) -> list[dict]:
 
 
 def _write_csv(path: Path, columns, rows) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    with os.fdopen(fd, "w", newline="") as fh:
+    with atomic_write(path, newline="") as fh:
         wr = csv.DictWriter(fh, fieldnames=list(columns))
         wr.writeheader()
         for r in rows:
             wr.writerow({k: (f"{v:.6f}" if isinstance(v, float) else v) for k, v in r.items()})
-    os.replace(tmp, path)
 
 
 def _plot(path: Path, rows: list[dict]) -> None:

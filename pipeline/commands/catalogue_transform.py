@@ -16,13 +16,12 @@ from __future__ import annotations
 import csv
 import json
 import math
-import os
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from pipeline.atomic import atomic_write
 from pipeline.errors import InputError
 
 MODELS = ("best", "rigid", "similarity", "affine", "poly2", "poly3")
@@ -261,24 +260,16 @@ def write_transformed(path: Path, src: dict, fit, model_name: str, in_fit) -> in
     x = x / np.linalg.norm(x, axis=1, keepdims=True) * R_MOON_KM  # directions: on the sphere
     lat, lon, _ = xyz_to_latlon(x)
     shift = np.linalg.norm(x - y, axis=1)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", newline="") as fh:
-            wr = csv.writer(fh)
-            wr.writerow(["source", "source_id", "lat_deg", "lon_deg", "diameter_km",
-                         "lat_orig_deg", "lon_orig_deg", "shift_km", "x_km", "y_km", "z_km",
-                         "model", "in_fit"])
-            for i in range(len(lat)):
-                wr.writerow([src["name"], src["source_id"][i], f"{lat[i]:.6f}", f"{lon[i]:.6f}",
-                             f"{src['diameter_km'][i]:.4f}", f"{src['lat_deg'][i]:.6f}",
-                             f"{src['lon_deg'][i]:.6f}", f"{shift[i]:.4f}", f"{x[i, 0]:.4f}",
-                             f"{x[i, 1]:.4f}", f"{x[i, 2]:.4f}", model_name, int(in_fit[i])])
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_write(path, newline="") as fh:
+        wr = csv.writer(fh)
+        wr.writerow(["source", "source_id", "lat_deg", "lon_deg", "diameter_km",
+                     "lat_orig_deg", "lon_orig_deg", "shift_km", "x_km", "y_km", "z_km",
+                     "model", "in_fit"])
+        for i in range(len(lat)):
+            wr.writerow([src["name"], src["source_id"][i], f"{lat[i]:.6f}", f"{lon[i]:.6f}",
+                         f"{src['diameter_km'][i]:.4f}", f"{src['lat_deg'][i]:.6f}",
+                         f"{src['lon_deg'][i]:.6f}", f"{shift[i]:.4f}", f"{x[i, 0]:.4f}",
+                         f"{x[i, 1]:.4f}", f"{x[i, 2]:.4f}", model_name, int(in_fit[i])])
     return len(lat)
 
 

@@ -13,13 +13,12 @@ from __future__ import annotations
 import csv
 import json
 import math
-import os
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from pipeline.atomic import atomic_write
 from pipeline.errors import InputError
 
 DEFAULT_DEM = Path(__file__).resolve().parents[2] / "data" / "dem" / "LDEM_4.LBL"
@@ -68,22 +67,14 @@ def _write_selection(path: Path, cat, res: dict) -> None:
     sel = res["selection"]
     cols = [c for c in ("id", "name", "source", "lat_deg", "lon_deg", "diameter_km", "xi",
                         "eta", "zeta", "octant") if c in cat.table.column_names]
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", newline="") as fh:
-            wr = csv.writer(fh)
-            wr.writerow(cols + ["h_km", "distance_km", "weight", "h_loo_km"])
-            for k, i in enumerate(sel["index"]):
-                vals = [cat.column(c)[i] for c in cols]
-                vals = [f"{v:.6f}" if isinstance(v, float | np.floating) else v for v in vals]
-                wr.writerow(vals + [f"{sel['h_km'][k]:.5f}", f"{sel['distance_km'][k]:.9g}",
-                                    f"{sel['weight'][k]:.9g}", f"{sel['h_loo_km'][k]:.5f}"])
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_write(path, newline="") as fh:
+        wr = csv.writer(fh)
+        wr.writerow(cols + ["h_km", "distance_km", "weight", "h_loo_km"])
+        for k, i in enumerate(sel["index"]):
+            vals = [cat.column(c)[i] for c in cols]
+            vals = [f"{v:.6f}" if isinstance(v, float | np.floating) else v for v in vals]
+            wr.writerow(vals + [f"{sel['h_km'][k]:.5f}", f"{sel['distance_km'][k]:.9g}",
+                                f"{sel['weight'][k]:.9g}", f"{sel['h_loo_km'][k]:.5f}"])
 
 
 def main(args) -> int:
