@@ -57,8 +57,9 @@ def drape(camera, pose, sun, mosaic):
                             sun=sun).image.astype(np.float32)
 
 
-# crater fixes compared: the default configuration, resect without (plain) and with the systematic nuisances
-# (common image shift and height) at the magnitudes measured against SPICE (resect.md)
+# crater fixes compared: the default configuration, resect without (plain) and with the
+# systematic nuisances (common image shift and height) at the magnitudes measured against
+# SPICE (resect.md)
 FIX_VARIANTS = {"default": [],
                 "plain": ["--set", "resect.bias_sigma_px=0", "--set", "resect.height_sigma_km=0"],
                 "nuisance_8px_1km": ["--set", "resect.bias_sigma_px=8", "--set",
@@ -156,10 +157,34 @@ def run_image(iid: str, *, bands, mosaics, dem, tmp: Path) -> dict:
     return row
 
 
+def write_reference(row: dict, mosaic: str, bands) -> Path:
+    """The reference pose as a ``selenofix.truth/1`` file beside the sample frame."""
+    from pipeline.atomic import atomic_write
+
+    iid, ref = row["image_id"], row["reference"]
+    truth = json.loads((REPO / "sample_images" / f"{iid}.truth.json").read_text())
+    doc = {"schema": truth["schema"], "image_id": iid, "frame": "MOON_ME",
+           "position_km": ref["C_km"], "cam_from_world_rotation": ref["R"],
+           "source": {"pose_source": "LROC WAC mosaic draped on LOLA LDEM_4, ECC registration "
+                                     "(pipeline/mosaic_registration.py, "
+                                     "bench/bench_real_reference.py --write-reference)",
+                      "mosaic": Path(sim.ALBEDO_FILES[mosaic]).name,
+                      "bands_px": [list(b) for b in bands], "grid_px": N_PX,
+                      "repeatability_km": ref["rms_spread_km"],
+                      "repeatability_deg": ref["rms_spread_deg"],
+                      "vs_spice": ref["vs_spice"], "image": f"{iid}.png"}}
+    path = REPO / "sample_images" / f"{iid}.wac_reference.json"
+    with atomic_write(path) as fh:
+        fh.write(json.dumps(doc, indent=1) + "\n")
+    return path
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=REPO / "bench/results/real_reference.json")
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--write-reference", action="store_true",
+                    help="write sample_images/<id>.wac_reference.json (the reference poses)")
     a = ap.parse_args(argv)
     bands = BANDS[1:2] if a.quick else BANDS
     mosaics = ["wac"] + ([] if a.quick or not sim.ALBEDO_FILES["wac_full"].exists()
@@ -175,6 +200,9 @@ def main(argv=None) -> int:
            "mosaics": mosaics, "images": rows, "wall_s": time.perf_counter() - t0}
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text(json.dumps(res, indent=1))
+    if a.write_reference:
+        for r in rows:
+            write_reference(r, mosaics[-1], bands)
     for r in rows:
         ref = r["reference"]
         print(f"{r['image_id']}: WAC reference vs SPICE {ref['vs_spice']['position_km']:.3f} km "
