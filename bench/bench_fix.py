@@ -1,26 +1,35 @@
 """Benchmark of stages ``identify`` + ``resect``: fix rate, wrong fixes, accuracy, consistency.
 
-Suites (all seeded):
+Suites (all seeded; identify runs with the configured ``identify`` section):
 
 * ``tracking``: views of the real unified catalogue (``data/catalogue/unified.parquet``) from
   random places (|lat| <= 55, any longitude), 80-150 km altitude, yaw any, tilt 2 deg rms, the
   Apollo-like pinhole (1012 px, f = 672.2 px); detections = catalogue craters >= 8 px projected
   with 1 px noise, 85 % detected, 5 spurious; prior 5 km / 1 deg (per axis) off. Identify
   (tracking) + resect + integrity checks, with pycolmap and with the OpenCV USAC baseline.
-* ``lost``: the same views, prior position 100 km off (sigma 100 km), attitude unknown.
-* ``simulated``: images rendered by ``selenofix simulate suite highlands`` (the simulator's
-  own priors and noise) through the whole pipeline; error against the simulator's truth.
+* ``tracking_15plus``: the same, views drawn until 200 have >= 15 catalogue craters detected
+  (``n_views_drawn`` says how many were drawn).
+* ``lost`` / ``lost_15plus``: the same views, prior position 100 km off (sigma 100 km),
+  attitude unknown.
+* ``simulated``: images rendered by ``selenofix simulate suite highlands`` and ``maria``
+  through detect and identify, then resect alone under several settings (``SIM_VARIANTS``:
+  the stage as it was, without nuisances, and the error model measured on the simulator's
+  truth, :func:`simulator_error_model`); error against the simulator's truth.
 * ``apollo``: the real Apollo 15 Metric frames of ``sample_images/`` through the whole pipeline
   (correct, detect, identify, resect), prior perturbed to 10 km / 1 deg off the SPICE pose of the
   ISIS cube; error against that SPICE pose.
 
+Every no-fix is counted by its reason (the failed check, or identify's failing step) and by
+the number of catalogue craters detected in the view (``by_seen``).
+
 Metrics: fix rate, wrong-fix rate (fixed with error > 5 sigma (Mahalanobis) or > 10 GSD),
 median position error (m and GSD), median attitude error, median error / CRLB (norm of error
-over sqrt(trace CRLB)), mean position NEES (expected 3), median time per image.
+over sqrt(trace CRLB)), mean position NEES (expected 3), median and p95 time per image.
 
 Usage::
 
-    python bench/bench_fix.py --out bench/results/fix.json [--quick]
+    python bench/bench_fix.py --out bench/results/fix.json [--quick] [--sim-cache DIR]
+        [--n-sim N] [--no-apollo]
 """
 
 from __future__ import annotations
@@ -56,8 +65,11 @@ K = intrinsics(F_PX, W, H)
 METHODS = ("pycolmap", "opencv-usac_magsac")
 
 
-def _views(cat_xyz, cat_d, n, rng):
+def _views(cat_xyz, cat_d, n, rng, *, min_seen: int = 0):
+    """``n`` random views (see the module docstring); with ``min_seen``, views in which fewer
+    catalogue craters are detected are drawn again (their count is ``_views.n_drawn``)."""
     out = []
+    n_drawn = 0
     while len(out) < n:
         lat, lon = rng.uniform(-55, 55), rng.uniform(-180, 180)
         alt = rng.uniform(80, 150)
@@ -67,7 +79,39 @@ def _views(cat_xyz, cat_d, n, rng):
         near = np.flatnonzero(cat_xyz @ up >= R_MOON_KM * np.cos(400 / R_MOON_KM))
         v = synthetic_view(cat_xyz[near], cat_d[near], R, C, K, width=W, height=H,
                            sigma_px=1.0, p_detect=0.85, n_spurious=5, rng=rng)
-        out.append((v, near, alt))
+        n_drawn += 1
+        if np.count_nonzero(v.truth >= 0) >= min_seen:
+            out.append((v, near, alt))
+    _views.n_drawn = n_drawn
+    return out
+
+
+SEEN_BINS = ((0, 8, "<8"), (8, 12, "8-11"), (12, 15, "12-14"), (15, 10**9, ">=15"))
+
+
+def _reason_key(reason: str) -> str:
+    """A no-fix reason without its numbers: the failed check(s) or identify's failing step."""
+    import re
+
+    if not reason:
+        return "?"
+    key = re.sub(r"\d+(\.\d+)?(e-?\d+)?", "N", reason)
+    return key.split(" (")[0] if key.startswith("guided") else key
+
+
+def _breakdown(rows) -> dict:
+    """Outcomes by the number of catalogue craters detected (``seen``): fixed, and each
+    normalised no-fix reason with its count."""
+    out = {}
+    for lo, hi, name in SEEN_BINS:
+        rr = [r for r in rows if lo <= r["n_catalogue_detected"] < hi]
+        reasons: dict[str, int] = {}
+        for r in rr:
+            if r["status"] != "fixed":
+                k = _reason_key(r.get("reason", ""))
+                reasons[k] = reasons.get(k, 0) + 1
+        out[name] = {"n": len(rr), "fixed": sum(r["status"] == "fixed" for r in rr),
+                     "no_fix": dict(sorted(reasons.items(), key=lambda kv: -kv[1]))}
     return out
 
 
@@ -123,41 +167,65 @@ def _summary(rows):
         "mean_nees": float(np.mean([r["nees"] for r in fixed])) if fixed else None,
         "median_time_s": float(np.median([r["time_s"] for r in rows])),
         "p95_time_s": float(np.percentile([r["time_s"] for r in rows], 95)),
-        "no_fix_reasons": sorted({r.get("reason", "") for r in rows
-                                  if r["status"] == "no_fix"})[:10],
+        "by_seen": _breakdown(rows),
     }
 
 
-def suite_tracking(cat_xyz, cat_d, n, seed):
+def _identify_cfg():
+    """The configured ``identify`` section: the suites run with the stage's own settings."""
+    from pipeline.config import load_settings
+
+    return load_settings().section("identify")
+
+
+def suite_tracking(cat_xyz, cat_d, n, seed, *, methods=METHODS, min_seen: int = 0):
+    """Tracking mode (prior 5 km / 1 deg) on ``n`` views (with >= ``min_seen`` craters seen)."""
+    cfg = _identify_cfg()
     rng = np.random.default_rng(seed)
-    rows = {m: [] for m in METHODS}
-    for k, (v, near, alt) in enumerate(_views(cat_xyz, cat_d, n, rng)):
+    rows = {m: [] for m in methods}
+    views = _views(cat_xyz, cat_d, n, rng, min_seen=min_seen)
+    for k, (v, near, alt) in enumerate(views):
         Rp, Cp = perturb_pose(v.R, v.C, position_sigma_km=5.0, attitude_sigma_deg=1.0, rng=rng)
         prior = dict(prior_center_km=Cp, prior_position_sigma_km=5.0, prior_R=Rp,
                      prior_attitude_sigma_deg=1.0)
-        for m in METHODS:
+        for m in methods:
             t0 = time.perf_counter()
             res = identify_tracking(v.uv, v.diameter_px, cat_xyz[near], cat_d[near], K,
                                     width=W, height=H, prior_R=Rp, prior_C=Cp,
                                     position_sigma_km=5.0, attitude_sigma_deg=1.0,
-                                    min_inliers=8, method=m, seed=k)
+                                    sigma_px=cfg.sigma_px, gate_alpha=cfg.gate_alpha,
+                                    size_sigma=cfg.size_sigma,
+                                    size_gate_sigma=cfg.size_gate_sigma,
+                                    max_error_px=cfg.max_error_px,
+                                    min_inliers=cfg.min_inliers, method=m, seed=k)
             rows[m].append(_score(res, v, near, cat_xyz, alt, prior,
                                   time.perf_counter() - t0, m))
-    return rows
+    return rows, {"n_views_drawn": _views.n_drawn}
 
 
-def suite_lost(cat_xyz, cat_d, n, seed):
+def suite_lost(cat_xyz, cat_d, n, seed, *, index=None, min_seen: int = 0):
+    """Lost-in-space (prior 100 km, attitude unknown) with the stage's ``lost_*`` settings."""
+    cfg = _identify_cfg()
     rng = np.random.default_rng(seed)
     t0 = time.perf_counter()
-    index = build_triad_index(cat_xyz, cat_d, params=IndexParams())
+    if index is None:
+        index = build_triad_index(cat_xyz, cat_d, params=IndexParams())
     t_index = time.perf_counter() - t0
     rows = []
-    for k, (v, near, alt) in enumerate(_views(cat_xyz, cat_d, n, rng)):
+    views = _views(cat_xyz, cat_d, n, rng, min_seen=min_seen)
+    for k, (v, near, alt) in enumerate(views):
         Cp = v.C + rng.normal(0, 100.0, 3)
         prior = dict(prior_center_km=Cp, prior_position_sigma_km=100.0)
         t0 = time.perf_counter()
         res = identify_lost(v.uv, v.diameter_px, cat_xyz, cat_d, K, index, width=W, height=H,
-                            prior_C=Cp, position_sigma_km=100.0, min_inliers=8, seed=k)
+                            prior_C=Cp, position_sigma_km=100.0,
+                            n_det_max=cfg.lost_n_det_max, ratio_tol=cfg.lost_ratio_tol,
+                            size_log_tol=cfg.lost_size_log_tol,
+                            max_hypotheses=cfg.lost_max_hypotheses,
+                            verify_px=cfg.lost_verify_px, nadir_tol_km=cfg.lost_nadir_tol_km,
+                            max_error_px=cfg.max_error_px, min_inliers=cfg.min_inliers,
+                            method=cfg.method, seed=k,
+                            n_det_first=int(getattr(cfg, "lost_n_det_first", 0)))
         dt = time.perf_counter() - t0
         # express the pairs in the 'near' rows for scoring
         if res:
@@ -168,7 +236,8 @@ def suite_lost(cat_xyz, cat_d, n, seed):
             res.pose.inliers = res.pose.inliers[keep]
             res.inlier = res.inlier[keep]
         rows.append(_score(res, v, near, cat_xyz, alt, prior, dt, "pycolmap"))
-    return rows, {"n_triads": len(index), "build_s": t_index}
+    return rows, {"n_triads": len(index), "build_s": t_index, "n_views_drawn": _views.n_drawn}, \
+        index
 
 
 def _latest(stage_dir: Path) -> Path:
@@ -183,6 +252,40 @@ def _latest_file(image_dir: Path, stage: str, name: str) -> Path | None:
     except (StopIteration, OSError):
         return None
     return f if f.is_file() else None
+
+
+def resect_direct(run_dir: Path, image_path: Path, meta_path: Path, out_dir: Path,
+                  **overrides) -> dict:
+    """Stage ``resect`` alone on a run's saved detect/identify outputs; its ``fix.json``.
+
+    ``overrides`` replace fields of the configured ``resect`` section; a key the section
+    does not have yet (read by the stage with ``getattr``) is set on the instance, so that
+    candidate settings can be measured before they are config keys.
+    """
+    import dataclasses
+
+    from pipeline.config import load_settings, resolve_resource
+    from pipeline.sidecar import load_sidecar
+    from pipeline.stage import StageContext
+    from stages.resect import Resect
+
+    settings = load_settings()
+    cfg = settings.section("resect")
+    names = {f.name for f in dataclasses.fields(cfg)}
+    cfg = dataclasses.replace(cfg, **{k: v for k, v in overrides.items() if k in names})
+    for k, v in overrides.items():
+        if k not in names:
+            object.__setattr__(cfg, k, v)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    ctx = StageContext(
+        image_id=image_path.stem, image_path=image_path, meta_path=meta_path,
+        sidecar=load_sidecar(meta_path), config=cfg, settings=settings,
+        inputs={"detect": _latest(run_dir / "02_detect"),
+                "identify": _latest(run_dir / "03_identify")},
+        out=out_dir, resources={"catalogue": resolve_resource(settings.catalogue.path),
+                                "image": image_path, "meta": meta_path})
+    Resect().run(ctx)
+    return json.loads((out_dir / "fix.json").read_text())
 
 
 def spice_residuals(run_dir: Path, image_id: str, camera, R, C, sun_azimuth_deg: float) -> dict:
@@ -244,7 +347,8 @@ def suite_apollo(position_km=10.0, attitude_deg=1.0, seed=0):
 
     Each frame is run with the default resect settings, then resect alone again with the
     ``position_sigma`` cap lifted (``uncapped``: what the estimate and its covariance are) and
-    with the systematic nuisances off (``plain``: the model before them)."""
+    with the version-2 systematic nuisances (8 px, 1 km, uncapped). Each fix is scored against
+    SPICE and against the WAC-registered reference (``sample_images/*.wac_reference.json``)."""
     from scipy.spatial.transform import Rotation
 
     from pipeline.camera import camera_from_sidecar
@@ -255,8 +359,9 @@ def suite_apollo(position_km=10.0, attitude_deg=1.0, seed=0):
     rows = []
     tmp = Path(tempfile.mkdtemp(prefix="bench_fix_"))
     variants = {"default": [], "uncapped": ["--set", "resect.max_position_sigma_gsd=1000"],
-                "plain": ["--set", "resect.bias_sigma_px=0", "--set",
-                          "resect.height_sigma_km=0"]}
+                "nuisance_8px_1km": ["--set", "resect.bias_sigma_px=8", "--set",
+                                     "resect.height_sigma_km=1", "--set",
+                                     "resect.max_position_sigma_gsd=1000"]}
     try:
         for img in sorted((REPO / "sample_images").glob("AS15-M-*.truth.json")):
             iid = img.name.split(".")[0]
@@ -273,6 +378,8 @@ def suite_apollo(position_km=10.0, attitude_deg=1.0, seed=0):
             mp = tmp / f"{iid}.json"
             mp.write_text(json.dumps(meta))
             row = {"image_id": iid}
+            ref_path = REPO / "sample_images" / f"{iid}.wac_reference.json"
+            ref = json.loads(ref_path.read_text()) if ref_path.exists() else None
             for name, extra in variants.items():
                 t0 = time.perf_counter()
                 args = ["run", str(REPO / "sample_images" / f"{iid}.png"), "--meta", str(mp),
@@ -290,6 +397,10 @@ def suite_apollo(position_km=10.0, attitude_deg=1.0, seed=0):
                      "crlb_sigma_km": fix.get("crlb_position_sigma_km")}
                 if fix.get("status") == "fixed":
                     v.update(_score_fix(fix, R, C, fix["gsd_nadir_km"]))
+                    if ref is not None:  # the independent WAC-registered pose (real-frames.md)
+                        v["vs_wac_reference"] = _score_fix(
+                            fix, np.array(ref["cam_from_world_rotation"]),
+                            np.array(ref["position_km"]), fix["gsd_nadir_km"])
                 row[name] = v
             try:
                 dj = json.loads(_latest_file(tmp / "out" / iid, "02_detect", "detect.json")
@@ -305,69 +416,198 @@ def suite_apollo(position_km=10.0, attitude_deg=1.0, seed=0):
     return rows
 
 
-# The simulator's measured systematics (docs/resect.md): common detector offset <= 0.5 px,
-# rim plane 0.02 D above the catalogue height: the nuisance priors for the rendered suite.
-SIM_NUISANCE = ["--set", "resect.bias_sigma_px=0.5", "--set", "resect.height_sigma_km=0.1"]
+# resect settings compared on the rendered suites (docs/resect.md, "Catalogue and detection
+# error model"): the stage as it was (version 2: nuisances 8 px / 1 km, the old noise model, no
+# rim-centre correction, no data snooping), the default (version 3, real-catalogue errors), and
+# the default with the simulator layer configs/simulator.yaml (the catalogue is exact there)
+V2_MODEL = {"bias_sigma_px": 8.0, "height_sigma_km": 1.0, "sigma_px": 1.0, "sigma_rel": 0.0,
+            "cat_sigma_xy_rel": 0.01, "cat_rim_height_rel": 0.0, "cat_sigma_h_rel": 0.05,
+            "cat_sigma_h_max_km": 1.5, "rim_centre_correction": False, "snoop_alpha": 0.0}
 
 
-def suite_simulated(name: str, n: int, seed: int):
-    """Rendered images of a simulator suite through the whole pipeline; error vs truth.
+def _simulator_layer() -> dict:
+    import yaml
 
-    Resect runs with the default (real-frame) systematic model and again with the priors
-    measured on the simulator (``SIM_NUISANCE``) and with none (``plain``)."""
+    return yaml.safe_load((REPO / "configs" / "simulator.yaml").read_text())["resect"]
+
+
+SIMULATOR_MODEL = _simulator_layer()
+SIM_VARIANTS = {
+    "v2": V2_MODEL,
+    "default": {},
+    "simulator": SIMULATOR_MODEL,
+    "simulator_uncapped": {**SIMULATOR_MODEL, "max_position_sigma_gsd": 1000.0},
+}
+
+
+D_BINS_KM = ((3, 5), (5, 8), (8, 12), (12, 20), (20, 30), (30, 50), (50, 80), (80, 200))
+
+
+def simulator_error_model(truth_files, *, rim_rel: float = 0.03, rim_max_km: float = 1.5,
+                          runs: Path | None = None) -> dict:
+    """The catalogue-centre error of the simulator's truth, measured per diameter bin.
+
+    For each visible catalogue crater of each ``*.truth.json`` (pinhole cameras): the height
+    of its rendered rim plane (the radial point projecting to the truth's ``u_px, v_px``)
+    minus the catalogue's ``h_km`` (``dh``), then that minus the mean model
+    ``min(rim_rel D, rim_max_km)``; and the truth rim-ellipse centre minus the predicted one
+    (projected centre + :func:`pipeline.resection.rim_centre_offset_px`), in km on the ground
+    per axis. With ``runs`` (the runs of those images): detected minus truth ellipse centre
+    of identify's inliers, per detected diameter bin (the detection noise)."""
+    import csv
+
+    from pipeline.resection import rim_centre_offset_px
+    from stages._fix_inputs import read_craters, read_matches
+
+    cat = load_catalogue(REPO / "data" / "catalogue" / "unified.parquet")
+    where = {c: k for k, c in enumerate(cat.column("id"))}
+    h_cat = np.asarray(cat.column("h_km"), float)
+    rec = []
+    det = []
+    for tj in truth_files:
+        t = json.loads(Path(tj).read_text())
+        cam = t.get("camera", {})
+        if "cam_from_world_rotation" not in t or cam.get("model") != "pinhole":
+            continue
+        Kt = np.array([[cam["fx"], 0, cam["cx"]], [0, cam["fy"], cam["cy"]], [0, 0, 1.0]])
+        R = np.array(t["cam_from_world_rotation"])
+        tt = -R @ np.array(t["position_km"])
+        with open(str(tj).replace(".truth.json", ".truth_craters.csv"), newline="") as fh:
+            rows = [r for r in csv.DictReader(fh)
+                    if r["visible"] == "True" and r["catalogue_id"] in where]
+        for r in rows:
+            k = where[r["catalogue_id"]]
+            up = cat.xyz_km[k] / np.linalg.norm(cat.xyz_km[k])
+            p0, z0 = (lambda Xc: (Kt[:2, :2] @ (Xc[:2] / Xc[2]) + Kt[:2, 2], Xc[2]))(
+                R @ (up * (R_MOON_KM + h_cat[k])) + tt)
+            p1 = (lambda Xc: Kt[:2, :2] @ (Xc[:2] / Xc[2]) + Kt[:2, 2])(
+                R @ (up * (R_MOON_KM + h_cat[k] + 1.0)) + tt)
+            g = p1 - p0
+            if g @ g < 0.25:  # < 0.5 px per km: the height is not seen there
+                continue
+            uv = np.array([float(r["u_px"]), float(r["v_px"])])
+            dh = float((uv - p0) @ g / (g @ g))
+            X = up * (R_MOON_KM + h_cat[k] + dh)
+            D = float(r["diameter_km"])
+            pred = uv + rim_centre_offset_px(X[None], [D], Kt, R, tt)[0]
+            ell = np.array([float(r["ellipse_u_px"]), float(r["ellipse_v_px"])])
+            rec.append((D, dh, *((ell - pred) * z0 / Kt[0, 0])))
+        if runs is not None:
+            iid = Path(tj).name.split(".")[0]
+            m = _latest_file(runs / iid, "03_identify", "matches.csv")
+            c = _latest_file(runs / iid, "02_detect", "craters.csv")
+            if m is None or c is None:
+                continue
+            mrow, mid, minl = read_matches(m)
+            uvd, _ = read_craters(c)
+            truth = {r["catalogue_id"]: r for r in rows}
+            for j in range(len(mrow)):
+                if minl[j] and mid[j] in truth:
+                    tr = truth[mid[j]]
+                    det.append((float(tr["diameter_px"]),
+                                *(uvd[mrow[j]] - [float(tr["ellipse_u_px"]),
+                                                  float(tr["ellipse_v_px"])])))
+    a = np.array(rec).reshape(-1, 4)
+    out = {"n_images": len(truth_files), "n_craters": len(a), "rim_rel": rim_rel,
+           "rim_max_km": rim_max_km, "bins": []}
+    for lo, hi in D_BINS_KM:
+        m = (a[:, 0] >= lo) & (a[:, 0] < hi)
+        if m.sum() < 5:
+            continue
+        dh = a[m, 1]
+        res = dh - np.minimum(rim_rel * a[m, 0], rim_max_km)
+        out["bins"].append({
+            "d_km": [lo, hi], "n": int(m.sum()), "dh_mean_km": float(dh.mean()),
+            "dh_median_km": float(np.median(dh)), "dh_rms_km": float(np.sqrt(np.mean(dh**2))),
+            "resid_sd_km": float(res.std()), "resid_mean_km": float(res.mean()),
+            "xy_rms_km": float(np.sqrt(np.mean(a[m, 2:] ** 2)))})
+    if det:
+        d = np.array(det)
+        out["detection"] = []
+        for lo, hi in ((0, 15), (15, 30), (30, 60), (60, 120), (120, 5000)):
+            m = (d[:, 0] >= lo) & (d[:, 0] < hi)
+            if m.sum() >= 3:
+                out["detection"].append({
+                    "d_px": [lo, hi], "n": int(m.sum()),
+                    "mean_px": d[m, 1:].mean(axis=0).tolist(),
+                    "rms_per_axis_px": float(np.sqrt(np.mean(d[m, 1:] ** 2)))})
+    return out
+
+
+def suite_simulated(names, n: int, seed: int, cache: Path | None = None) -> dict:
+    """Rendered images through detect and identify, then resect alone under each of
+    ``SIM_VARIANTS``; error against the simulator's truth.
+
+    ``cache``: a folder that keeps the renders (``img/``) and the runs (``out/``) between calls
+    (rendering costs ~5 s per image); without it a temporary folder is used."""
     from pipeline.cli import main as cli_main
 
-    variants = {"default": [], "sim_nuisance": SIM_NUISANCE,
-                "plain": ["--set", "resect.bias_sigma_px=0", "--set",
-                          "resect.height_sigma_km=0"]}
-    rows = {k: [] for k in variants}
-    tmp = Path(tempfile.mkdtemp(prefix="bench_fix_sim_"))
+    root = Path(cache) if cache else Path(tempfile.mkdtemp(prefix="bench_fix_sim_"))
+    rows = {k: [] for k in SIM_VARIANTS}
     try:
-        cli_main(["simulate", "suite", name, "--n", str(n), "--seed", str(seed), "--out",
-                  str(tmp / "img")])
-        for png in sorted((tmp / "img").glob(f"{name}-*.png")):
-            iid = png.stem
-            truth = json.loads((tmp / "img" / f"{iid}.truth.json").read_text())
-            gsd = truth["gsd_km"]["centre"]
-            R = np.array(truth["cam_from_world_rotation"])
-            C = np.array(truth["position_km"])
-            for vname, extra in variants.items():
-                t0 = time.perf_counter()
-                args = ["run", str(png), "--out", str(tmp / "out"), "--to", "resect",
-                        "--no-report", "--quiet", *extra]
-                if vname != "default":
-                    args += ["--from", "resect"]
-                cli_main(args)
-                dt = time.perf_counter() - t0
-                fp = _latest_file(tmp / "out" / iid, "04_resect", "fix.json")
-                if fp is None:
-                    fp = tmp / "out" / iid / "fix.json"
-                fix = json.loads(fp.read_text()) if fp.is_file() else {}
-                row = {"image_id": iid, "status": fix.get("status"), "time_s_pipeline": dt,
-                       "reason": fix.get("reason", "")[:120], "gsd_m": gsd * 1000,
-                       "n_truth_craters": len(truth.get("craters", [])),
-                       "n_inliers": fix.get("n_inliers")}
-                if fix.get("status") == "fixed":
-                    row.update(_score_fix(fix, R, C, gsd))
-                    row["err_m"] = row["err_km"] * 1000
-                rows[vname].append(row)
-                if vname == "default" and not (tmp / "out" / iid / "04_resect").is_dir():
-                    for other in list(variants)[1:]:  # stopped before resect: same outcome
-                        rows[other].append(dict(row))
-                    break
+        for name in names:
+            img = root / "img"
+            pngs = sorted(img.glob(f"{name}-{seed}-*.png"))[:n]
+            if len(pngs) < n:
+                cli_main(["simulate", "suite", name, "--n", str(n), "--seed", str(seed),
+                          "--out", str(img)])
+                pngs = sorted(img.glob(f"{name}-{seed}-*.png"))[:n]
+            for png in pngs:
+                iid = png.stem
+                cli_main(["run", str(png), "--out", str(root / "out"), "--to", "identify",
+                          "--no-report", "--quiet"])
+                truth = json.loads((img / f"{iid}.truth.json").read_text())
+                gsd = truth["gsd_km"]["centre"]
+                R = np.array(truth["cam_from_world_rotation"])
+                C = np.array(truth["position_km"])
+                idf = _latest_file(root / "out" / iid, "03_identify", "identify.json")
+                idj = json.loads(idf.read_text()) if idf else {"reason": "not run"}
+                for vname, ov in SIM_VARIANTS.items():
+                    row = {"image_id": iid, "gsd_m": gsd * 1000,
+                           "n_truth_craters": len(truth.get("craters", []))}
+                    if idj.get("status") != "ok":
+                        row.update(status="no_fix", reason="identify: "
+                                   + str(idj.get("reason", ""))[:100])
+                    else:
+                        fix = resect_direct(root / "out" / iid, png, img / f"{iid}.json",
+                                            root / "resect" / vname / iid, **ov)
+                        ig = fix.get("integrity", {}).get("position_sigma", {})
+                        row.update(status=fix["status"], reason=fix.get("reason", "")[:120],
+                                   n_inliers=fix.get("n_inliers"),
+                                   sigma_gsd=(ig["value"] / fix["gsd_nadir_km"]
+                                              if ig.get("value") else None))
+                        if fix["status"] == "fixed":
+                            row.update(_score_fix(fix, R, C, gsd))
+                    rows[vname].append(row)
+        model = simulator_error_model(
+            sorted(p for name in names
+                   for p in (root / "img").glob(f"{name}-{seed}-*.truth.json"))[: n * len(names)],
+            runs=root / "out")
     finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-    out = {"suite": name}
+        if cache is None:
+            shutil.rmtree(root, ignore_errors=True)
+    out = {"suites": list(names), "n_per_suite": n, "seed": seed, "error_model": model,
+           "variants": {k: {kk: vv for kk, vv in v.items()} for k, v in SIM_VARIANTS.items()}}
     for vname, rr in rows.items():
         fixed = [r for r in rr if r["status"] == "fixed"]
+        res_ = [r for r in rr if r.get("n_inliers")]
+        reasons: dict[str, int] = {}
+        for r in rr:
+            if r["status"] != "fixed":
+                k = _reason_key(r["reason"]).split(":")[0:2]
+                k = ":".join(k)[:60]
+                reasons[k] = reasons.get(k, 0) + 1
         out[vname] = {
-            "n_images": len(rr), "fix_rate": len(fixed) / len(rr) if rr else 0.0,
+            "n_images": len(rr), "n_resected": len(res_), "fixed": len(fixed),
+            "fix_rate": len(fixed) / len(rr) if rr else 0.0,
             "wrong_fixes": sum(r["wrong"] for r in fixed),
-            "median_err_m": float(np.median([r["err_m"] for r in fixed])) if fixed else None,
             "median_err_gsd": float(np.median([r["err_gsd"] for r in fixed])) if fixed else None,
             "median_att_deg": float(np.median([r["att_deg"] for r in fixed])) if fixed else None,
             "mean_nees": float(np.mean([r["mahalanobis"] ** 2 for r in fixed]))
             if fixed else None,
+            "median_sigma_gsd": float(np.median([r["sigma_gsd"] for r in res_
+                                                 if r["sigma_gsd"]])) if res_ else None,
+            "no_fix": dict(sorted(reasons.items(), key=lambda kv: -kv[1])),
             "rows": rr}
     return out
 
@@ -377,35 +617,54 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=str(REPO / "bench" / "results" / "fix.json"))
     ap.add_argument("--quick", action="store_true", help="small suites (< 60 s)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--sim-cache", default="",
+                    help="keep the rendered images and their runs in this folder")
+    ap.add_argument("--n-sim", type=int, default=0,
+                    help="rendered images per suite (default 12; --quick: 1)")
+    ap.add_argument("--no-apollo", action="store_true", help="skip the real-frame suite")
     args = ap.parse_args(argv)
-    n_track, n_lost = (30, 8) if args.quick else (200, 50)
+    n_track, n_lost, n_sim = (30, 8, 1) if args.quick else (200, 100, 12)
+    n_sim = args.n_sim or n_sim
     cat = load_catalogue(REPO / "data" / "catalogue" / "unified.parquet")
     xyz = cat.xyz_km
     dkm = np.asarray(cat.column("diameter_km"), float)
     t0 = time.perf_counter()
     res = {"quick": args.quick, "seed": args.seed, "catalogue_rows": len(cat)}
-    tr = suite_tracking(xyz, dkm, n_track, args.seed)
+    tr, info = suite_tracking(xyz, dkm, n_track, args.seed)
     res["tracking"] = {m: _summary(r) for m, r in tr.items()}
     p, o = res["tracking"]["pycolmap"], res["tracking"]["opencv-usac_magsac"]
     res["tracking"]["ratio_pycolmap_over_opencv"] = {
         k: (p[k] / o[k] if p[k] and o[k] else None)
         for k in ("median_err_m", "median_time_s", "fix_rate")}
-    lost_rows, lost_info = suite_lost(xyz, dkm, n_lost, args.seed + 1)
+    tr15, info15 = suite_tracking(xyz, dkm, n_track, args.seed + 10, methods=("pycolmap",),
+                                  min_seen=15)
+    res["tracking_15plus"] = {**_summary(tr15["pycolmap"]), **info15}
+    lost_rows, lost_info, index = suite_lost(xyz, dkm, n_lost, args.seed + 1)
     res["lost"] = {**_summary(lost_rows), **lost_info}
+    lost15, lost15_info, _ = suite_lost(xyz, dkm, n_track if not args.quick else n_lost,
+                                        args.seed + 11, index=index, min_seen=15)
+    res["lost_15plus"] = {**_summary(lost15), **lost15_info}
     try:
-        res["simulated"] = suite_simulated("highlands", 1 if args.quick else 12, args.seed)
+        res["simulated"] = suite_simulated(("highlands", "maria"), n_sim, args.seed,
+                                           Path(args.sim_cache) if args.sim_cache else None)
     except Exception as exc:  # noqa: BLE001 - needs the simulator and the detect stage
         res["simulated"] = {"error": f"{type(exc).__name__}: {exc}"}
-    try:
-        res["apollo"] = suite_apollo(seed=args.seed)
-    except Exception as exc:  # noqa: BLE001 - the real suite needs the other stages
-        res["apollo"] = {"error": f"{type(exc).__name__}: {exc}"}
+    if not args.no_apollo:
+        try:
+            res["apollo"] = suite_apollo(seed=args.seed)
+        except Exception as exc:  # noqa: BLE001 - the real suite needs the other stages
+            res["apollo"] = {"error": f"{type(exc).__name__}: {exc}"}
     res["elapsed_s"] = time.perf_counter() - t0
-    res["rows"] = {"tracking": tr, "lost": lost_rows}
+    res["rows"] = {"tracking": tr, "tracking_15plus": tr15, "lost": lost_rows,
+                   "lost_15plus": lost15}
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(res, indent=1, default=float))
     show = {k: v for k, v in res.items() if k != "rows"}
+    if isinstance(show.get("simulated"), dict):
+        show["simulated"] = {k: ({kk: vv for kk, vv in v.items() if kk != "rows"}
+                                 if isinstance(v, dict) else v)
+                             for k, v in show["simulated"].items()}
     print(json.dumps(show, indent=1, default=float))
     return 0
 

@@ -67,15 +67,17 @@ identify:
   lost_max_hypotheses: 4000
   lost_verify_px: 6.0
   lost_nadir_tol_km: 15.0
+  lost_n_det_first: 0                # lost: a first pass with this many largest detections (0: none)
+  rim_centre_correction: true        # guided matching with the projected rim-ellipse centre
   debug_picture: true
 
 resect:
   method: pycolmap                   # pycolmap | opencv-usac_magsac | opencv-ransac
-  sigma_px: 1.0                      # detection centre noise floor per coordinate, px
-  sigma_rel: 0.0                     # ... plus this fraction of the detected diameter
-  cat_sigma_xy_rel: 0.01             # catalogue centre error along the surface, x diameter
-  cat_sigma_h_rel: 0.05              # catalogue centre height error (floor/rim), x diameter
-  cat_sigma_h_max_km: 1.5            # ... at most this, km (crater depths saturate)
+  sigma_px: 0.55                     # detection centre noise floor per coordinate, px (measured: resect.md)
+  sigma_rel: 0.011                   # ... plus this fraction of the detected diameter
+  cat_sigma_xy_rel: 0.03             # catalogue centre error along the surface, x diameter (real catalogues)
+  cat_sigma_h_rel: 0.035             # catalogue centre height error (floor/rim), x diameter
+  cat_sigma_h_max_km: 1.1            # ... at most this, km (crater depths saturate)
   cat_sigma_km: 0.05                 # floor of both catalogue errors, km
   weighted: true                     # weighted ML refinement under that noise model
   max_error_px: 4.0                  # RANSAC inlier threshold, px
@@ -88,10 +90,13 @@ resect:
   max_condition: 10000000000.0
   seed_unit_radius_km: 1738.1
   seed: 0
-  bias_sigma_px: 8.0                 # prior of a common image-plane shift (systematics), px
-  height_sigma_km: 1.0               # prior of a common crater-height offset, km
+  bias_sigma_px: 0.0                 # prior of a common image-plane shift (systematics), px; 0: none
+  height_sigma_km: 0.0               # prior of a common crater-height offset, km; 0: none
   bias_alpha: 0.0001                 # p-value of the common-shift check
-  cat_rim_height_rel: 0.0            # rim-plane height above the catalogue height, x diameter
+  cat_rim_height_rel: 0.03           # rim-plane height above the catalogue height, x diameter
+  cat_rim_height_max_km: 1.5         # ... at most this, km
+  rim_centre_correction: true        # remove the offset of the projected rim-ellipse centre
+  snoop_alpha: 0.001                 # data snooping: drop the worst inlier below this p-value (0: off)
 
 heights:
   radius_r: 0.05               # selection radius / cube half-side, units of R (0.05 R = 87 km)

@@ -34,6 +34,7 @@ from pipeline.resection import (
     estimate_pose,
     project_points,
     reprojection_jacobian,
+    rim_centre_offset_px,
 )
 from pipeline.triad_index import tangent_plane_many, triad_invariants
 
@@ -47,6 +48,7 @@ __all__ = [
     "prealign_similarity",
     "identify_tracking",
     "identify_lost",
+    "hypothesis_support",
 ]
 
 
@@ -261,8 +263,14 @@ def prealign_similarity(det_uv, pred_uv, cand, *, tol_px: float = 20.0,
 
 
 def guided_matching(det_uv, det_d_px, cat_xyz, cat_d_km, K, R, C, *, width: int, height: int,
-                    max_error_px: float, size_log_gate: float) -> np.ndarray:
+                    max_error_px: float, size_log_gate: float,
+                    rim_centre: bool = False) -> np.ndarray:
     """One-to-one matches at a known pose: mutual nearest within a pixel and a size gate.
+
+    With ``rim_centre`` the catalogue craters are predicted at the centre of their projected
+    rim ellipse (:func:`pipeline.resection.rim_centre_offset_px`), where a detector that fits
+    ellipses puts them, instead of at the projection of their centre (pixels apart for
+    craters of tens of km off the boresight).
 
     Returns
     -------
@@ -274,6 +282,8 @@ def guided_matching(det_uv, det_d_px, cat_xyz, cat_d_km, K, R, C, *, width: int,
                                       margin_px=max_error_px)
     if len(idx) == 0 or len(det_uv) == 0:
         return np.zeros((0, 2), int)
+    if rim_centre:
+        uv = uv + rim_centre_offset_px(cat_xyz[idx], cat_d_km[idx], K, R, -np.asarray(R) @ C)
     d1, j = cKDTree(uv).query(det_uv)
     d2, i_back = cKDTree(det_uv).query(uv)
     i = np.arange(len(det_uv))
@@ -285,16 +295,20 @@ def guided_matching(det_uv, det_d_px, cat_xyz, cat_d_km, K, R, C, *, width: int,
 
 def _refine_with_guided(det_uv, det_d_px, cat_xyz, cat_d_km, K, est: PoseEstimate, *,
                         width, height, max_error_px, size_log_gate, min_inliers, seed,
-                        method, n_rounds=2):
+                        method, n_rounds=2, rim_centre=False):
     """Alternate guided matching and resection from a first pose."""
     pairs = np.zeros((0, 2), int)
     for _ in range(n_rounds):
         new = guided_matching(det_uv, det_d_px, cat_xyz, cat_d_km, K, est.R, est.center_km,
                               width=width, height=height, max_error_px=max_error_px,
-                              size_log_gate=size_log_gate)
+                              size_log_gate=size_log_gate, rim_centre=rim_centre)
         if len(new) < min_inliers:
             break
-        e2 = estimate_pose(det_uv[new[:, 0]], cat_xyz[new[:, 1]], K, method=method,
+        uv_new = det_uv[new[:, 0]]
+        if rim_centre:  # resect the ellipse-centre offsets away
+            uv_new = uv_new - rim_centre_offset_px(cat_xyz[new[:, 1]], cat_d_km[new[:, 1]], K,
+                                                   est.R, est.t)
+        e2 = estimate_pose(uv_new, cat_xyz[new[:, 1]], K, method=method,
                            width=width, height=height, max_error_px=max_error_px,
                            min_inliers=min_inliers, seed=seed)
         if not e2:
@@ -311,7 +325,7 @@ def identify_tracking(
     position_sigma_km: float, attitude_sigma_deg: float, sigma_px: float = 1.0,
     gate_alpha: float = 1e-4, size_sigma: float = 0.2, size_gate_sigma: float = 3.5,
     max_error_px: float = 4.0, min_inliers: int = 6, method: str = "pycolmap", seed: int = 0,
-    prealign_tol_px: float = 20.0,
+    prealign_tol_px: float = 20.0, rim_centre: bool = False,
 ) -> Identification:
     """Identify detections from a good prior pose (tracking mode).
 
@@ -344,6 +358,9 @@ def identify_tracking(
     prealign_tol_px : float
         Tolerance of the 2D similarity pre-alignment (:func:`prealign_similarity`) that
         thins the candidates before the pose RANSAC.
+    rim_centre : bool
+        Guided matching predicts rim-ellipse centres (see :func:`guided_matching`); for
+        detections that are ellipse centres (the detect stage), not projected points.
 
     Returns
     -------
@@ -404,7 +421,7 @@ def identify_tracking(
     pairs, est = _refine_with_guided(
         det_uv, det_d_px, cat_xyz, cat_d_km, K, est, width=width, height=height,
         max_error_px=max_error_px, size_log_gate=size_gate_sigma * size_sig,
-        min_inliers=min_inliers, seed=seed, method=method)
+        min_inliers=min_inliers, seed=seed, method=method, rim_centre=rim_centre)
     if len(pairs) == 0:
         out.reason = (f"guided matching at the RANSAC pose ({est.n_inliers} inliers of "
                       f"{len(cand)} candidates) found fewer than {min_inliers} matches")
@@ -446,13 +463,64 @@ def _image_triads(det_uv, det_d_px, n_max: int) -> np.ndarray:
     return top[np.c_[i, j, k]]
 
 
+def hypothesis_support(det_uv, det_d_px, cat_xyz, cat_d_km, K, R, t, *, width: int,
+                       height: int, verify_px: float, size_log_gate: float, tree=None):
+    """How many detections a pose puts on catalogue craters, and how many by chance.
+
+    Parameters
+    ----------
+    det_uv : (D, 2); det_d_px : (D,)
+        Detections, ideal pixels.
+    cat_xyz : (N, 3) km; cat_d_km : (N,)
+        Catalogue craters (a neighbourhood of the view).
+    K, R, t
+        Intrinsics and the hypothesised ``cam_from_world`` pose.
+    width, height : int
+    verify_px : float
+        A detection supports the pose when a projected crater is this close ...
+    size_log_gate : float
+        ... and of a size within this in ``|log(D_det / D_pred)|``.
+    tree : scipy.spatial.cKDTree, optional
+        Of ``det_uv`` (built when not given).
+
+    Returns
+    -------
+    support : int
+        Distinct supporting detections.
+    chance : float
+        Expected number of coincidences within ``verify_px`` of ``D`` detections and the
+        ``V`` visible predictions scattered over the image, ``D V pi verify_px^2 / (W H)``
+        (the size gate ignored: an upper bound), the mean of a Poisson count.
+    n_visible : int
+        Catalogue craters the pose puts in the image (in front, facing the camera).
+    """
+    det_uv = np.asarray(det_uv, float).reshape(-1, 2)
+    tree = cKDTree(det_uv) if tree is None else tree
+    R = np.asarray(R, float)
+    t = np.asarray(t, float)
+    C = -R.T @ t
+    uv, z = project_points(K, R, t, cat_xyz)
+    vis = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < width) & (uv[:, 1] >= 0) \
+        & (uv[:, 1] < height) & (np.einsum("ij,ij->i", cat_xyz, C - cat_xyz) > 0)
+    n_vis = int(vis.sum())
+    chance = len(det_uv) * n_vis * np.pi * verify_px**2 / (width * height)
+    if n_vis == 0 or len(det_uv) == 0:
+        return 0, chance, n_vis
+    dist, j = tree.query(uv[vis], distance_upper_bound=verify_px)
+    hit = np.isfinite(dist)
+    d_pred = np.asarray(cat_d_km, float)[vis][hit] * K[0, 0] / z[vis][hit]
+    good = np.abs(np.log(np.asarray(det_d_px, float)[j[hit]] / d_pred)) <= size_log_gate
+    return int(len(np.unique(j[hit][good]))), float(chance), n_vis
+
+
 def identify_lost(
     det_uv, det_d_px, cat_xyz, cat_d_km, K, index, *, width: int, height: int, prior_C,
     position_sigma_km: float, n_det_max: int = 30, ratio_tol: float = 0.02,
     size_log_tol: float = 0.6, max_hypotheses: int = 4000, verify_px: float = 6.0,
     accept_fraction: float = 0.5, max_error_px: float = 4.0, min_inliers: int = 6,
     size_log_gate: float = 0.7, method: str = "pycolmap", seed: int = 0,
-    nadir_tol_km: float = 15.0,
+    nadir_tol_km: float = 15.0, rim_centre: bool = False, max_clusters: int = 1,
+    n_det_first: int = 0,
 ) -> Identification:
     """Identify detections with a poor position prior and no attitude (lost-in-space mode).
 
@@ -486,6 +554,15 @@ def identify_lost(
     nadir_tol_km : float
         Radius of the vote on the sub-camera point implied by each triad hit (a nadir view
         is assumed for the vote only; tilt moves it by about ``altitude * tilt``).
+    rim_centre : bool
+        Guided matching predicts rim-ellipse centres (:func:`guided_matching`).
+    n_det_first : int
+        When >= 3, a first pass with the ``n_det_first`` largest detections (a third of the
+        triads of 30), the full ``n_det_max`` one only when it fails (0: one pass).
+    max_clusters : int
+        Vote clusters tried, densest first, while no hypothesis reaches ``accept_fraction``
+        (``max_hypotheses`` counts over all of them; 3 instead of 1 fixed no more views in
+        the lost suite: measured, docs/identify.md).
 
     Returns
     -------
@@ -498,6 +575,24 @@ def identify_lost(
     det_d_px = np.asarray(det_d_px, float)
     if det_uv.ndim != 2 or det_uv.shape[1] != 2 or det_d_px.shape != (len(det_uv),):
         raise ValueError("det_uv must be (D, 2) and det_d_px (D,)")
+    if 3 <= n_det_first < min(n_det_max, len(det_uv)):  # a cheap first pass, then the full one
+        kw = dict(width=width, height=height, prior_C=prior_C,
+                  position_sigma_km=position_sigma_km, ratio_tol=ratio_tol,
+                  size_log_tol=size_log_tol, max_hypotheses=max_hypotheses,
+                  verify_px=verify_px, accept_fraction=accept_fraction,
+                  max_error_px=max_error_px, min_inliers=min_inliers,
+                  size_log_gate=size_log_gate, method=method, seed=seed,
+                  nadir_tol_km=nadir_tol_km, rim_centre=rim_centre, max_clusters=max_clusters)
+        first = identify_lost(det_uv, det_d_px, cat_xyz, cat_d_km, K, index,
+                              n_det_max=n_det_first, **kw)
+        if first:
+            first.info["n_det_pass"] = n_det_first
+            return first
+        out = identify_lost(det_uv, det_d_px, cat_xyz, cat_d_km, K, index,
+                            n_det_max=n_det_max, **kw)
+        out.info["n_det_pass"] = n_det_max
+        out.time_s = time.perf_counter() - t0
+        return out
     cat_xyz = np.asarray(cat_xyz, float)
     cat_d_km = np.asarray(cat_d_km, float)
     prior_C = np.asarray(prior_C, float)
@@ -576,51 +671,62 @@ def identify_lost(
         out.time_s = time.perf_counter() - t0
         return out
     dens = cKDTree(feat).query_ball_point(feat, nadir_tol_km, return_length=True)
-    best_h = int(np.argmax(dens))
-    keep = np.linalg.norm(feat - feat[best_h], axis=1) <= 2 * nadir_tol_km
-    q, e = q[keep], e[keep]
-    out.info["nadir_votes"] = int(dens[best_h])
-    out.info["n_voted_hits"] = int(len(q))
-    # votes on (detection, catalogue) pairs; hypotheses ranked by the votes of their pairs
-    pd = tri_d[q].reshape(-1)
-    pc = index.tri[e].reshape(-1).astype(np.int64)
-    code = pd.astype(np.int64) * (len(cat_xyz) + 1) + pc
-    uniq, inv, cnt = np.unique(code, return_inverse=True, return_counts=True)
-    score = cnt[inv].reshape(-1, 3).sum(axis=1)
-    rng = np.random.default_rng(seed)
-    rank = np.lexsort((rng.uniform(size=len(score)), -score))[:max_hypotheses]
     tree = cKDTree(det_uv)
     Xr = cat_xyz[cat_region]
     best = (0, None)
     need = max(min_inliers, int(np.ceil(accept_fraction * min(len(det_uv), len(cat_region)))))
     Kc = np.ascontiguousarray(K, dtype=np.float64)
     n_tried = 0
-    for h in rank:
-        n_tried += 1
-        di, ci = tri_d[q[h]], index.tri[e[h]]
-        o = cat_xyz[ci].mean(axis=0)
-        n_sol, rvecs, tvecs = cv2.solveP3P(np.ascontiguousarray(cat_xyz[ci] - o),
-                                           np.ascontiguousarray(det_uv[di]), Kc, None,
-                                           flags=cv2.SOLVEPNP_P3P)
-        for s in range(int(n_sol)):
-            R = cv2.Rodrigues(rvecs[s])[0]
-            t = tvecs[s].reshape(3) - R @ o
-            C = -R.T @ t
-            if np.linalg.norm(C - prior_C) > 4 * position_sigma_km + 1.0 or \
-                    np.linalg.norm(C) <= r_moon:
-                continue
-            uv, z = project_points(K, R, t, Xr)
-            vis = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < width) & (uv[:, 1] >= 0) \
-                & (uv[:, 1] < height) & (np.einsum("ij,ij->i", Xr, C - Xr) > 0)
-            if vis.sum() < min_inliers:
-                continue
-            dist, j = tree.query(uv[vis], distance_upper_bound=verify_px)
-            hit = np.isfinite(dist)
-            d_pred = cat_d_km[cat_region][vis][hit] * f / z[vis][hit]
-            good = np.abs(np.log(det_d_px[j[hit]] / d_pred)) <= size_log_gate
-            support = int(len(np.unique(j[hit][good])))
-            if support > best[0]:
-                best = (support, (R, t))
+    rng = np.random.default_rng(seed)
+    q_all, e_all = q, e
+    free = np.ones(len(q_all), bool)
+    # the densest cluster first; when none of its hypotheses is verified, the next densest
+    # (a false cluster can outvote the true one where the catalogue is dense)
+    for n_cluster in range(max(1, int(max_clusters))):
+        if not free.any() or n_tried >= max_hypotheses:
+            break
+        best_h = int(np.argmax(np.where(free, dens, -1)))
+        if n_cluster and dens[best_h] < 3:
+            break
+        keep = free & (np.linalg.norm(feat - feat[best_h], axis=1) <= 2 * nadir_tol_km)
+        free &= ~keep
+        q, e = q_all[keep], e_all[keep]
+        if n_cluster == 0:
+            out.info["nadir_votes"] = int(dens[best_h])
+            out.info["n_voted_hits"] = int(len(q))
+        # votes on (detection, catalogue) pairs; hypotheses ranked by the votes of their pairs
+        pd = tri_d[q].reshape(-1)
+        pc = index.tri[e].reshape(-1).astype(np.int64)
+        code = pd.astype(np.int64) * (len(cat_xyz) + 1) + pc
+        uniq, inv, cnt = np.unique(code, return_inverse=True, return_counts=True)
+        score = cnt[inv].reshape(-1, 3).sum(axis=1)
+        rank = np.lexsort((rng.uniform(size=len(score)), -score))[:max_hypotheses - n_tried]
+        for h in rank:
+            n_tried += 1
+            di, ci = tri_d[q[h]], index.tri[e[h]]
+            o = cat_xyz[ci].mean(axis=0)
+            n_sol, rvecs, tvecs = cv2.solveP3P(np.ascontiguousarray(cat_xyz[ci] - o),
+                                               np.ascontiguousarray(det_uv[di]), Kc, None,
+                                               flags=cv2.SOLVEPNP_P3P)
+            for s in range(int(n_sol)):
+                R = cv2.Rodrigues(rvecs[s])[0]
+                t = tvecs[s].reshape(3) - R @ o
+                C = -R.T @ t
+                if np.linalg.norm(C - prior_C) > 4 * position_sigma_km + 1.0 or \
+                        np.linalg.norm(C) <= r_moon:
+                    continue
+                support, lam, n_vis = hypothesis_support(
+                    det_uv, det_d_px, Xr, cat_d_km[cat_region], K, R, t, width=width,
+                    height=height, verify_px=verify_px, size_log_gate=size_log_gate, tree=tree)
+                # a dense field meets the predictions of a wrong pose tens of times by chance
+                # (measured: support 22 against lam ~ 47, a fix 296 km off): 5 sigma above it
+                if n_vis < min_inliers or support < lam + 5.0 * np.sqrt(lam):
+                    continue
+                if support > best[0]:
+                    best = (support, (R, t))
+            if best[0] >= need:
+                break
+        out.info["n_clusters_tried"] = n_cluster + 1
         if best[0] >= need:
             break
     out.info.update({"n_hypotheses_tried": n_tried, "best_support": int(best[0])})
@@ -633,11 +739,18 @@ def identify_lost(
     pairs, est = _refine_with_guided(
         det_uv, det_d_px, cat_xyz, cat_d_km, K, est0, width=width, height=height,
         max_error_px=max(max_error_px, verify_px), size_log_gate=size_log_gate,
-        min_inliers=min_inliers, seed=seed, method=method, n_rounds=3)
+        min_inliers=min_inliers, seed=seed, method=method, n_rounds=3, rim_centre=rim_centre)
     if est is est0 or len(pairs) == 0:
         out.reason = "guided matching after the triad hypothesis failed"
         out.time_s = time.perf_counter() - t0
         return out
+    if verify_px > max_error_px:  # the final matches at the tracking threshold, not 6 px
+        p2, e2 = _refine_with_guided(
+            det_uv, det_d_px, cat_xyz, cat_d_km, K, est, width=width, height=height,
+            max_error_px=max_error_px, size_log_gate=size_log_gate, min_inliers=min_inliers,
+            seed=seed, method=method, n_rounds=2, rim_centre=rim_centre)
+        if e2 is not est and len(p2):
+            pairs, est = p2, e2
     out.pairs, out.inlier, out.pose = pairs, est.inliers.copy(), est
     out.n_candidates = int(len(pairs))
     out.time_s = time.perf_counter() - t0

@@ -59,6 +59,7 @@ __all__ = [
     "refine_pose_weighted",
     "refine_pose_with_bias",
     "whitened_system",
+    "rim_centre_offset_px",
 ]
 
 
@@ -807,9 +808,11 @@ def refine_pose_with_bias(uv, X, K, R, t, cov_px, *, bias_sigma_px: float,
     cov_px : (N, 2, 2)
         Covariance of each correspondence (:func:`point_covariance_px`), pixels^2.
     bias_sigma_px : float
-        Prior standard deviation of each component of the common bias, pixels (> 0).
+        Prior standard deviation of each component of the common bias, pixels (0: no bias
+        term, ``b`` stays 0 and its rows of ``cov`` are zero).
     height_sigma_km : float
-        Prior standard deviation of the common height, km (0: no height term).
+        Prior standard deviation of the common height, km (0: no height term). At least one
+        of the two must be positive (both 0 is :func:`refine_pose_weighted`).
     n_iter : int
     tol : float
         Stop when the step (rad, km, px) is smaller than this.
@@ -829,8 +832,9 @@ def refine_pose_with_bias(uv, X, K, R, t, cov_px, *, bias_sigma_px: float,
     uv, X = _check_pairs(uv, X)
     R, t = _check_pose(R, t)
     sb, sh = float(bias_sigma_px), float(height_sigma_km)
-    if not sb > 0 or sh < 0:
-        raise ValueError(f"bias_sigma_px must be > 0 and height_sigma_km >= 0, got {sb}, {sh}")
+    if not (sb >= 0 and sh >= 0 and sb + sh > 0):
+        raise ValueError(f"bias_sigma_px and height_sigma_km must be >= 0, one of them > 0, "
+                         f"got {sb}, {sh}")
     cov_px = np.asarray(cov_px, float)
     if cov_px.shape != (len(uv), 2, 2):
         raise ValueError(f"cov_px must be ({len(uv)}, 2, 2), got {cov_px.shape}")
@@ -839,39 +843,87 @@ def refine_pose_with_bias(uv, X, K, R, t, cov_px, *, bias_sigma_px: float,
     Cl = -R.T @ t - o
     up = X / np.linalg.norm(X, axis=1, keepdims=True)
     q = np.zeros(3)  # b_u, b_v, h
-    npar = 9 if sh > 0 else 8
+    act = np.array([sb > 0, sb > 0, sh > 0])  # the nuisances estimated
+    npar = 6 + int(act.sum())
     Lt = np.transpose(np.linalg.cholesky(np.linalg.inv(cov_px)), (0, 2, 1))
+    scale = np.array([sb, sb, sh])[act]
     prior_J = np.zeros((npar - 6, npar))
-    prior_J[0, 6], prior_J[1, 7] = 1.0 / sb, 1.0 / sb
-    if sh > 0:
-        prior_J[2, 8] = 1.0 / sh
-    scale = np.array([sb, sb, sh if sh > 0 else 1.0])[: npar - 6]
+    prior_J[:, 6:] = np.diag(1.0 / scale)
 
     def system(R, Cl, q):
         Xh = X - o + q[2] * up
         tl = -R @ Cl
         r = reprojection_residuals(uv, Xh, K, R, tl) - q[:2]
-        J = [reprojection_jacobian(Xh, K, R, tl), np.broadcast_to(np.eye(2), (n, 2, 2))]
+        J = [reprojection_jacobian(Xh, K, R, tl)]
+        if sb > 0:
+            J.append(np.broadcast_to(np.eye(2), (n, 2, 2)))
         if sh > 0:
             J.append(_height_columns(Xh + o, K, R, -R @ (Cl + o))[:, :, None])
         J = np.concatenate(J, axis=2)
         rw = np.einsum("nij,nj->ni", Lt, r).reshape(-1)
         Jw = (Lt @ J).reshape(-1, npar)
-        return np.concatenate([rw, -q[: npar - 6] / scale]), np.vstack([Jw, prior_J])
+        return np.concatenate([rw, -q[act] / scale]), np.vstack([Jw, prior_J])
 
     for _ in range(n_iter):
         r, J = system(R, Cl, q)
         step, *_ = np.linalg.lstsq(J, r, rcond=None)
         R = Rotation.from_rotvec(step[:3]).as_matrix() @ R
         Cl = Cl + step[3:6]
-        q[: npar - 6] += step[6:]
+        q[act] += step[6:]
         if np.max(np.abs(step)) < tol:
             break
     r, J = system(R, Cl, q)
     cov = np.zeros((9, 9))
+    keep = np.r_[np.ones(6, bool), act]
     try:
-        cov[:npar, :npar] = np.linalg.inv(J.T @ J)
+        cov[np.ix_(keep, keep)] = np.linalg.inv(J.T @ J)
     except np.linalg.LinAlgError:
         cov[:] = np.inf
     C = Cl + o
     return R, -R @ C, q.copy(), cov, float(r @ r)
+
+
+def rim_centre_offset_px(X, diameter_km, K, R, t) -> np.ndarray:
+    """Offset of a crater's apparent (rim-ellipse) centre from the projection of its centre.
+
+    A detector fits an ellipse to the rim; the centre of the image of a circle is not the
+    image of the circle's centre (perspective), by an amount that grows with ``(D / range)^2``
+    and with the angle off the boresight. The rim is the circle of diameter ``D`` centred on
+    ``X`` in the local horizontal plane (normal ``X / |X|``); its image is the conic
+    ``C = H^-T Q H^-1`` with ``H = K [R e1, R e2, R X + t]`` and ``Q = diag(1, 1, -r^2)``, whose
+    centre is the pole of the line at infinity, ``H Q^-1 H^T (0, 0, 1)``.
+
+    Parameters
+    ----------
+    X : array_like (N, 3)
+        Rim-circle centres, km (MOON_ME, origin the Moon's centre).
+    diameter_km : array_like (N,)
+        Rim diameters, km.
+    K : (3, 3); R, t
+        Intrinsics and ``cam_from_world`` pose (km).
+
+    Returns
+    -------
+    ndarray (N, 2)
+        Ellipse centre minus projected centre, ideal pixels (measured against the simulator's
+        fitted rim ellipses: 5.6 -> 0.9 px RMS for D > 60 km, 3.0 -> 0.65 px for 30-60 km;
+        ``docs/resect.md``).
+    """
+    K = _check_K(K)
+    R, t = _check_pose(R, t)
+    X = np.asarray(X, dtype=float).reshape(-1, 3)
+    d = np.broadcast_to(np.asarray(diameter_km, dtype=float), (len(X),))
+    up = X / np.linalg.norm(X, axis=1, keepdims=True)
+    ref = np.where(np.abs(up[:, 2:3]) < 0.9, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
+    e1 = np.cross(up, ref)
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    e2 = np.cross(up, e1)
+    H = K @ np.stack([e1 @ R.T, e2 @ R.T, X @ R.T + t], axis=2)  # columns per point
+    r2 = (0.5 * d) ** 2
+    # H diag(r^2, r^2, -1) H^T e3 (Q^-1 up to scale), i.e. r^2 (h1 h1_3 + h2 h2_3) - h3 h3_3
+    c = r2[:, None] * (H[:, :, 0] * H[:, 2:3, 0] + H[:, :, 1] * H[:, 2:3, 1]) \
+        - H[:, :, 2] * H[:, 2:3, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        centre = c[:, :2] / c[:, 2:3]
+        proj = H[:, :2, 2] / H[:, 2:3, 2]
+    return centre - proj

@@ -29,7 +29,7 @@ from pipeline.identification import (
     identify_tracking,
     predict_catalogue,
 )
-from pipeline.resection import project_points
+from pipeline.resection import project_points, rim_centre_offset_px
 from pipeline.selenography import R_MOON_KM
 from pipeline.stage import Outcome, Stage, StageContext
 from pipeline.triad_index import (
@@ -77,6 +77,8 @@ class IdentifyConfig:
     lost_max_hypotheses: int = 4000
     lost_verify_px: float = 6.0
     lost_nadir_tol_km: float = 15.0
+    lost_n_det_first: int = 0          # lost: a first pass with this many largest (0: none)
+    rim_centre_correction: bool = True # guided matching with the rim-ellipse centre offset
     debug_picture: bool = True
 
 
@@ -117,7 +119,7 @@ class Identify(Stage):
     """Identify detected craters in the catalogue (tracking or lost-in-space)."""
 
     name = "identify"
-    version = 1
+    version = 2
     needs = ("detect",)
     Config = IdentifyConfig
     uses = ("image", "meta", "catalogue")
@@ -159,7 +161,8 @@ class Identify(Stage):
                 attitude_sigma_deg=prior.attitude_sigma_deg, sigma_px=cfg.sigma_px,
                 gate_alpha=cfg.gate_alpha, size_sigma=cfg.size_sigma,
                 size_gate_sigma=cfg.size_gate_sigma, max_error_px=cfg.max_error_px,
-                min_inliers=cfg.min_inliers, method=cfg.method, seed=cfg.seed)
+                min_inliers=cfg.min_inliers, method=cfg.method, seed=cfg.seed,
+                rim_centre=cfg.rim_centre_correction)
             reason = res.reason
         else:
             index = get_index(cfg, cat, ctx.resources["catalogue"], ctx.out.parents[2], ctx.log)
@@ -176,15 +179,20 @@ class Identify(Stage):
                 size_log_tol=cfg.lost_size_log_tol, max_hypotheses=cfg.lost_max_hypotheses,
                 verify_px=cfg.lost_verify_px, nadir_tol_km=cfg.lost_nadir_tol_km,
                 max_error_px=cfg.max_error_px,
-                min_inliers=cfg.min_inliers, method=cfg.method, seed=cfg.seed)
+                min_inliers=cfg.min_inliers, method=cfg.method, seed=cfg.seed,
+                rim_centre=cfg.rim_centre_correction,
+                n_det_first=cfg.lost_n_det_first)
             rows = np.arange(len(cat))  # lost mode indexes the whole catalogue
             xyz = cat.xyz_km
             dkm = np.asarray(cat.column("diameter_km"), float)
             reason = res.reason
         if res is not None and res:
             pairs, inl, pose = res.pairs, res.inlier, res.pose
-            resid = np.linalg.norm(det.uv[pairs[:, 0]] - project_points(
-                K, pose.R, pose.t, xyz[pairs[:, 1]])[0], axis=1)
+            pred = project_points(K, pose.R, pose.t, xyz[pairs[:, 1]])[0]
+            if cfg.rim_centre_correction:
+                pred = pred + rim_centre_offset_px(xyz[pairs[:, 1]], dkm[pairs[:, 1]], K,
+                                                   pose.R, pose.t)
+            resid = np.linalg.norm(det.uv[pairs[:, 0]] - pred, axis=1)
             write_matches(ctx.out / "matches.csv", pairs[:, 0], ids[rows[pairs[:, 1]]], inl,
                           {"u_ideal_px": det.uv[pairs[:, 0], 0],
                            "v_ideal_px": det.uv[pairs[:, 0], 1], "residual_px": resid})

@@ -15,6 +15,7 @@ import json
 from dataclasses import asdict, dataclass, replace
 
 import numpy as np
+from scipy import stats
 
 from pipeline.camera import Pose, project_world
 from pipeline.catalogue import load_catalogue
@@ -27,6 +28,7 @@ from pipeline.resection import (
     refine_pose_weighted,
     refine_pose_with_bias,
     reprojection_residuals,
+    rim_centre_offset_px,
     rotation_angle_deg,
     whitened_system,
 )
@@ -66,18 +68,22 @@ class ResectConfig:
     """Options of the resect stage (config section ``resect``)."""
 
     method: str = "pycolmap"          # pycolmap | opencv-usac_magsac | opencv-ransac
-    sigma_px: float = 1.0             # detection centre noise floor per coordinate, px
-    sigma_rel: float = 0.0            # ... plus this fraction of the detected diameter
-    cat_sigma_xy_rel: float = 0.01    # catalogue centre error along the surface, x diameter
-    cat_sigma_h_rel: float = 0.05     # catalogue centre height error (floor/rim), x diameter
-    cat_sigma_h_max_km: float = 1.5   # ... at most this, km (crater depths saturate)
+    sigma_px: float = 0.55            # detection centre noise floor per coordinate, px
+    sigma_rel: float = 0.011          # ... plus this fraction of the detected diameter
+    cat_sigma_xy_rel: float = 0.03    # catalogue centre error along the surface, x diameter
+    #                                   (real catalogues, three-cornered hat: resect.md)
+    cat_sigma_h_rel: float = 0.035    # catalogue centre height error (floor/rim), x diameter
+    cat_sigma_h_max_km: float = 1.1   # ... at most this, km (crater depths saturate)
     cat_sigma_km: float = 0.05        # floor of both catalogue errors, km
-    cat_rim_height_rel: float = 0.0   # the matched point is raised by this x D above the
+    cat_rim_height_rel: float = 0.03  # the matched point is raised by this x D above the
     #                                   catalogue's centre height (the rim plane of the ellipse)
+    cat_rim_height_max_km: float = 1.5  # ... at most this, km
+    rim_centre_correction: bool = True  # remove the rim-ellipse centre offset (projection)
+    snoop_alpha: float = 1e-3         # data snooping: drop the worst inlier below this p-value
     weighted: bool = True             # weighted ML refinement under that noise model
-    bias_sigma_px: float = 8.0        # prior sigma of a common image-plane bias (nuisance), px;
-    #                                   0: none (values measured on the real frames: docs/resect.md)
-    height_sigma_km: float = 1.0      # prior sigma of a common height of the matched centres, km
+    bias_sigma_px: float = 0.0        # prior sigma of a common image-plane bias (nuisance), px;
+    #                                   0: none (see docs/resect.md, "Systematic errors")
+    height_sigma_km: float = 0.0      # prior sigma of a common height of the matched centres, km
     bias_alpha: float = 1e-4          # the estimated common bias must be consistent with it
     max_error_px: float = 4.0         # RANSAC inlier threshold, px
     min_inliers: int = 8
@@ -99,7 +105,7 @@ class Resect(Stage):
     """Robust resection, covariance, CRLB and integrity: the fix."""
 
     name = "resect"
-    version = 2
+    version = 3
     needs = ("detect", "identify")
     Config = ResectConfig
     uses = ("meta", "catalogue")
@@ -125,16 +131,28 @@ class Resect(Stage):
                                           f"(e.g. {missing[0]!r})")
         X = cat.xyz_km[[where[c] for c in cat_ids]]
         D_km = np.asarray(cat.column("diameter_km"), float)[[where[c] for c in cat_ids]]
-        if cfg.cat_rim_height_rel:
-            X = X + (cfg.cat_rim_height_rel * D_km)[:, None] * X / np.linalg.norm(
-                X, axis=1, keepdims=True)
-        uv = det.uv[rows]
+        if cfg.cat_rim_height_rel:  # the rim plane the detected ellipse belongs to
+            rim_h = np.minimum(cfg.cat_rim_height_rel * D_km,
+                               cfg.cat_rim_height_max_km)
+            X = X + rim_h[:, None] * X / np.linalg.norm(X, axis=1, keepdims=True)
+        use_cc = cfg.rim_centre_correction
+        uv_det = det.uv[rows]
         sig = sigma_model(det.diameter_px[rows], sigma_px=cfg.sigma_px, sigma_rel=cfg.sigma_rel)
-        est = estimate_pose(uv, X, K, method=cfg.method, width=W, height=H,
-                            max_error_px=cfg.max_error_px, min_inliers=cfg.min_inliers,
-                            seed=cfg.seed)
+        ransac = {"method": cfg.method, "width": W, "height": H, "max_error_px": cfg.max_error_px,
+                  "min_inliers": cfg.min_inliers, "seed": cfg.seed}
+        est = estimate_pose(uv_det, X, K, **ransac)
         if not est:
             return self._no_fix(ctx, fix, f"resection failed: {est.reason}")
+        off = np.zeros_like(uv_det)
+        if use_cc:  # detections are rim-ellipse centres: RANSAC again with the offsets removed
+            off = rim_centre_offset_px(X, D_km, K, est.R, est.t)
+            est2 = estimate_pose(uv_det - off, X, K, **ransac)
+            if est2:
+                est = est2
+                off = rim_centre_offset_px(X, D_km, K, est.R, est.t)
+            else:
+                off[:] = 0.0
+        uv = uv_det - off
         s_xy = np.hypot(cfg.cat_sigma_km, cfg.cat_sigma_xy_rel * D_km)
         s_h = np.hypot(cfg.cat_sigma_km, np.minimum(cfg.cat_sigma_h_rel * D_km,
                                                     cfg.cat_sigma_h_max_km))
@@ -142,27 +160,55 @@ class Resect(Stage):
                                      sigma_h_km=s_h)
         inl = est.inliers
         n_in = int(inl.sum())
+        nuis_on = cfg.weighted and (cfg.bias_sigma_px > 0 or cfg.height_sigma_km > 0)
         bias = np.zeros(2)
         cov_b = None
         height_km = height_sig = 0.0
-        if cfg.weighted and cfg.bias_sigma_px > 0:
-            R1, t1, nuis, cov9, chi2 = refine_pose_with_bias(
-                uv[inl], X[inl], K, est.R, est.t, cov_px[inl], bias_sigma_px=cfg.bias_sigma_px,
-                height_sigma_km=cfg.height_sigma_km)
-            factor = max(1.0, chi2 / max(2 * n_in - 6, 1))
-            cov_w, cov_b = cov9[:6, :6], cov9[6:8, 6:8] * factor
-            bias, height_km = nuis[:2], float(nuis[2])
-            height_sig = float(np.sqrt(cov9[8, 8] * factor))
-        elif cfg.weighted:
-            R1, t1, cov_w, chi2 = refine_pose_weighted(uv[inl], X[inl], K, est.R, est.t,
-                                                       cov_px[inl])
-            factor = max(1.0, chi2 / max(2 * n_in - 6, 1))
-        if cfg.weighted:
-            est = replace(est, R=R1, t=t1, cov=cov_w * factor,
-                          rms_px=float(np.sqrt(np.mean(np.sum(reprojection_residuals(
-                              uv[inl], X[inl], K, R1, t1) ** 2, axis=1)))))
-            cov_px = point_covariance_px(X, K, est.R, est.t, sigma_px=sig, sigma_xy_km=s_xy,
-                                         sigma_h_km=s_h)
+        # data snooping: the worst inlier beyond the chi2 (2 dof) quantile of ``snoop_alpha``
+        # under the noise model is dropped and the pose refined again (RANSAC's 4 px threshold
+        # admits 5-sigma points when the noise is 0.6 px); at most a tenth of the inliers
+        snoop = cfg.snoop_alpha if cfg.weighted else 0.0
+        n_snooped, max_snoop = 0, max(1, n_in // 10)
+        up_unit = X / np.linalg.norm(X, axis=1, keepdims=True)
+        while True:
+            n_in = int(inl.sum())
+            for _ in range(2 if (cfg.weighted and use_cc) else 1):
+                if nuis_on:  # 0 for both priors: the plain weighted model
+                    R1, t1, nuis, cov9, chi2 = refine_pose_with_bias(
+                        uv[inl], X[inl], K, est.R, est.t, cov_px[inl],
+                        bias_sigma_px=cfg.bias_sigma_px, height_sigma_km=cfg.height_sigma_km)
+                    factor = max(1.0, chi2 / max(2 * n_in - 6, 1))
+                    cov_w = cov9[:6, :6]
+                    if cfg.bias_sigma_px > 0:
+                        cov_b = cov9[6:8, 6:8] * factor
+                    bias, height_km = nuis[:2], float(nuis[2])
+                    height_sig = float(np.sqrt(cov9[8, 8] * factor))
+                elif cfg.weighted:
+                    R1, t1, cov_w, chi2 = refine_pose_weighted(uv[inl], X[inl], K, est.R, est.t,
+                                                               cov_px[inl])
+                    factor = max(1.0, chi2 / max(2 * n_in - 6, 1))
+                if not cfg.weighted:
+                    break
+                if use_cc:  # the offsets at the refined pose
+                    off = rim_centre_offset_px(X, D_km, K, R1, t1)
+                    uv = uv_det - off
+                est = replace(est, R=R1, t=t1, cov=cov_w * factor,
+                              rms_px=float(np.sqrt(np.mean(np.sum(reprojection_residuals(
+                                  uv[inl], X[inl], K, R1, t1) ** 2, axis=1)))))
+                cov_px = point_covariance_px(X, K, est.R, est.t, sigma_px=sig, sigma_xy_km=s_xy,
+                                             sigma_h_km=s_h)
+            if snoop <= 0 or n_in - 1 < cfg.min_inliers or n_snooped >= max_snoop:
+                break
+            r = reprojection_residuals(uv[inl], (X + height_km * up_unit)[inl], K, est.R,
+                                       est.t) - bias
+            m2 = np.einsum("ni,nij,nj->n", r, np.linalg.inv(cov_px[inl]), r)
+            worst = int(np.argmax(m2))
+            if m2[worst] <= stats.chi2.isf(snoop, 2):
+                break
+            inl = inl.copy()
+            inl[np.flatnonzero(inl)[worst]] = False
+            est = replace(est, inliers=inl)
+            n_snooped += 1
         gsd_km = max(float(np.linalg.norm(est.center_km)) - R_MOON_KM, 1e-3) / K[0, 0]
         sigma_cap = min(cfg.max_position_sigma_km, cfg.max_position_sigma_gsd * gsd_km)
         R0 = np.asarray(prior.cam_from_world_rotation, float)
@@ -182,7 +228,7 @@ class Resect(Stage):
         if cfg.weighted:
             J = whitened_system(uv[inl], X[inl], K, est.R, est.t, cov_px[inl])[1]
             info = J.T @ J
-            if cov_b is not None:  # the nuisances marginalised: the bound of this model
+            if nuis_on:  # the nuisances marginalised: the bound of this model
                 crlb = refine_pose_with_bias(
                     uv[inl], X[inl], K, est.R, est.t, cov_px[inl], n_iter=0,
                     bias_sigma_px=cfg.bias_sigma_px, height_sigma_km=cfg.height_sigma_km)[3][:6, :6]
@@ -211,8 +257,11 @@ class Resect(Stage):
             "prior_offset_deg": rotation_angle_deg(est.R, R0),
             "time_s": float(est.time_s),
         })
+        fix["rim_centre_correction"] = use_cc
+        fix["n_snooped"] = n_snooped
+        fix["rim_centre_offset_max_px"] = float(np.max(np.linalg.norm(off[inl], axis=1)))
         _write_residuals(ctx.out / "residuals.csv", camera, rows[inl], cat_ids[inl],
-                         det.uv_raw[rows[inl]], X[inl], est.R, est.t)
+                         det.uv_raw[rows[inl]], X[inl], est.R, est.t, off[inl])
         failed = [c for c in checks if not c.passed]
         if failed:
             reason = "integrity: " + "; ".join(_describe(c) for c in failed)
@@ -236,10 +285,10 @@ class Resect(Stage):
         return Outcome.no_fix(reason)
 
 
-def _write_residuals(path, camera, det_rows, cat_ids, uv_raw, X, R, t) -> None:
+def _write_residuals(path, camera, det_rows, cat_ids, uv_raw, X, R, t, offset_px) -> None:
     """``residuals.csv``: each inlier, detected minus reprojected (the fix's pose, through the
-    camera model) in raw image pixels."""
-    proj, _ = project_world(camera, Pose(R, t), X)
+    camera model, plus the rim-ellipse centre offset) in raw image pixels."""
+    proj = project_world(camera, Pose(R, t), X)[0] + offset_px
     d = uv_raw - proj
     with open(path, "w", newline="") as fh:
         w = csv.writer(fh)

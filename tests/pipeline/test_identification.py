@@ -202,3 +202,50 @@ def test_build_index_command(field, tmp_path):
     assert index.meta["catalogue_digest"]
     assert cli_main(["catalogue", "build-index", "--catalogue", str(tmp_path / "c.parquet"),
                      "--out", str(tmp_path / "idx.bin")]) == 2
+
+
+def test_hypothesis_support_against_chance():
+    """A dense field (400 craters detected): at the true pose nearly every detection is
+    supported, far above the Poisson chance level; at wrong poses (20 km off, 5 deg of yaw)
+    the support stays within 5 sigma of chance, which the lost mode requires it to exceed."""
+    from scipy.spatial.transform import Rotation
+
+    from pipeline.identification import hypothesis_support
+
+    rng = np.random.default_rng(12)
+    xyz, d = random_crater_field(9000, -20.0, 145.0, 400.0, d_min_km=3.0, d_max_km=30.0,
+                                 rng=rng)
+    R, C = view_pose(-20.0, 145.0, 150.0, yaw_deg=10.0)
+    v = synthetic_view(xyz, d, R, C, K, width=W, height=H, sigma_px=1.0, n_spurious=20,
+                       min_diameter_px=6.0, rng=rng)
+    assert len(v.uv) > 300
+    kw = dict(width=W, height=H, verify_px=6.0, size_log_gate=0.7)
+    s0, lam0, _ = hypothesis_support(v.uv, v.diameter_px, xyz, d, K, R, -R @ C, **kw)
+    assert s0 > 0.8 * np.count_nonzero(v.truth >= 0) and s0 > lam0 + 5 * np.sqrt(lam0)
+    for dC, yaw in (([20.0, 0.0, 0.0], 0.0), ([0.0, 0.0, 0.0], 5.0), ([0.0, -15.0, 10.0], 3.0)):
+        Rw = Rotation.from_rotvec(np.radians([0.0, 0.0, yaw])).as_matrix() @ R
+        Cw = C + np.asarray(dC)
+        s1, lam1, n_vis = hypothesis_support(v.uv, v.diameter_px, xyz, d, K, Rw, -Rw @ Cw,
+                                             **kw)
+        assert n_vis > 300 and lam1 > 10  # dense: many chance coincidences expected
+        assert s1 > 8  # more than min_inliers by chance alone: support alone is no proof
+        assert s1 < lam1 + 5 * np.sqrt(lam1), (s1, lam1)
+
+
+def test_lost_in_space_two_passes(field):
+    """``n_det_first``: a first pass on the largest detections, the full one only when it
+    fails; either way the identification is the right one and says which pass made it."""
+    xyz, d = field
+    idx = build_triad_index(xyz, d)
+    rng = np.random.default_rng(33)
+    passes = []
+    for k in range(4):
+        v = _view(field, rng, sigma_px=1.0, n_spurious=5)
+        res = identify_lost(v.uv, v.diameter_px, xyz, d, K, idx, width=W, height=H,
+                            prior_C=v.C + rng.normal(0, 100, 3), position_sigma_km=100,
+                            seed=k, n_det_first=12)
+        if res:
+            frac, n = _correct(res, v)
+            assert frac >= 0.95 and n >= 8
+        passes.append(res.info.get("n_det_pass"))
+    assert set(passes) <= {12, 30} and 12 in passes

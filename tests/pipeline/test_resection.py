@@ -309,3 +309,71 @@ def test_bias_check_refuses_an_offset_beyond_its_prior():
     assert bias_check([1.0, -2.0], cov, bias_sigma_px=3.0).passed
     c = bias_check([20.0, 15.0], cov, bias_sigma_px=3.0, alpha=1e-4)
     assert not c.passed and c.name == "bias"
+
+
+def test_rim_centre_offset_is_the_centre_of_the_projected_rim_ellipse():
+    """The image of a rim circle is an ellipse whose centre is not the image of the circle's
+    centre; the closed form (pole of the line at infinity) matches an ellipse fitted to the
+    projected rim points, and is ~0 for a small crater at the boresight."""
+    from skimage.measure import EllipseModel
+
+    from pipeline.resection import rim_centre_offset_px
+
+    R, C = view_pose(-20.0, 145.0, 100.0, yaw_deg=30.0, tilt_deg=(12.0, -8.0))
+    t = -R @ C
+    rng = np.random.default_rng(3)
+    lat = -20.0 + rng.uniform(-1.2, 1.2, 12)
+    lon = 145.0 + rng.uniform(-1.2, 1.2, 12)
+    from pipeline.selenography import latlon_to_xyz
+
+    X = latlon_to_xyz(lat, lon, rng.uniform(-2, 2, 12))
+    D = rng.uniform(5.0, 90.0, 12)
+    off = rim_centre_offset_px(X, D, K, R, t)
+    up = X / np.linalg.norm(X, axis=1, keepdims=True)
+    for k in range(len(X)):
+        e1 = np.cross(up[k], [0.0, 0.0, 1.0])
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(up[k], e1)
+        a = np.linspace(0, 2 * np.pi, 90, endpoint=False)
+        rim = X[k] + 0.5 * D[k] * (np.cos(a)[:, None] * e1 + np.sin(a)[:, None] * e2)
+        uv_rim = project_points(K, R, t, rim)[0]
+        m = EllipseModel.from_estimate(uv_rim)
+        assert m
+        centre = project_points(K, R, t, X[k:k + 1])[0][0] + off[k]
+        np.testing.assert_allclose(m.center, centre, atol=1e-3)
+    assert np.max(np.linalg.norm(off, axis=1)) > 2.0  # large craters: pixels, not noise
+    # a 2 km crater straight below the camera: no offset
+    Xc = C / np.linalg.norm(C) * 1737.4
+    small = rim_centre_offset_px(Xc[None], [2.0], K, *view_pose(-20.0, 145.0, 100.0))[0]
+    assert np.linalg.norm(small) < 1e-6
+
+
+def test_height_only_nuisance():
+    """bias_sigma_px = 0 with a height prior: only the common height is estimated; the bias
+    rows stay zero; both 0 is refused (that is the plain weighted model)."""
+    from pipeline.resection import (
+        point_covariance_px,
+        refine_pose_weighted,
+        refine_pose_with_bias,
+    )
+
+    rng = np.random.default_rng(11)
+    R, C = view_pose(-20.0, 145.0, 118.0, yaw_deg=30.0, tilt_deg=(10.0, -6.0))
+    xyz, d = random_crater_field(120, -20.0, 145.0, 118.0, rng=rng)
+    v = synthetic_view(xyz, d, R, C, K, width=W, height=H, sigma_px=1.0, p_detect=1.0,
+                       n_spurious=0, rng=rng)
+    X = xyz[v.truth][:40]
+    up = X / np.linalg.norm(X, axis=1, keepdims=True)
+    uv = project_points(K, R, -R @ C, X + 0.8 * up)[0] + rng.normal(0, 0.3, (len(X), 2))
+    cp = point_covariance_px(X, K, R, -R @ C, sigma_px=0.3)
+    R2, t2, q, cov, _ = refine_pose_with_bias(uv, X, K, R, -R @ C, cp, bias_sigma_px=0.0,
+                                              height_sigma_km=2.0)
+    assert q[0] == 0.0 and q[1] == 0.0 and np.all(cov[6:8] == 0.0)
+    assert abs(q[2] - 0.8) < 4 * np.sqrt(cov[8, 8])
+    e = -R2.T @ t2 - C  # the common height trades against the position: covered by the cov
+    assert e @ np.linalg.solve(cov[3:6, 3:6], e) < 16.3
+    R1, t1, cov1, _ = refine_pose_weighted(uv, X, K, R, -R @ C, cp)
+    e1 = -R1.T @ t1 - C  # the plain model does not know the 0.8 km: far beyond its sigma
+    assert e1 @ np.linalg.solve(cov1[3:, 3:], e1) > 25.0
+    with pytest.raises(ValueError):
+        refine_pose_with_bias(uv, X, K, R, -R @ C, cp, bias_sigma_px=0.0, height_sigma_km=0.0)

@@ -22,10 +22,11 @@ def _identify(tmp_path):
 def test_fix_json_is_complete_and_accurate(tmp_path):
     sc = make_scene(tmp_path, seed=4)
     _identify(tmp_path)
-    # the synthetic catalogue is exact and the detections unbiased: no catalogue position
-    # error and no common systematic in the noise model
+    # the synthetic catalogue is exact and the detections unbiased points with 1 px noise: no
+    # catalogue position error, no rim plane, no rim-ellipse offset, no common systematic
     ctx = context(tmp_path, Resect, "resect", cat_sigma_xy_rel=0.0, cat_sigma_h_rel=0.0,
-                  cat_sigma_km=1e-6, bias_sigma_px=0.0)
+                  cat_sigma_km=1e-6, bias_sigma_px=0.0, height_sigma_km=0.0, sigma_px=1.0,
+                  sigma_rel=0.0, cat_rim_height_rel=0.0, rim_centre_correction=False)
     assert Resect().run(ctx) is None
     fix = json.loads((ctx.out / "fix.json").read_text())
     assert fix["schema"] == "selenofix.fix/1" and fix["status"] == "fixed"
@@ -48,15 +49,18 @@ def test_fix_json_is_complete_and_accurate(tmp_path):
     assert 0.5 < np.trace(cov) / np.trace(crlb) < 2.0
 
 
-def test_residuals_csv_and_the_default_systematic_model(tmp_path):
-    """Default noise model (a common 8 px image bias and 1 km height as nuisances, measured on
-    the real frames): the covariance covers such a systematic, so on this 110 km view it is
-    larger than 2 GSD and the fix is refused; residuals.csv is written either way."""
+def test_residuals_csv_and_the_systematic_nuisance_model(tmp_path):
+    """The optional systematic model (a common 8 px image bias and 1 km height as nuisances,
+    the magnitudes seen against the real frames' SPICE pose): the covariance covers such a
+    systematic, so on this 110 km view it is larger than 2 GSD and the fix is refused;
+    residuals.csv is written either way."""
     import csv
 
     make_scene(tmp_path, seed=4)
     _identify(tmp_path)
-    ctx = context(tmp_path, Resect, "resect")
+    ctx = context(tmp_path, Resect, "resect", bias_sigma_px=8.0, height_sigma_km=1.0,
+                  sigma_px=1.0, sigma_rel=0.0, cat_rim_height_rel=0.0,
+                  rim_centre_correction=False)
     out = Resect().run(ctx)
     fix = json.loads((ctx.out / "fix.json").read_text())
     assert out.status == "no_fix" and fix["reason"].startswith("integrity: position_sigma")
@@ -116,10 +120,16 @@ def test_real_apollo_frame_end_to_end(tmp_path, repo_root):
     assert cli_main(["run", str(img), "--out", str(tmp_path), "--to", "resect"]) == 0
     fix = json.loads(next((tmp_path / "AS15-M-0297").glob("04_resect/v*/fix.json")).read_text())
     truth = json.loads(truth_path.read_text())
-    # identification and resection work on the real frame: many craters at ~1.5 px
-    assert fix["n_inliers"] >= 12 and fix["reprojection_rms_px"] < 2.5
+    # identification and resection work on the real frame: many craters at ~1.5 px about
+    # the estimated common image bias (the reported RMS includes that bias, 2-4 px)
     res = next((tmp_path / "AS15-M-0297").glob("04_resect/v*/residuals.csv"))
-    assert len(res.read_text().splitlines()) == fix["n_inliers"] + 1
+    import csv
+
+    with open(res, newline="") as fh:
+        d = np.array([[float(r["du_px"]), float(r["dv_px"])] for r in csv.DictReader(fh)])
+    assert fix["n_inliers"] >= 12 and len(d) == fix["n_inliers"]
+    r = d - np.asarray(fix["bias_px"])
+    assert np.sqrt(np.mean(np.sum(r**2, axis=1))) < 2.5
     if fix["status"] == "no_fix":
         # the SPICE pose is 10-13 GSD from any fix of these craters (docs/resect.md): with the
         # systematic model the position sigma exceeds 2 GSD, refused, honestly

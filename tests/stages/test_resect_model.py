@@ -1,0 +1,113 @@
+"""Stage resect with detections that are rim-ellipse centres (the detect stage's output) and
+one gross outlier: the rim-centre correction and the data snooping, known answers."""
+
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+
+import numpy as np
+
+from pipeline.resection import project_points, rim_centre_offset_px
+from stages.identify import Identify
+from stages.resect import Resect
+from tests.stages.fixture_scene import context, make_scene
+
+EXACT = {"cat_sigma_xy_rel": 0.0, "cat_sigma_h_rel": 0.0, "cat_sigma_km": 1e-6,
+         "bias_sigma_px": 0.0, "height_sigma_km": 0.0, "sigma_px": 0.3, "sigma_rel": 0.0,
+         "cat_rim_height_rel": 0.0}
+
+
+def _rewrite_as_ellipse_centres(root, sc, *, noise_px=0.3, outlier_px=None, seed=0):
+    """craters.csv: each catalogue detection moved to the centre of its projected rim ellipse
+    (plus ``noise_px`` Gaussian noise); optionally one detection moved by ``outlier_px``."""
+    rng = np.random.default_rng(seed)
+    path = root / "detect" / "craters.csv"
+    with open(path, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    cat = sc["cat"]
+    R, t = sc["pose"].R, sc["pose"].t
+    from pipeline.camera import FrameCamera
+
+    K = FrameCamera(width=1012, height=1012, fx=672.2, fy=672.2, cx=506, cy=506).K
+    idx = np.flatnonzero(sc["truth"] >= 0)
+    X = cat.xyz_km[sc["truth"][idx]]
+    D = np.asarray(cat.column("diameter_km"), float)[sc["truth"][idx]]
+    uv = project_points(K, R, t, X)[0] + rim_centre_offset_px(X, D, K, R, t)
+    uv += rng.normal(0, noise_px, uv.shape)
+    if outlier_px is not None:
+        uv[0] += [outlier_px, 0.0]
+    for k, i in enumerate(idx):
+        rows[i]["u_px"], rows[i]["v_px"] = f"{uv[k, 0]:.4f}", f"{uv[k, 1]:.4f}"
+    with open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    return float(np.max(np.linalg.norm(rim_centre_offset_px(X, D, K, R, t), axis=1)))
+
+
+def _run(tmp_path, sc, name, **cfg):
+    """Resect with a config (keys the section does not have yet set on the instance)."""
+    import dataclasses
+
+    known = {f.name for f in dataclasses.fields(Resect.Config)}
+    ctx = context(tmp_path, Resect, name, **{k: v for k, v in cfg.items() if k in known})
+    for k, v in cfg.items():
+        if k not in known:
+            object.__setattr__(ctx.config, k, v)
+    Resect().run(ctx)
+    fix = json.loads((ctx.out / "fix.json").read_text())
+    shutil.rmtree(ctx.out)
+    return fix
+
+
+def _identify(tmp_path):
+    ctx = context(tmp_path, Identify, "identify", debug_picture=False)
+    Identify().run(ctx)
+    shutil.copytree(ctx.out, tmp_path / "identify")
+
+
+def _oblique(monkeypatch):
+    """The fixture scene seen 25 deg off nadir (the rendered suites go to 30 deg)."""
+    from pipeline.synthetic_views import view_pose
+    from tests.stages import fixture_scene
+
+    monkeypatch.setattr(fixture_scene, "view_pose", lambda *a, **k: view_pose(
+        *a, **{**k, "tilt_deg": (25.0, -8.0)}))
+
+
+def test_rim_centre_correction_removes_the_perspective_bias(tmp_path, monkeypatch):
+    """Detections at the rim-ellipse centres (0.3 px noise), 25 deg off nadir: the stage,
+    which corrects for the offset, fixes within its covariance; with the correction off the
+    same data give a pose several of its sigmas off, or lose the large craters."""
+    _oblique(monkeypatch)
+    sc = make_scene(tmp_path, seed=4, k1=0.0)
+    max_off = _rewrite_as_ellipse_centres(tmp_path, sc)
+    assert max_off > 1.5  # the scene has craters whose ellipse centre is pixels away
+    _identify(tmp_path)
+    on = _run(tmp_path, sc, "on", **EXACT)
+    off = _run(tmp_path, sc, "off", **EXACT, rim_centre_correction=False, snoop_alpha=0.0)
+    assert on["status"] == "fixed" and on["rim_centre_correction"]
+    e = np.array(on["position_km"]) - sc["C"]
+    assert e @ np.linalg.solve(np.array(on["position_cov_km2"]), e) < 16.3
+    assert on["rim_centre_offset_max_px"] > 1.5
+    if off["status"] == "fixed":
+        e2 = np.array(off["position_km"]) - sc["C"]
+        m2 = e2 @ np.linalg.solve(np.array(off["position_cov_km2"]), e2)
+        assert m2 > 16.3 or off["n_inliers"] < on["n_inliers"]
+    else:  # the uncorrected offsets are seen as residuals far beyond the 0.3 px noise
+        assert "residuals_chi2" in off["reason"], off["reason"]
+
+
+def test_data_snooping_drops_a_gross_inlier(tmp_path):
+    """One detection 3.5 px off (inside RANSAC's 4 px, 12 sigma of a 0.3 px noise): snooping
+    removes it and the fix passes; without snooping the chi2 check refuses the image."""
+    sc = make_scene(tmp_path, seed=4, k1=0.0)
+    _rewrite_as_ellipse_centres(tmp_path, sc, outlier_px=3.5)
+    _identify(tmp_path)
+    on = _run(tmp_path, sc, "snoop", **EXACT)
+    off = _run(tmp_path, sc, "nosnoop", **EXACT, snoop_alpha=0.0)
+    assert on["n_snooped"] >= 1 and on["status"] == "fixed"
+    assert off["n_snooped"] == 0
+    assert off["status"] == "no_fix" and "residuals_chi2" in off["reason"]
