@@ -13,11 +13,13 @@ Suites (all seeded; identify runs with the configured ``identify`` section):
   attitude unknown.
 * ``simulated``: images rendered by ``selenofix simulate suite highlands`` and ``maria``
   through detect and identify, then resect alone under several settings (``SIM_VARIANTS``:
-  the stage as it was, without nuisances, and the error model measured on the simulator's
-  truth, :func:`simulator_error_model`); error against the simulator's truth.
+  version 2, the default, and the default with ``configs/simulator.yaml``); error against the
+  simulator's truth. ``simulated_trn`` / ``simulated_trn_dense``: the same for the navigation
+  suites ``trn`` (GSD 150-400 m, |lat| <= 55) and ``trn_dense`` (60-150 m over the D >= 1 km
+  Wang tile), the simulator's own 2 km / 0.3 deg priors.
 * ``apollo``: the real Apollo 15 Metric frames of ``sample_images/`` through the whole pipeline
   (correct, detect, identify, resect), prior perturbed to 10 km / 1 deg off the SPICE pose of the
-  ISIS cube; error against that SPICE pose.
+  ISIS cube; error against that SPICE pose and against the WAC-registered reference.
 
 Every no-fix is counted by its reason (the failed check, or identify's failing step) and by
 the number of catalogue craters detected in the view (``by_seen``).
@@ -29,7 +31,7 @@ over sqrt(trace CRLB)), mean position NEES (expected 3), median and p95 time per
 Usage::
 
     python bench/bench_fix.py --out bench/results/fix.json [--quick] [--sim-cache DIR]
-        [--n-sim N] [--no-apollo]
+        [--n-sim N] [--n-trn N] [--n-trn-dense N] [--no-apollo]
 """
 
 from __future__ import annotations
@@ -339,6 +341,8 @@ def _score_fix(fix: dict, R, C, gsd_km: float) -> dict:
             "err_cam_km": (R @ e).tolist(),
             "att_deg": rotation_angle_deg(np.array(fix["cam_from_world_rotation"]), R),
             "mahalanobis": m, "sigma_km": fix.get("position_sigma_km"),
+            "err_over_crlb": (float(np.linalg.norm(e) / np.sqrt(np.trace(
+                np.array(fix["crlb_position_km"])))) if fix.get("crlb_position_km") else None),
             "wrong": bool(m > 5 or np.linalg.norm(e) > 10 * gsd_km)}
 
 
@@ -603,6 +607,9 @@ def suite_simulated(names, n: int, seed: int, cache: Path | None = None) -> dict
             "wrong_fixes": sum(r["wrong"] for r in fixed),
             "median_err_gsd": float(np.median([r["err_gsd"] for r in fixed])) if fixed else None,
             "median_att_deg": float(np.median([r["att_deg"] for r in fixed])) if fixed else None,
+            "median_err_over_crlb": (float(np.median([r["err_over_crlb"] for r in fixed
+                                                      if r.get("err_over_crlb")]))
+                                     if fixed else None),
             "mean_nees": float(np.mean([r["mahalanobis"] ** 2 for r in fixed]))
             if fixed else None,
             "median_sigma_gsd": float(np.median([r["sigma_gsd"] for r in res_
@@ -621,6 +628,8 @@ def main(argv=None) -> int:
                     help="keep the rendered images and their runs in this folder")
     ap.add_argument("--n-sim", type=int, default=0,
                     help="rendered images per suite (default 12; --quick: 1)")
+    ap.add_argument("--n-trn", type=int, default=100, help="rendered trn images")
+    ap.add_argument("--n-trn-dense", type=int, default=60, help="rendered trn_dense images")
     ap.add_argument("--no-apollo", action="store_true", help="skip the real-frame suite")
     args = ap.parse_args(argv)
     n_track, n_lost, n_sim = (30, 8, 1) if args.quick else (200, 100, 12)
@@ -644,11 +653,18 @@ def main(argv=None) -> int:
     lost15, lost15_info, _ = suite_lost(xyz, dkm, n_track if not args.quick else n_lost,
                                         args.seed + 11, index=index, min_seen=15)
     res["lost_15plus"] = {**_summary(lost15), **lost15_info}
-    try:
-        res["simulated"] = suite_simulated(("highlands", "maria"), n_sim, args.seed,
-                                           Path(args.sim_cache) if args.sim_cache else None)
-    except Exception as exc:  # noqa: BLE001 - needs the simulator and the detect stage
-        res["simulated"] = {"error": f"{type(exc).__name__}: {exc}"}
+    cache = Path(args.sim_cache) if args.sim_cache else None
+    # rendered suites: highlands + maria (GSD 50-400 m, few catalogue craters in many frames)
+    # and the navigation suites trn (150-400 m, |lat| <= 55) and trn_dense (60-150 m over the
+    # D >= 1 km Wang tile) of configs/suites.yaml
+    n_trn, n_dense = (2, 1) if args.quick else (args.n_trn, args.n_trn_dense)
+    for key, names, n in (("simulated", ("highlands", "maria"), n_sim),
+                          ("simulated_trn", ("trn",), n_trn),
+                          ("simulated_trn_dense", ("trn_dense",), n_dense)):
+        try:
+            res[key] = suite_simulated(names, n, args.seed, cache)
+        except Exception as exc:  # noqa: BLE001 - needs the simulator and the detect stage
+            res[key] = {"error": f"{type(exc).__name__}: {exc}"}
     if not args.no_apollo:
         try:
             res["apollo"] = suite_apollo(seed=args.seed)
@@ -661,10 +677,10 @@ def main(argv=None) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(res, indent=1, default=float))
     show = {k: v for k, v in res.items() if k != "rows"}
-    if isinstance(show.get("simulated"), dict):
-        show["simulated"] = {k: ({kk: vv for kk, vv in v.items() if kk != "rows"}
-                                 if isinstance(v, dict) else v)
-                             for k, v in show["simulated"].items()}
+    for key in ("simulated", "simulated_trn", "simulated_trn_dense"):
+        if isinstance(show.get(key), dict):
+            show[key] = {k: ({kk: vv for kk, vv in v.items() if kk != "rows"}
+                             if isinstance(v, dict) else v) for k, v in show[key].items()}
     print(json.dumps(show, indent=1, default=float))
     return 0
 

@@ -22,6 +22,10 @@ regions:          # [lat_min, lat_max, lon_min, lon_max], deg (planetocentric, e
   farside:
     - [-50, 50, 110, 180]
     - [-50, 50, -180, -110]
+  wang_tile:      # the 30 x 30 deg tile of the Wu/Wang 2022 catalogue (D >= 1 km) in the unified one
+    - [32, 58, 92, 118]
+  mid_latitudes:  # inside the LROC 5-20 km catalogue's |lat| < 60 coverage
+    - [-55, 55, -180, 180]
   north_pole:
     - [78, 86, -180, 180]
   south_pole:
@@ -105,3 +109,14 @@ suites:
     config: {width: 512, height: 512, fov_deg: 40.0}
     scene: {region: nearside, gsd_m: [300, 400], off_nadir_deg: [0, 15],
             look_azimuth_deg: [0, 360], sun_elevation_deg: [10, 40], sun_azimuth_deg: [0, 360]}
+
+  trn:                  # crater navigation from orbit (issue 6): where the catalogue (D >= 5 km
+    #                     outside the Wang tile) resolves tens of craters per frame
+    config: {width: 1024, height: 1024, fov_deg: 50.0, distractor_n1_per_km2: 0.05}
+    scene: {region: mid_latitudes, gsd_m: [150, 400], off_nadir_deg: [0, 20],
+            look_azimuth_deg: [0, 360], sun_elevation_deg: [10, 45], sun_azimuth_deg: [0, 360]}
+
+  trn_dense:            # the same at lower altitude over the dense (D >= 1 km) Wang tile
+    config: {width: 1024, height: 1024, fov_deg: 50.0, distractor_n1_per_km2: 0.05}
+    scene: {region: wang_tile, gsd_m: [60, 150], off_nadir_deg: [0, 20],
+            look_azimuth_deg: [0, 360], sun_elevation_deg: [10, 45], sun_azimuth_deg: [0, 360]}
