@@ -47,6 +47,7 @@ FRESH_DEPTH_RATIO = 0.1
 
 
 OVERRIDES: list[str] = []
+FIT = [False]  # --fit-confidence: every detection (min_confidence 0) with its features
 
 
 def settings():
@@ -76,6 +77,7 @@ def run_pipeline(image: Path, out: Path):
     uv = np.array([[float(r["u_px"]), float(r["v_px"])] for r in rows]).reshape(-1, 2)
     d = np.array([float(r["diameter_px"]) for r in rows])
     info = json.loads((det / "detect.json").read_text())
+    info["_dir"] = det.name
     return res, uv, d, info, cor
 
 
@@ -264,6 +266,14 @@ def run_simulated(folder: Path, row: dict, suite: str, cache: Path) -> dict:
     off = sun_frame_offsets(uv, d, t_uv, t_d, sun_azimuth_deg=sun_azimuth_raw(cor))
     b_uv, b_d, b_dt = baseline(cor)
     base = score(b_uv, b_d, t_uv, t_d, extra_uv=x_uv, extra_d=x_d)
+    fit = None
+    if FIT[0]:
+        from pipeline.detect_eval import detection_labels
+
+        lab, _ = detection_labels(uv, d, t_uv, t_d, extra_uv=x_uv, extra_d=x_d)
+        X = confidence_features_of_run(cor.parent.parent / "02_detect" / info["_dir"],
+                                       settings().section("detect").amplitude_ref)
+        fit = (X[d >= 10], lab[d >= 10])
     print(f"{row['image_id']}: recall {ours['recall']:.2f} precision "
           f"{ours['precision']:.2f} centre {ours['centre_err_px_median']:.2f} px "
           f"diam {ours['diameter_err_pct_median']:.1f} % along-Sun "
@@ -275,7 +285,59 @@ def run_simulated(folder: Path, row: dict, suite: str, cache: Path) -> dict:
             "sun_offsets": {k: v for k, v in off.items() if not isinstance(v, np.ndarray)},
             "_off": off,
             "baseline": base, "s_per_mpx": info["detect_s"] / (npx / 1e6),
-            "baseline_s_per_mpx": b_dt / (npx / 1e6), "warnings": info["warnings"]}
+            "baseline_s_per_mpx": b_dt / (npx / 1e6), "warnings": info["warnings"],
+            "_fit": fit}
+
+
+def confidence_features_of_run(det_dir: Path, amplitude_ref: float):
+    """Design matrix of :func:`pipeline.crater_detection.rim_confidence` from a craters.csv."""
+    from pipeline.crater_detection import confidence_features
+
+    rows = list(csv.DictReader(open(det_dir / "craters.csv")))
+
+    def col(name):
+        return np.array([float(r[name]) for r in rows])
+
+    if not rows:
+        return np.zeros((0, 12))
+    return confidence_features(
+        ncc=col("ncc"), agreement=col("rim_agreement"),
+        amplitude=col("amplitude") / amplitude_ref, vote=col("vote"),
+        diameter_px=col("diameter_px"), from_votes=col("from_votes"),
+        balance=col("rim_balance"), contrast=col("rim_contrast"))
+
+
+def fit_confidence(rows) -> dict:
+    """Refit :data:`pipeline.crater_detection.CONFIDENCE_WEIGHTS` on these frames' detections.
+
+    ``rows`` are results of :func:`run_simulated` of a run at ``min_confidence`` 0 (the
+    ``--fit-confidence`` mode): every detection of at least 10 px, labelled 1 when it
+    matches a visible catalogue crater or a hidden (distractor) one one-to-one
+    (:func:`pipeline.detect_eval.detection_labels`, as :func:`pipeline.detect_eval.score`).
+    """
+    from pipeline.crater_detection import CONFIDENCE_FEATURES, CONFIDENCE_WEIGHTS
+    from pipeline.detect_eval import fit_logistic
+
+    X = np.concatenate([r["_fit"][0] for r in rows])
+    lab = np.concatenate([r["_fit"][1] for r in rows])
+    y = (lab > 0).astype(float)
+    n_true = sum(r["ours"]["n_true"] for r in rows)
+    w = fit_logistic(X, y)
+    table = []
+    for name, ww in (("current", np.asarray(CONFIDENCE_WEIGHTS)), ("refit", w)):
+        p = 1.0 / (1.0 + np.exp(-(X @ ww)))
+        for thr in (0.3, 0.4, 0.5, 0.6, 0.7):
+            m = p >= thr
+            table.append({"weights": name, "threshold": thr, "n": int(m.sum()),
+                          "precision": float(y[m].mean()) if m.any() else float("nan"),
+                          "recall": float(np.sum(m & (lab == 1)) / n_true)
+                          if n_true else float("nan")})
+    print("refit CONFIDENCE_WEIGHTS = (" + ", ".join(f"{v:.3f}" for v in w) + ")")
+    for t in table:
+        print(f"  {t['weights']:7s} >= {t['threshold']:.1f}: {t['n']} kept, precision "
+              f"{t['precision']:.3f}, recall {t['recall']:.3f}")
+    return {"features": list(CONFIDENCE_FEATURES), "weights": [float(v) for v in w],
+            "n": int(len(y)), "n_positive": int(y.sum()), "table": table}
 
 
 def main(argv=None) -> int:
@@ -288,8 +350,14 @@ def main(argv=None) -> int:
     ap.add_argument("--cache", default=str(REPO / "bench" / "results" / "tmp" / "detect"))
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                     help="configuration override (as selenofix run --set)")
+    ap.add_argument("--fit-confidence", action="store_true",
+                    help="also refit the confidence model on the simulated frames of this "
+                         "seed (use a seed other than the benchmark's 5) and print it")
     args = ap.parse_args(argv)
     OVERRIDES[:] = args.set
+    FIT[0] = args.fit_confidence
+    if args.fit_confidence:
+        OVERRIDES.append("detect.min_confidence=0.0")
     cv2.setNumThreads(1)
     from pipeline.simulate import render_suite
 
@@ -334,6 +402,11 @@ def main(argv=None) -> int:
         print(f"{iid}: recall {ours['recall']:.2f} (n={ours['n_true']}) centre "
               f"{ours['centre_err_px_median']:.1f} px raw, {sim_res:.2f} px after similarity",
               flush=True)
+    if args.fit_confidence:
+        results["confidence_fit"] = fit_confidence(results["simulated"] + results["lowsun"])
+    for k in ("simulated", "lowsun"):
+        for r in results[k]:
+            r.pop("_fit", None)
     results["summary"] = {"simulated": aggregate(results["simulated"]),
                           "lowsun": aggregate(results["lowsun"]),
                           "real": aggregate(results["real"])}

@@ -29,7 +29,7 @@ detect:
   scales_per_octave: 4         # template radii per factor 2
   ncc_threshold: 0.3           # lowest template correlation of a candidate
   ncc_sigma: 6.0               # ... at least ncc_sigma / template width (noise rejection)
-  min_confidence: 0.35         # lowest confidence reported (0..1)
+  min_confidence: 0.5          # lowest confidence reported (a fitted probability, 0..1)
   max_candidates: 4000         # candidates kept for the rim fit, best first
   fit_ellipse: true
   n_rays: 48                   # rays of the rim fit
@@ -42,6 +42,8 @@ detect:
   shallow_min_diameter_px: 16.0  # ... used for craters at least this large
   min_valid_fraction: 0.6      # valid share of a candidate's square (edge craters)
   amplitude_ref: 0.8           # pattern strength (vs the image's texture) for full confidence
+  vote_min_diameter_px: 16.0   # smallest crater diameter, px, for gradient-voting candidates
+  vote_threshold: 0.5          # lowest vote score of a vote candidate (.inf: off)
 
 identify:
   mode: auto                         # auto | tracking | lost

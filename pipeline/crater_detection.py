@@ -9,13 +9,15 @@ The detector uses exactly that, in two steps:
    rendered for the Sun's azimuth and elevation in the image, at radii spaced by 2^(1/4) on a
    pyramid (``cv2.resize`` area averaging, so level ``L`` has pixels of ``2**L`` raw px and the
    template stays 3..8 px in radius). Local maxima above a size-dependent threshold; duplicates
-   across scales suppressed (greedy non-maximum suppression by score).
+   across scales suppressed (greedy non-maximum suppression by score). A second, independent
+   source: Sun-signed gradient voting (:mod:`pipeline.crater_candidates`) on the same levels.
 2. **Rim fit**: along rays from the candidate centre, the rim crest is where the brightness
    derivative along the ray has the sign the Sun predicts (dark->bright going outwards on the
    Sun's side, bright->dark on the far side). The strongest such edge per ray, to sub-pixel,
    gives rim points; a robust circle (then, with enough coverage, an ellipse) fitted to them
-   gives the centre, axes and angle. The confidence combines the template correlation with
-   the fraction of rays that agree with the fitted rim.
+   gives the centre, axes and angle. The confidence is a logistic model
+   (:func:`rim_confidence`) of the template correlation, the share of rays that agree with the
+   fitted rim, the vote score and the rim's contrast.
 
 Conventions: pixel (u, v) per CONVENTIONS (centre of pixel [0, 0] at (0.5, 0.5)). The Sun's
 direction in the image is ``sun_azimuth_deg``: the angle of the image-plane vector pointing
@@ -26,14 +28,19 @@ from __future__ import annotations
 
 import functools
 import math
+import warnings
 from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 
 __all__ = ["Craters", "detect_craters", "crater_template", "sun_direction_in_image",
-           "match_craters", "nadir_homography", "warp_homography", "apply_homography"]
+           "match_craters", "nadir_homography", "warp_homography", "apply_homography",
+           "rim_confidence", "confidence_features", "CONFIDENCE_WEIGHTS", "CONFIDENCE_FEATURES"]
 
+_MIN_TEXTURE = 0.02  # lowest median gradient (MAD per px, level 0) of an image with texture
+_RIM_LEVEL_RMAX = 24.0  # the rim fit runs on the pyramid level that keeps r below this (px)
+_EDGE_FACTOR_MIN = 1.3  # edge peak / ray mean of a rim edge on the shortest rays
 _PRUNE = 0.4  # fewest share of rays with a Sun-consistent edge after the first rim fit
 
 COLUMNS = ("u_px", "v_px", "a_px", "b_px", "angle_deg", "diameter_px", "diameter_km",
@@ -262,11 +269,12 @@ def detect_craters(image, *, sun_azimuth_deg: float, sun_elevation_deg: float = 
                    mask=None, gsd_km: float | None = None, min_diameter_px: float = 6.0,
                    max_diameter_px: float | None = None, scales_per_octave: int = 4,
                    ncc_threshold: float = 0.3, ncc_sigma: float = 6.0,
-                   min_confidence: float = 0.35, max_candidates: int = 4000,
+                   min_confidence: float = 0.5, max_candidates: int = 4000,
                    fit_ellipse: bool = True, n_rays: int = 48,
                    template_depth_ratios=(0.2,), shallow_depth_ratios=(0.05,),
                    shallow_min_diameter_px: float = 16.0, min_valid_fraction: float = 0.6,
-                   amplitude_ref: float = 0.8) -> Craters:
+                   amplitude_ref: float = 0.8, vote_min_diameter_px: float = 16.0,
+                   vote_threshold: float = 0.5, confidence_weights=None) -> Craters:
     """Detect craters in an image lit from a known direction.
 
     Parameters
@@ -291,7 +299,7 @@ def detect_craters(image, *, sun_azimuth_deg: float, sun_elevation_deg: float = 
         smallest templates).
     ncc_sigma : float, optional
     min_confidence : float, optional
-        Lowest confidence of a reported crater (0..1).
+        Lowest confidence of a reported crater (0..1; :func:`rim_confidence`).
     max_candidates : int, optional
         Candidates kept for the rim fit, best first.
     fit_ellipse : bool, optional
@@ -311,9 +319,15 @@ def detect_craters(image, *, sun_azimuth_deg: float, sun_elevation_deg: float = 
         image and the mask) than this fraction are dropped; 0.6 keeps craters cut by the
         image edge up to about their centre.
     amplitude_ref : float, optional
-        Pattern amplitude (correlation x window contrast / the median window contrast at that
-        scale) at and above which a candidate keeps its full confidence; weaker patterns
-        (albedo blotches, gentle relief) are scaled down in proportion.
+        Reference of the pattern amplitude (correlation x window contrast / the median window
+        contrast at that scale): the confidence model sees ``amplitude / amplitude_ref``.
+    vote_min_diameter_px : float, optional
+        Smallest diameter, px, for which Sun-signed gradient voting
+        (:mod:`pipeline.crater_candidates`) adds candidates.
+    vote_threshold : float, optional
+        Lowest vote score of a vote candidate (``inf``: no vote candidates).
+    confidence_weights : sequence of float, optional
+        Weights of the confidence model (default :data:`CONFIDENCE_WEIGHTS`).
 
     Returns
     -------
@@ -353,7 +367,13 @@ def detect_craters(image, *, sun_azimuth_deg: float, sun_elevation_deg: float = 
 
     level_rmax = 8.0
     radii = _radii(min_diameter_px, max_diameter_px, scales_per_octave)
-    levels = {}
+    levels = {0: _make_level(std, valid, 0)}
+    if levels[0]["gref"] < _MIN_TEXTURE:
+        # (e.g. a blank frame after a flat-field correction: smooth ramps only, whose
+        # edges, measured against an almost zero median gradient, would look strong)
+        return Craters.empty("image is blank (no texture: median gradient "
+                             f"{levels[0]['gref']:.3f} MAD/px)")
+    maps = {}  # radius -> (level, template correlation, window contrast / its median)
     cands = []
     for r in radii:
         lev = _level_for(r, level_rmax)
@@ -380,6 +400,7 @@ def detect_craters(image, *, sun_azimuth_deg: float, sun_elevation_deg: float = 
             score = sc if score is None else np.maximum(score, sc)
         if score is None:
             continue
+        maps[float(r)] = (lev, score, None)
         thr = max(ncc_threshold, ncc_sigma / tmpl.shape[0])
         rad = max(1, int(round(0.5 * rl)))
         ker = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * rad + 1, 2 * rad + 1))
@@ -401,34 +422,192 @@ def detect_craters(image, *, sun_azimuth_deg: float, sun_elevation_deg: float = 
         m2 = cv2.boxFilter(lim * lim, -1, box, borderType=cv2.BORDER_CONSTANT)
         lstd = np.sqrt(np.maximum(m2 - m1 * m1, 0.0))
         sel = lvalid_frac > 0.99
-        ref = float(np.median(lstd[sel])) if sel.any() else float(np.median(lstd))
+        sub = lstd[::2, ::2][sel[::2, ::2]]  # (every 2nd row and column: plenty)
+        ref = float(np.median(sub)) if sub.size else float(np.median(lstd))
+        maps[float(r)] = (lev, score, lstd / max(ref, 1e-6))
         amp = score[js, is_] * lstd[js, is_] / max(ref, 1e-6)
         cands.append(np.c_[(is_ + 0.5 + dx) * scale, (js + 0.5 + dy) * scale,
-                           np.full(len(js), r), score[js, is_], amp])
-    cands = np.concatenate(cands) if cands else np.zeros((0, 5))
+                           np.full(len(js), r), score[js, is_], amp, np.zeros(len(js)),
+                           np.zeros(len(js))])
+    cands = np.concatenate(cands) if cands else np.zeros((0, 7))
+    votes = _vote_candidates(levels, maps, sun_azimuth_deg, min_diameter_px=vote_min_diameter_px,
+                             threshold=vote_threshold, min_valid_fraction=min_valid_fraction)
+    if len(cands) and len(votes):
+        # the template candidates' vote score (at their radius and position), for the confidence
+        cands[:, 5] = _vote_at(levels, maps, cands)
     if len(cands) == 0:
         return Craters.empty("no craters detected: no crater-like pattern under this Sun")
     cands = cands[np.argsort(-cands[:, 3])]
     n_raw = len(cands)
     cands = _nms(cands, dist_frac=0.5, ratio_max=1.8)[:max_candidates]
+    n_vote = len(votes)
+    if n_vote:
+        votes = _nms(votes[np.argsort(-votes[:, 5])][:, [0, 1, 2, 5, 3, 4, 6]],
+                     dist_frac=0.5, ratio_max=1.8)[:, [0, 1, 2, 4, 5, 3, 6]]
+        cands = np.concatenate([cands, votes[:max_candidates]])
 
     fits = _fit_rims(std, valid, cands, sun_azimuth_deg, levels, n_rays=n_rays,
                      fit_ellipse=fit_ellipse, min_diameter_px=min_diameter_px,
-                     max_diameter_px=max_diameter_px, amplitude_ref=amplitude_ref)
+                     max_diameter_px=max_diameter_px, amplitude_ref=amplitude_ref,
+                     conf_weights=confidence_weights)
     if len(fits) == 0:
         return Craters.empty("no craters detected: no candidate had a rim consistent with "
                              "the Sun")
-    fits = fits[fits[:, 6] >= min_confidence]
+    # a crater cut by the image edge is kept while its centre is inside the image
+    fits = fits[(fits[:, 6] >= min_confidence) & (fits[:, 0] >= 0) & (fits[:, 0] <= w)
+                & (fits[:, 1] >= 0) & (fits[:, 1] <= h)]
     if len(fits) == 0:
         return Craters.empty(f"no craters detected above confidence {min_confidence}")
     fits = fits[np.argsort(-fits[:, 6])]
     fits = _nms_fits(fits)
-    u, v, a, b, ang, diam, conf, ncc, agree, amp = fits.T
+    u, v, a, b, ang, diam, conf, ncc, agree, amp, vote, src, balance, contrast = fits.T
     dkm = diam * gsd_km if gsd_km else np.full(len(diam), np.nan)
     out = Craters(u, v, a, b, ang, diam, dkm, conf,
-                  extra={"ncc": ncc, "rim_agreement": agree, "amplitude": amp})
-    out.stats = {"n_peaks": n_raw, "n_candidates": len(cands), "n_fitted": len(fits)}
+                  extra={"ncc": ncc, "rim_agreement": agree, "amplitude": amp, "vote": vote,
+                         "from_votes": src > 0, "rim_balance": balance,
+                         "rim_contrast": contrast})
+    out.stats = {"n_peaks": n_raw, "n_vote_peaks": n_vote, "n_candidates": len(cands),
+                 "n_fitted": len(fits), "n_from_votes": int(np.sum(src > 0))}
     return out
+
+
+def _vote_candidates(levels, maps, sun_az_deg, *, min_diameter_px, threshold,
+                     min_valid_fraction, level_radius_max=8.0):
+    """Candidates of Sun-signed gradient voting (:mod:`pipeline.crater_candidates`).
+
+    For the radii of ``maps`` of at least ``min_diameter_px / 2``, on the pyramid levels that
+    keep them at ``level_radius_max / 2 .. level_radius_max`` px; rows (u, v, r, ncc,
+    amplitude, vote, 1) in full-resolution px, with the template correlation and amplitude at
+    the peak. The vote maps are kept in ``levels`` (key ``"votes"``) for :func:`_vote_at`.
+    """
+    from pipeline.crater_candidates import sun_gradient_votes, vote_peaks
+
+    by_level = {}
+    for r in sorted(maps):
+        if 2.0 * r < min_diameter_px:
+            continue
+        by_level.setdefault(_level_for(r, level_radius_max), []).append(r)
+    rows = []
+    for lev, rs in by_level.items():
+        if lev not in levels:
+            continue
+        L = levels[lev]
+        scale = 2.0**lev
+        rl = np.array(rs) / scale
+        V = sun_gradient_votes(L["gx"], L["gy"], radii_px=rl, sun_azimuth_deg=sun_az_deg,
+                               valid=L["valid"] > 0.99)
+        L["votes"] = dict(zip(rs, V, strict=True))
+        pk = vote_peaks(V, radii_px=rl, threshold=threshold)
+        if len(pk) == 0:
+            continue
+        ii = np.clip((pk[:, 0] - 0.5).astype(int), 0, V.shape[2] - 1)
+        jj = np.clip((pk[:, 1] - 0.5).astype(int), 0, V.shape[1] - 1)
+        kr = np.ceil(pk[:, 2]).astype(int)
+        vf = np.array([L["valid"][max(0, j - k):j + k + 1, max(0, i - k):i + k + 1].mean()
+                       for i, j, k in zip(ii, jj, kr, strict=True)])
+        ok = vf >= min_valid_fraction
+        pk, ii, jj = pk[ok], ii[ok], jj[ok]
+        r_full = pk[:, 2] * scale
+        ncc = np.zeros(len(pk))
+        amp = np.zeros(len(pk))
+        for r in rs:
+            sel = np.isclose(r_full, r)
+            lev_t, sc, contrast = maps[r]
+            if not sel.any() or contrast is None or lev_t != lev:
+                continue
+            ncc[sel] = sc[jj[sel], ii[sel]]
+            amp[sel] = ncc[sel] * contrast[jj[sel], ii[sel]]
+        rows.append(np.c_[pk[:, 0] * scale, pk[:, 1] * scale, r_full, ncc, amp, pk[:, 3],
+                          np.ones(len(pk))])
+    return np.concatenate(rows) if rows else np.zeros((0, 7))
+
+
+def _vote_at(levels, maps, cands):
+    """Vote score of each candidate row (u, v, r, ...) at its radius and pixel (0 if none)."""
+    out = np.zeros(len(cands))
+    for r in np.unique(cands[:, 2]):
+        lev = _level_for(r, 8.0)
+        V = levels.get(lev, {}).get("votes", {}).get(float(r))
+        if V is None:
+            continue
+        sel = cands[:, 2] == r
+        scale = 2.0**lev
+        i = np.clip((cands[sel, 0] / scale).astype(int), 0, V.shape[1] - 1)
+        j = np.clip((cands[sel, 1] / scale).astype(int), 0, V.shape[0] - 1)
+        out[sel] = V[j, i]
+    return out
+
+
+#: Logistic model of the confidence: weights of the columns of :func:`confidence_features`.
+#: Fitted by ``python bench/bench_detect.py --seed 7 --fit-confidence`` (maximum likelihood
+#: with a unit Gaussian prior on all but the intercept) on the detections of the seed-7
+#: simulated frames at ``min_confidence`` 0, labelled 1 when they match a visible or hidden
+#: (distractor) crater one-to-one; the seed-5 benchmark is held out.
+CONFIDENCE_WEIGHTS = (-14.679, 6.743, 10.283, 1.039, 1.507, 1.717, 1.113, -0.445, 3.026,
+                      -1.401, 0.120, 0.268)
+CONFIDENCE_FEATURES = ("intercept", "ncc", "agreement", "log_amplitude", "vote", "log_d20",
+                       "from_votes", "balance", "log_contrast", "agreement_x_log_d20",
+                       "log_amplitude_x_log_d20", "log_contrast_x_log_d20")
+
+
+def rim_confidence(*, ncc, agreement, amplitude, vote, diameter_px, from_votes, balance,
+                   contrast, weights=None) -> np.ndarray:
+    """Probability that a rim fit is a crater (logistic model of its evidence).
+
+    Parameters
+    ----------
+    ncc : array_like, shape (N,)
+        Template correlation at the candidate (-1..1).
+    agreement : array_like, shape (N,)
+        Share of the judged rays whose rim point lies on the fitted rim (0..1).
+    amplitude : array_like, shape (N,)
+        Pattern amplitude (correlation x window contrast / the median window contrast) over
+        its reference (``amplitude_ref`` of :func:`detect_craters`).
+    vote : array_like, shape (N,)
+        Score of Sun-signed gradient voting (:func:`pipeline.crater_candidates.
+        sun_gradient_votes`) at the candidate, 0 where not computed.
+    diameter_px : array_like, shape (N,)
+        Fitted diameter, px.
+    from_votes : array_like, shape (N,)
+        1 for candidates of the voting, 0 for template peaks.
+    balance : array_like, shape (N,)
+        The smaller of the agreements on the Sun-side and the far half of the rim (0..1).
+    contrast : array_like, shape (N,)
+        Median edge strength of the agreeing rays over the median gradient of the image.
+    weights : sequence of float, optional
+        One weight per :data:`CONFIDENCE_FEATURES` (default :data:`CONFIDENCE_WEIGHTS`).
+
+    Returns
+    -------
+    ndarray, shape (N,)
+        Confidence, 0..1.
+    """
+    w = np.asarray(CONFIDENCE_WEIGHTS if weights is None else weights, float)
+    if w.shape != (len(CONFIDENCE_FEATURES),):
+        raise ValueError(f"confidence weights must have {len(CONFIDENCE_FEATURES)} entries, "
+                         f"got {w.shape}")
+    X = confidence_features(ncc=ncc, agreement=agreement, amplitude=amplitude, vote=vote,
+                            diameter_px=diameter_px, from_votes=from_votes, balance=balance,
+                            contrast=contrast)
+    return 1.0 / (1.0 + np.exp(-(X @ w)))
+
+
+def confidence_features(*, ncc, agreement, amplitude, vote, diameter_px, from_votes, balance,
+                        contrast) -> np.ndarray:
+    """Design matrix of :func:`rim_confidence`, shape (N, 12): :data:`CONFIDENCE_FEATURES`.
+
+    Arguments as :func:`rim_confidence` (arrays of shape (N,)).
+    """
+    ncc = np.asarray(ncc, float).reshape(-1)
+    agree = np.clip(np.asarray(agreement, float).reshape(-1), 0, 1)
+    lamp = np.log(np.clip(np.asarray(amplitude, float).reshape(-1), 0.05, 3.0))
+    ld = np.log(np.asarray(diameter_px, float).reshape(-1) / 20.0)
+    lcon = np.log(np.clip(np.asarray(contrast, float).reshape(-1), 0.05, 10.0))
+    return np.c_[np.ones_like(ncc), np.clip(ncc, 0, 1), agree, lamp,
+                 np.clip(np.asarray(vote, float).reshape(-1), 0, 3), ld,
+                 np.asarray(from_votes, float).reshape(-1),
+                 np.clip(np.asarray(balance, float).reshape(-1), 0, 1), lcon,
+                 agree * ld, lamp * ld, lcon * ld]
 
 
 def _make_level(std, valid, lev):
@@ -441,7 +620,17 @@ def _make_level(std, valid, lev):
     sm = cv2.GaussianBlur(img, (0, 0), 1.0)
     gx = cv2.Sobel(sm, cv2.CV_32F, 1, 0, ksize=3) / 8.0
     gy = cv2.Sobel(sm, cv2.CV_32F, 0, 1, ksize=3) / 8.0
-    return {"image": img, "valid": vf, "gx": gx, "gy": gy}
+    # no edges from the border of the valid area (the step to the fill value there is not a
+    # crater's): gradients within 3 px of an invalid pixel are set to 0
+    inner = cv2.erode((vf > 0.99).astype(np.uint8), np.ones((7, 7), np.uint8),
+                      borderType=cv2.BORDER_CONSTANT, borderValue=1) > 0
+    if not inner.all():
+        gx = np.where(inner, gx, 0.0).astype(np.float32)
+        gy = np.where(inner, gy, 0.0).astype(np.float32)
+    # (median gradient over the valid pixels; every 3rd row and column is plenty)
+    mag = np.hypot(gx[::3, ::3], gy[::3, ::3])[vf[::3, ::3] > 0.99]
+    gref = float(np.median(mag)) if mag.size else 1.0
+    return {"image": img, "valid": vf, "gx": gx, "gy": gy, "gref": max(gref, 1e-6)}
 
 
 def _nms(cands, *, dist_frac, ratio_max):
@@ -498,30 +687,31 @@ def _nms_fits(fits):
     if len(fits) == 0:
         return fits
     rows = np.c_[fits[:, 0], fits[:, 1], fits[:, 5] / 2.0]
-    order = np.argsort(-fits[:, 6])
+    order = np.argsort(-fits[:, 6], kind="stable")
+    ku = np.empty(len(fits))
+    kv = np.empty(len(fits))
+    kr = np.empty(len(fits))
     kept = []
     for k in order:
         u, v, r = rows[k]
-        dup = False
-        for j in kept:
-            uj, vj, rj = rows[j]
-            dist = math.hypot(u - uj, v - vj)
-            rmin, rmax = min(r, rj), max(r, rj)
-            if rmax / rmin < 1.25 and dist < 0.35 * rmin:
-                dup = True
-            elif rj > r and r >= 0.35 * rj and dist + r <= 1.1 * rj:
-                dup = True
-            if dup:
-                break
-        if not dup:
-            kept.append(k)
+        n = len(kept)
+        if n:
+            dist = np.hypot(ku[:n] - u, kv[:n] - v)
+            rj = kr[:n]
+            rmin, rmax = np.minimum(r, rj), np.maximum(r, rj)
+            dup = (rmax / rmin < 1.25) & (dist < 0.35 * rmin)
+            inside = (rj > r) & (r >= 0.35 * rj) & (dist + r <= 1.1 * rj)
+            if np.any(dup | inside):
+                continue
+        ku[n], kv[n], kr[n] = u, v, r
+        kept.append(k)
     return fits[np.array(kept, int)]
 
 
 def _fit_rims(std, valid, cands, sun_az_deg, levels, *, n_rays, fit_ellipse,
-              min_diameter_px, max_diameter_px, amplitude_ref):
+              min_diameter_px, max_diameter_px, amplitude_ref, conf_weights):
     """Rim fit for every candidate; rows (u, v, a, b, angle, diam, conf, ncc, agreement,
-    amplitude)."""
+    amplitude, vote, from_votes)."""
     theta = np.arange(n_rays) * (2 * math.pi / n_rays)
     ct, st = np.cos(theta), np.sin(theta)
     az = math.radians(sun_az_deg)
@@ -534,7 +724,7 @@ def _fit_rims(std, valid, cands, sun_az_deg, levels, *, n_rays, fit_ellipse,
     out = []
     by_level = {}
     for c in cands:
-        lev = _level_for(c[2], 24.0)
+        lev = _level_for(c[2], _RIM_LEVEL_RMAX)
         by_level.setdefault(lev, []).append(c)
     for lev, group in by_level.items():
         if lev not in levels:
@@ -546,7 +736,11 @@ def _fit_rims(std, valid, cands, sun_az_deg, levels, *, n_rays, fit_ellipse,
         v = g[:, 1] / scale
         r = g[:, 2] / scale
         for it in range(3):
-            pu, pv, pw, ok_ray, ray_in = _rim_points(L, u, v, r, ct, st, cos_phi, use, rel)
+            # (the first pass, over all candidates, only prunes and recentres: every other
+            # ray, half the samples along each)
+            k = 2 if it == 0 else 1
+            pu, pv, pw, ok_ray, ray_in, best = _rim_points(L, u, v, r, ct[::k], st[::k],
+                                                           cos_phi[::k], use[::k], rel[::k])
             nu, nv, nr = _fit_circles(pu, pv, pw)
             bad = ~np.isfinite(nr) | (nr <= 0)
             nu[bad], nv[bad], nr[bad] = u[bad], v[bad], r[bad]
@@ -557,7 +751,7 @@ def _fit_rims(std, valid, cands, sun_az_deg, levels, *, n_rays, fit_ellipse,
             if it == 0:
                 # cheap pruning: most rays must already see a Sun-consistent edge
                 n_in = ray_in.sum(1)
-                live = (ok_ray.sum(1) >= _PRUNE * n_in) & (n_in >= 0.5 * use.sum()) & ~bad
+                live = (ok_ray.sum(1) >= _PRUNE * n_in) & (n_in >= 0.5 * use[::2].sum()) & ~bad
                 g, nu, nv, nr = g[live], nu[live], nv[live], nr[live]
             u, v, r = nu, nv, nr
             if len(u) == 0:
@@ -570,6 +764,16 @@ def _fit_rims(std, valid, cands, sun_az_deg, levels, *, n_rays, fit_ellipse,
         # (over the rays whose rim lies in valid pixels: craters cut by the image edge or a
         # mask are judged on their visible part)
         agree = agree_ray.sum(1) / np.maximum(ray_in.sum(1), 1)
+        # both halves of the rim must be seen: the shadowed (Sun-side) and the lit one
+        sun_side = cos_phi < 0
+        halves = [agree_ray[:, m].sum(1) / np.maximum(ray_in[:, m].sum(1), 1)
+                  for m in (sun_side, ~sun_side)]
+        balance = np.minimum(*halves)
+        # rim contrast: the agreeing rays' edge strength over the level's median gradient
+        edge = np.where(agree_ray, best, np.nan)
+        with warnings.catch_warnings():  # all-NaN rows (no agreeing ray) give 0
+            warnings.simplefilter("ignore", RuntimeWarning)
+            contrast = np.nan_to_num(np.nanmedian(edge, axis=1), nan=0.0) / L["gref"]
         a_ax, b_ax, ang = r.copy(), r.copy(), np.zeros_like(r)
         uu, vv = u.copy(), v.copy()
         if fit_ellipse:
@@ -585,29 +789,31 @@ def _fit_rims(std, valid, cands, sun_az_deg, levels, *, n_rays, fit_ellipse,
                     a_ax[n], b_ax[n] = ea, eb
                     ang[n] = (eang + (90.0 if d2 > d1 else 0.0)) % 180.0
                     uu[n], vv[n] = eu, ev
-        ncc, amp = g[:, 3], g[:, 4]
-        conf = (np.clip(ncc, 0, 1) ** 0.5 * np.clip(agree, 0, 1)
-                * np.clip(amp / amplitude_ref, 0, 1))
+        ncc, amp, vote = g[:, 3], g[:, 4], g[:, 5]
+        conf = rim_confidence(ncc=ncc, agreement=agree, amplitude=amp / amplitude_ref,
+                              vote=vote, diameter_px=(a_ax + b_ax) * scale, from_votes=g[:, 6],
+                              balance=balance, contrast=contrast, weights=conf_weights)
         diam = (a_ax + b_ax) * scale
         keep = ((agree > 0) & np.isfinite(uu) & (diam >= 0.8 * min_diameter_px)
                 & (diam <= 1.2 * max_diameter_px))
         out.append(np.c_[uu * scale, vv * scale, a_ax * scale, b_ax * scale, ang, diam, conf,
-                         ncc, agree, amp][keep])
+                         ncc, agree, amp, vote, g[:, 6], balance, contrast][keep])
     if not out:
-        return np.zeros((0, 10))
+        return np.zeros((0, 14))
     return np.concatenate(out)
 
 
 def _rim_points(L, u, v, r, ct, st, cos_phi, use, rel):
     """Per candidate and ray the strongest Sun-consistent radial edge (sub-pixel)."""
     s = len(rel)
-    rad = r[:, None, None] * rel[None, None, :]
-    xs = u[:, None, None] + rad * ct[None, :, None]
-    ys = v[:, None, None] + rad * st[None, :, None]
+    f32 = np.float32
+    rad = r.astype(f32)[:, None, None] * rel.astype(f32)[None, None, :]
+    xs = u.astype(f32)[:, None, None] + rad * ct.astype(f32)[None, :, None]
+    ys = v.astype(f32)[:, None, None] + rad * st.astype(f32)[None, :, None]
     gx = _sample(L["gx"], xs, ys)
     gy = _sample(L["gy"], xs, ys)
-    dr = gx * ct[None, :, None] + gy * st[None, :, None]
-    edge = -np.sign(cos_phi)[None, :, None] * dr
+    sgn = -np.sign(cos_phi).astype(f32)
+    edge = gx * (sgn * ct.astype(f32))[None, :, None] + gy * (sgn * st.astype(f32))[None, :, None]
     k = np.argmax(edge, axis=2)
     best = np.take_along_axis(edge, k[..., None], 2)[..., 0]
     km = np.clip(k, 1, s - 2)
@@ -626,9 +832,12 @@ def _rim_points(L, u, v, r, ct, st, cos_phi, use, rel):
     ray_in = _sample(L["valid"], u[:, None] + r[:, None] * ct[None, :],
                      v[:, None] + r[:, None] * st[None, :]) > 0.5
     typical = np.mean(np.abs(edge), axis=2)
-    ok = use[None, :] & ray_in & (best > 0.05) & (best > 2.0 * typical)
+    # on a short ray (a small crater) the smoothed edge fills much of the ray, so its mean
+    # is close to its peak: the factor falls from 2 (rays of 16 px and more) to 1.3
+    factor = np.clip(1.0 + (rel[-1] - rel[0]) * r / 16.0, _EDGE_FACTOR_MIN, 2.0)[:, None]
+    ok = use[None, :] & ray_in & (best > 0.05) & (best > factor * typical)
     w = np.where(ok, best * np.abs(cos_phi)[None, :], 0.0)
-    return pu, pv, w, ok, ray_in
+    return pu, pv, w, ok, ray_in, best
 
 
 def _sample(arr, xs, ys):

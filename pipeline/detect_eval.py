@@ -20,7 +20,8 @@ import numpy as np
 from pipeline.crater_detection import match_craters
 from pipeline.selenography import R_MOON_KM
 
-__all__ = ["project_craters", "score", "sun_frame_offsets", "DEFAULT_BINS"]
+__all__ = ["project_craters", "score", "sun_frame_offsets", "detection_labels", "fit_logistic",
+           "DEFAULT_BINS"]
 
 #: Diameter bins, px (lower edges; the last is open).
 DEFAULT_BINS = (10.0, 20.0, 40.0, 80.0, 160.0)
@@ -209,3 +210,59 @@ def sun_frame_offsets(det_uv, det_d, true_uv, true_d, *, sun_azimuth_deg: float,
             coef = (nan, nan)
         out[f"{name}_const_px"], out[f"{name}_slope"] = float(coef[0]), float(coef[1])
     return out
+
+
+def detection_labels(det_uv, det_d, true_uv, true_d, *, extra_uv=None, extra_d=None):
+    """Per detection: 1 if it matches a truth crater, 2 a hidden (extra) one, else 0.
+
+    The same one-to-one matching as :func:`score` (truth first, then the extra craters for
+    the detections left). Returns ``labels (N,) int`` and ``true_d (N,)`` (the matched truth
+    crater's diameter, NaN where none).
+    """
+    du, dd = np.asarray(det_uv, float).reshape(-1, 2), np.asarray(det_d, float).reshape(-1)
+    lab = np.zeros(len(dd), int)
+    tdm = np.full(len(dd), np.nan)
+    p = match_craters(du, dd, true_uv, true_d)
+    if len(p):
+        lab[p[:, 0]] = 1
+        tdm[p[:, 0]] = np.asarray(true_d, float).reshape(-1)[p[:, 1]]
+    if extra_uv is not None and len(np.asarray(extra_d).reshape(-1)):
+        rest = np.flatnonzero(lab == 0)
+        p2 = match_craters(du[rest], dd[rest], extra_uv, extra_d)
+        lab[rest[p2[:, 0]]] = 2
+    return lab, tdm
+
+
+def fit_logistic(X, y, *, prior_sigma: float = 1.0) -> np.ndarray:
+    """Logistic regression by maximum a posteriori (Gaussian prior on all but column 0).
+
+    Parameters
+    ----------
+    X : array_like, shape (N, K)
+        Design matrix, first column the intercept.
+    y : array_like, shape (N,)
+        Labels 0/1.
+    prior_sigma : float, optional
+        Standard deviation of the zero-mean Gaussian prior of the weights 1..K-1.
+
+    Returns
+    -------
+    ndarray, shape (K,)
+        Weights ``w``: ``P(y = 1) = 1 / (1 + exp(-X w))``.
+    """
+    from scipy.optimize import minimize
+
+    X = np.asarray(X, float)
+    y = np.asarray(y, float).reshape(-1)
+    if X.ndim != 2 or len(X) != len(y):
+        raise ValueError(f"X {X.shape} must be (N, K) with N = len(y) = {len(y)}")
+    lam = np.r_[0.0, np.full(X.shape[1] - 1, 1.0 / prior_sigma**2)]
+
+    def nll(w):
+        z = X @ w
+        p = 1.0 / (1.0 + np.exp(-z))
+        f = np.sum(np.logaddexp(0.0, z) - y * z) + 0.5 * np.sum(lam * w * w)
+        return f, X.T @ (p - y) + lam * w
+
+    res = minimize(nll, np.zeros(X.shape[1]), jac=True, method="L-BFGS-B")
+    return res.x

@@ -30,7 +30,10 @@ from pipeline.crater_detection import COLUMNS, Craters, detect_craters
 from pipeline.errors import StageError
 from pipeline.stage import Outcome, Stage, StageContext
 
-EXTRA_COLUMNS = ("u_corr_px", "v_corr_px", "ncc", "rim_agreement")
+#: after the CONVENTIONS columns: the centre in the corrected image and the evidence behind the
+#: confidence (:func:`pipeline.crater_detection.rim_confidence`)
+EXTRA_COLUMNS = ("u_corr_px", "v_corr_px", "ncc", "rim_agreement", "amplitude", "vote",
+                 "from_votes", "rim_balance", "rim_contrast")
 
 
 @dataclass(frozen=True)
@@ -42,7 +45,7 @@ class DetectConfig:
     scales_per_octave: int = 4
     ncc_threshold: float = 0.3
     ncc_sigma: float = 6.0
-    min_confidence: float = 0.35
+    min_confidence: float = 0.5
     max_candidates: int = 4000
     fit_ellipse: bool = True
     n_rays: int = 48
@@ -55,13 +58,43 @@ class DetectConfig:
     shallow_min_diameter_px: float = 16.0
     min_valid_fraction: float = 0.6
     amplitude_ref: float = 0.8
+    vote_min_diameter_px: float = 16.0
+    vote_threshold: float = 0.5
+
+
+def detect_options(cfg: DetectConfig, *, shape) -> dict:
+    """Keyword options of :func:`pipeline.crater_detection.detect_craters` from the config.
+
+    Parameters
+    ----------
+    cfg : DetectConfig
+    shape : tuple of int
+        (H, W) of the corrected image (for the largest diameter).
+
+    Returns
+    -------
+    dict
+    """
+    return dict(
+        min_diameter_px=cfg.min_diameter_px,
+        max_diameter_px=cfg.max_diameter_fraction * min(shape),
+        scales_per_octave=cfg.scales_per_octave, ncc_threshold=cfg.ncc_threshold,
+        ncc_sigma=cfg.ncc_sigma, min_confidence=cfg.min_confidence,
+        max_candidates=cfg.max_candidates, fit_ellipse=cfg.fit_ellipse, n_rays=cfg.n_rays,
+        template_depth_ratios=cfg.template_depth_ratios,
+        shallow_depth_ratios=cfg.shallow_depth_ratios,
+        shallow_min_diameter_px=cfg.shallow_min_diameter_px,
+        min_valid_fraction=cfg.min_valid_fraction, amplitude_ref=cfg.amplitude_ref,
+        # (keys added in version 2; read with defaults while a configuration lacks them)
+        vote_min_diameter_px=cfg.vote_min_diameter_px,
+        vote_threshold=cfg.vote_threshold)
 
 
 class Detect(Stage):
     """Crater detection in the corrected image; results in raw-image pixels."""
 
     name = "detect"
-    version = 1
+    version = 2  # 2: Sun-signed gradient voting, logistic confidence
     needs = ("correct",)
     Config = DetectConfig
     uses = ("image", "meta")
@@ -92,15 +125,7 @@ class Detect(Stage):
             craters = detect_craters(
                 np.where(dmask, dimg, np.nan), sun_azimuth_deg=view["sun_azimuth_deg"],
                 sun_elevation_deg=el, mask=dmask, gsd_km=view["gsd_km"],
-                min_diameter_px=cfg.min_diameter_px,
-                max_diameter_px=cfg.max_diameter_fraction * min(img.shape),
-                scales_per_octave=cfg.scales_per_octave, ncc_threshold=cfg.ncc_threshold,
-                ncc_sigma=cfg.ncc_sigma, min_confidence=cfg.min_confidence,
-                max_candidates=cfg.max_candidates, fit_ellipse=cfg.fit_ellipse,
-                n_rays=cfg.n_rays, template_depth_ratios=cfg.template_depth_ratios,
-                shallow_depth_ratios=cfg.shallow_depth_ratios,
-                shallow_min_diameter_px=cfg.shallow_min_diameter_px,
-                min_valid_fraction=cfg.min_valid_fraction, amplitude_ref=cfg.amplitude_ref)
+                **detect_options(cfg, shape=img.shape))
         t_detect = time.perf_counter() - t0
         if cfg.max_craters > 0 and len(craters) > cfg.max_craters:
             craters = craters.take(np.arange(cfg.max_craters))
@@ -230,8 +255,8 @@ def _to_raw(craters: Craters, grid: dict, meta: dict, ctx: StageContext, view: d
     out.update(u_px=centre[:, 0], v_px=centre[:, 1], a_px=a, b_px=b, angle_deg=angle,
                diameter_px=a + b, diameter_km=d_km, confidence=craters.confidence,
                u_corr_px=corr_c[:, 0], v_corr_px=corr_c[:, 1],
-               ncc=craters.extra.get("ncc", np.full(n, np.nan)),
-               rim_agreement=craters.extra.get("rim_agreement", np.full(n, np.nan)))
+               **{k: np.asarray(craters.extra.get(k, np.full(n, np.nan)), float)
+                  for k in EXTRA_COLUMNS[2:]})
     return out
 
 

@@ -214,3 +214,29 @@ def test_sun_frame_offsets_tell_a_shift_from_a_bias():
     assert biased["along_median_frac_d"] == pytest.approx(-0.03)
     with pytest.raises(ValueError):
         sun_frame_offsets(t_uv, t_d[:3], t_uv, t_d, sun_azimuth_deg=0.0)
+
+
+def test_fit_logistic_recovers_known_weights():
+    from pipeline.detect_eval import fit_logistic
+
+    rng = np.random.default_rng(5)
+    X = np.c_[np.ones(20000), rng.normal(size=(20000, 2))]
+    w = np.array([-1.0, 2.0, -3.0])
+    y = rng.uniform(size=20000) < 1.0 / (1.0 + np.exp(-(X @ w)))
+    est = fit_logistic(X, y, prior_sigma=100.0)
+    assert np.allclose(est, w, atol=0.15)
+    with pytest.raises(ValueError, match=r"\(N, K\)"):
+        fit_logistic(X, y[:10])
+
+
+def test_confidence_grows_with_the_rim_evidence():
+    from pipeline.crater_detection import CONFIDENCE_FEATURES, rim_confidence
+
+    agree = np.linspace(0.1, 1.0, 10)
+    kw = dict(ncc=np.full(10, 0.5), amplitude=np.ones(10), vote=np.full(10, 0.5),
+              diameter_px=np.full(10, 30.0), from_votes=np.zeros(10), balance=agree * 0.8,
+              contrast=np.full(10, 3.0))
+    c = rim_confidence(agreement=agree, **kw)
+    assert np.all((c > 0) & (c < 1)) and np.all(np.diff(c) > 0)
+    with pytest.raises(ValueError, match="weights"):
+        rim_confidence(agreement=agree, weights=np.zeros(len(CONFIDENCE_FEATURES) - 1), **kw)

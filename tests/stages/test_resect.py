@@ -106,38 +106,41 @@ def test_too_few_matches_is_no_fix(tmp_path):
 def test_real_apollo_frame_end_to_end(tmp_path, repo_root):
     """AS15-M-0297 (real Apollo 15 Metric frame) through correct, detect, identify, resect.
 
-    The fix reprojects its matched catalogue craters to ~1.5 px while the ISIS SPICE pose of
-    the cube reprojects the same craters to ~12 px (a common 11 px shift plus a 1 km common
-    height, docs/resect.md); any pose fitted to them is 1.9 km (10.7 GSD) from SPICE. With the
-    default systematic model the position sigma (~1.3 km) exceeds 2 GSD and the stage
-    refuses the fix; a declared fix must be within 5 sigma and 10 GSD of SPICE.
+    The matched catalogue craters sit 10-11 px from their projections with the 1971 SPICE
+    pose, and so does the whole frame content against the WAC mosaic (docs/real-frames.md):
+    the independent WAC-registered pose is 1.3 km and 0.6 deg from SPICE. A declared fix must
+    therefore agree with the WAC reference (within 5 sigma and 10 GSD, pointing within 0.2
+    deg) and lie closer to it than to SPICE; a refusal may only come from the 2 GSD sigma cap.
     """
+    from scipy.spatial.transform import Rotation
+
     from pipeline.cli import main as cli_main
 
     img = repo_root / "sample_images" / "AS15-M-0297.png"
-    truth_path = repo_root / "sample_images" / "AS15-M-0297.truth.json"
-    assert img.is_file() and truth_path.is_file(), "the project ships sample_images/AS15-M-0297"
+    ref_path = repo_root / "sample_images" / "AS15-M-0297.wac_reference.json"
+    spice_path = repo_root / "sample_images" / "AS15-M-0297.truth.json"
+    assert img.is_file() and ref_path.is_file(), "the project ships sample_images/AS15-M-0297"
     assert cli_main(["run", str(img), "--out", str(tmp_path), "--to", "resect"]) == 0
     fix = json.loads(next((tmp_path / "AS15-M-0297").glob("04_resect/v*/fix.json")).read_text())
-    truth = json.loads(truth_path.read_text())
-    # identification and resection work on the real frame: many craters at ~1.5 px about
-    # the estimated common image bias (the reported RMS includes that bias, 2-4 px)
     res = next((tmp_path / "AS15-M-0297").glob("04_resect/v*/residuals.csv"))
     import csv
 
     with open(res, newline="") as fh:
         d = np.array([[float(r["du_px"]), float(r["dv_px"])] for r in csv.DictReader(fh)])
+    # identification and resection work on the real frame: many craters at ~1.3 px
     assert fix["n_inliers"] >= 12 and len(d) == fix["n_inliers"]
-    r = d - np.asarray(fix["bias_px"])
-    assert np.sqrt(np.mean(np.sum(r**2, axis=1))) < 2.5
+    assert np.sqrt(np.mean(np.sum(d**2, axis=1))) < 2.5
     if fix["status"] == "no_fix":
-        # the SPICE pose is 10-13 GSD from any fix of these craters (docs/resect.md): with the
-        # systematic model the position sigma exceeds 2 GSD, refused, honestly
         assert fix["reason"].startswith("integrity: position_sigma"), fix["reason"]
         assert "position_km" not in fix
         return
-    # a declared fix must not be a wrong one: within 5 sigma of SPICE and 10 GSD
-    e = np.array(fix["position_km"]) - truth["position_km"]
+    ref = json.loads(ref_path.read_text())
+    spice = json.loads(spice_path.read_text())
+    C = np.array(fix["position_km"])
+    e = C - ref["position_km"]
     cov = np.array(fix["position_cov_km2"])
     assert e @ np.linalg.solve(cov, e) < 25.0
     assert np.linalg.norm(e) < 10 * fix["gsd_nadir_km"]
+    assert np.linalg.norm(e) < np.linalg.norm(C - spice["position_km"])
+    dR = np.array(fix["cam_from_world_rotation"]) @ np.array(ref["cam_from_world_rotation"]).T
+    assert np.degrees(np.linalg.norm(Rotation.from_matrix(dR).as_rotvec())) < 0.2
