@@ -4,8 +4,9 @@ Simulated: images of the simulator's suites (``configs/suites.yaml``), truth = t
 catalogue craters with their projected rims, plus the distractor craters (not catalogued,
 projected with the true pose: a detection of one is not a false positive). Real: the Apollo
 15 Metric frames AS15-M-0297/0298 of ``sample_images/`` (truth = catalogue craters inside the
-footprint projected with the ISIS SPICE pose; that pose is itself off by several px, so the
-centre error is also given after a fitted 2-D similarity).
+footprint projected with the ISIS SPICE pose; that pose is itself off by about 10 px, so the
+centre error is also given after a fitted 2-D similarity; set ``real_wac``: the same craters
+projected with the WAC-registered reference pose of docs/real-frames.md).
 
 Reported per set: recall, precision, F1 for craters >= 10 px, per diameter bin, median centre
 error (px), median |diameter error| (%), detection time per megapixel on one core. Baseline
@@ -145,11 +146,14 @@ def sim_truth(folder: Path, iid: str):
     return t_uv, t_d, np.r_[o_uv, h_uv], np.r_[o_d, h_d], (cam.width * cam.height), t_dd
 
 
-def real_truth(iid: str):
+def real_truth(iid: str, reference: str = "truth"):
+    """Catalogue craters in the footprint of a real frame, projected with a reference pose:
+    ``truth`` (the ISIS SPICE pose) or ``wac_reference`` (the frame registered to the WAC
+    mosaic, docs/real-frames.md)."""
     from pipeline.catalogue import load_catalogue
 
     sc = json.loads((REPO / "sample_images" / f"{iid}.json").read_text())
-    tr = json.loads((REPO / "sample_images" / f"{iid}.truth.json").read_text())
+    tr = json.loads((REPO / "sample_images" / f"{iid}.{reference}.json").read_text())
     cam = camera_from_sidecar(sc["camera"])
     R = np.array(tr["cam_from_world_rotation"])
     pose = Pose.from_center(R, np.array(tr["position_km"]))
@@ -364,7 +368,8 @@ def main(argv=None) -> int:
     cache = Path(args.cache)
     plan = QUICK if args.quick else FULL
     overrides = {"width": 384, "height": 384} if args.quick else None
-    results = {"simulated": [], "real": [], "quick": args.quick, "seed": args.seed}
+    results = {"simulated": [], "real": [], "real_wac": [], "quick": args.quick,
+               "seed": args.seed}
     t_all = time.perf_counter()
     sets = [("simulated", plan, None)]
     sets.append(("lowsun", QUICK_LOWSUN if args.quick else FULL_LOWSUN, LOWSUN_FILE))
@@ -399,6 +404,11 @@ def main(argv=None) -> int:
                                 "baseline": base, "similarity": sim_m,
                                 "s_per_mpx": info["detect_s"] / (npx / 1e6),
                                 "baseline_s_per_mpx": b_dt / (npx / 1e6)})
+        w_uv, w_d, _ = real_truth(iid, "wac_reference")
+        results["real_wac"].append({"image_id": iid, "ours": score(uv, d, w_uv, w_d),
+                                    "baseline": score(b_uv, b_d, w_uv, w_d),
+                                    "s_per_mpx": info["detect_s"] / (npx / 1e6),
+                                    "baseline_s_per_mpx": b_dt / (npx / 1e6)})
         print(f"{iid}: recall {ours['recall']:.2f} (n={ours['n_true']}) centre "
               f"{ours['centre_err_px_median']:.1f} px raw, {sim_res:.2f} px after similarity",
               flush=True)
@@ -409,7 +419,8 @@ def main(argv=None) -> int:
             r.pop("_fit", None)
     results["summary"] = {"simulated": aggregate(results["simulated"]),
                           "lowsun": aggregate(results["lowsun"]),
-                          "real": aggregate(results["real"])}
+                          "real": aggregate(results["real"]),
+                          "real_wac": aggregate(results["real_wac"])}
     results["sun_offsets"] = {k: offsets_summary(results[k])
                               for k in ("simulated", "lowsun", "real")}
     for k in ("simulated", "lowsun", "real"):
@@ -427,13 +438,13 @@ def main(argv=None) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(_clean(results), indent=1) + "\n")
     s = results["summary"]
-    for name in ("simulated", "lowsun", "real"):
+    for name in ("simulated", "lowsun", "real", "real_wac"):
         a = s[name]
         print(f"{name}: recall {a['recall']:.3f} precision {a['precision']:.3f} F1 {a['f1']:.3f}"
               f" | centre {a['centre_err_px_median']:.2f} px | diam "
               f"{a['diameter_err_pct_median']:.2f} % | {a['s_per_mpx']:.2f} s/Mpx | "
               f"baseline F1 {a['baseline']['f1']:.3f}")
-        o = results["sun_offsets"][name]
+        o = results["sun_offsets"].get(name, {"n": 0})
         if o["n"]:
             print(f"  along-Sun offset: median {o['along_median_px']:+.2f} px "
                   f"({o['along_median_pct_d']:+.2f} % of D), const "
