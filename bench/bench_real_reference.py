@@ -57,11 +57,11 @@ def drape(camera, pose, sun, mosaic):
                             sun=sun).image.astype(np.float32)
 
 
-# crater fixes compared: the default configuration, resect without (plain) and with the
-# systematic nuisances (common image shift and height) at the magnitudes measured against
-# SPICE (resect.md)
+# crater fixes compared: the default configuration, the same with the 2 GSD sigma cap lifted
+# (what the estimate is when refused), and with the systematic nuisances (common image shift
+# and height) at the magnitudes measured against SPICE (resect.md, version 2)
 FIX_VARIANTS = {"default": [],
-                "plain": ["--set", "resect.bias_sigma_px=0", "--set", "resect.height_sigma_km=0"],
+                "uncapped": ["--set", "resect.max_position_sigma_gsd=1000"],
                 "nuisance_8px_1km": ["--set", "resect.bias_sigma_px=8", "--set",
                                      "resect.height_sigma_km=1", "--set",
                                      "resect.max_position_sigma_gsd=1000"]}
