@@ -80,7 +80,8 @@ resect:
   cat_sigma_xy_rel: 0.03             # catalogue centre error along the surface, x diameter (real catalogues)
   cat_sigma_h_rel: 0.035             # catalogue centre height error (floor/rim), x diameter
   cat_sigma_h_max_km: 1.1            # ... at most this, km (crater depths saturate)
-  cat_sigma_km: 0.05                 # floor of both catalogue errors, km
+  cat_sigma_km: 0.05                 # floor of the catalogue's horizontal error, km
+  cat_sigma_h_floor_km: 0.2          # floor of its height error (terrain the DEM smooths), km
   weighted: true                     # weighted ML refinement under that noise model
   max_error_px: 4.0                  # RANSAC inlier threshold, px
   min_inliers: 8

@@ -4,7 +4,7 @@
 # docs/resect.md), not the 2-4 % of D that real catalogues show against each other. Its own
 # frame-common systematics (detector centre offset <= 0.5 px per image, rim plane ~0.1 km) are
 # carried as nuisances: without them, frames with hundreds of matched craters get covariances
-# too small for these sub-pixel biases (bench_fix.py, trn_dense: 6 wrong fixes of 60 -> 2).
+# too small for these sub-pixel biases (bench_fix.py, trn_dense: NEES 5.9 -> 3.2, docs/identify.md).
 resect:
   cat_sigma_xy_rel: 0.005
   bias_sigma_px: 0.5

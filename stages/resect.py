@@ -74,7 +74,9 @@ class ResectConfig:
     #                                   (real catalogues, three-cornered hat: resect.md)
     cat_sigma_h_rel: float = 0.035    # catalogue centre height error (floor/rim), x diameter
     cat_sigma_h_max_km: float = 1.1   # ... at most this, km (crater depths saturate)
-    cat_sigma_km: float = 0.05        # floor of both catalogue errors, km
+    cat_sigma_km: float = 0.05        # floor of the catalogue's horizontal error, km
+    cat_sigma_h_floor_km: float = 0.2   # floor of its height error (the terrain under a
+    #                                   small crater that the DEM smooths), km
     cat_rim_height_rel: float = 0.03  # the matched point is raised by this x D above the
     #                                   catalogue's centre height (the rim plane of the ellipse)
     cat_rim_height_max_km: float = 1.5  # ... at most this, km
@@ -154,8 +156,8 @@ class Resect(Stage):
                 off[:] = 0.0
         uv = uv_det - off
         s_xy = np.hypot(cfg.cat_sigma_km, cfg.cat_sigma_xy_rel * D_km)
-        s_h = np.hypot(cfg.cat_sigma_km, np.minimum(cfg.cat_sigma_h_rel * D_km,
-                                                    cfg.cat_sigma_h_max_km))
+        s_h = np.hypot(cfg.cat_sigma_h_floor_km,
+                       np.minimum(cfg.cat_sigma_h_rel * D_km, cfg.cat_sigma_h_max_km))
         cov_px = point_covariance_px(X, K, est.R, est.t, sigma_px=sig, sigma_xy_km=s_xy,
                                      sigma_h_km=s_h)
         inl = est.inliers

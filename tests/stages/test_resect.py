@@ -25,7 +25,8 @@ def test_fix_json_is_complete_and_accurate(tmp_path):
     # the synthetic catalogue is exact and the detections unbiased points with 1 px noise: no
     # catalogue position error, no rim plane, no rim-ellipse offset, no common systematic
     ctx = context(tmp_path, Resect, "resect", cat_sigma_xy_rel=0.0, cat_sigma_h_rel=0.0,
-                  cat_sigma_km=1e-6, bias_sigma_px=0.0, height_sigma_km=0.0, sigma_px=1.0,
+                  cat_sigma_km=1e-6, cat_sigma_h_floor_km=1e-6,
+                  bias_sigma_px=0.0, height_sigma_km=0.0, sigma_px=1.0,
                   sigma_rel=0.0, cat_rim_height_rel=0.0, rim_centre_correction=False)
     assert Resect().run(ctx) is None
     fix = json.loads((ctx.out / "fix.json").read_text())

@@ -15,6 +15,7 @@ from stages.resect import Resect
 from tests.stages.fixture_scene import context, make_scene
 
 EXACT = {"cat_sigma_xy_rel": 0.0, "cat_sigma_h_rel": 0.0, "cat_sigma_km": 1e-6,
+         "cat_sigma_h_floor_km": 1e-6,
          "bias_sigma_px": 0.0, "height_sigma_km": 0.0, "sigma_px": 0.3, "sigma_rel": 0.0,
          "cat_rim_height_rel": 0.0}
 
