@@ -35,7 +35,7 @@ from pipeline.apollo_metric import AlphaCube  # noqa: E402
 from pipeline.camera import Pose, camera_from_sidecar  # noqa: E402
 from pipeline.dem import open_dem  # noqa: E402
 from pipeline.imageio import read_image  # noqa: E402
-from pipeline.mosaic_registration import pose_from_mosaic  # noqa: E402
+from pipeline.mosaic_registration import pose_from_mosaic, render_mosaic_drape  # noqa: E402
 
 IMAGES = ("AS15-M-0297", "AS15-M-0298")
 BANDS = ((1.0, 8.0), (2.0, 10.0), (3.0, 20.0), (1.0, 30.0))
@@ -46,15 +46,6 @@ MARGIN_PX = 25      # border left out of the registration (film edge, fiducial b
 def angle_deg(Ra, Rb) -> float:
     """Angle of the rotation between two camera-from-world rotations, deg."""
     return float(np.degrees(np.linalg.norm(Rotation.from_matrix(Ra @ Rb.T).as_rotvec())))
-
-
-def drape(camera, pose, sun, mosaic):
-    """The WAC mosaic draped on LOLA, seen through ``camera`` at ``pose``."""
-    cfg = sim.SimConfig(shading="mosaic", albedo=mosaic, albedo_scale=1.0, albedo_offset=0.0,
-                        catalogue_craters=False, distractors=False,
-                        roughness_rms_slope_deg=0.0, psf_sigma_px=0.0)
-    return sim.render_scene(sim.Scene(0, 0, 1, seed=1), cfg, camera=camera, pose=pose,
-                            sun=sun).image.astype(np.float32)
 
 
 # crater fixes compared: the default configuration, the same with the 2 GSD sigma cap lifted
@@ -98,11 +89,11 @@ def run_image(iid: str, *, bands, mosaics, dem, tmp: Path) -> dict:
 
     runs = []
     for mosaic in mosaics:
-        t0 = time.perf_counter()
-        ren0 = drape(cam, spice, sun, mosaic)
+        ren0 = render_mosaic_drape(cam, spice, sun, mosaic=mosaic)
         for band in bands:
+            t0 = time.perf_counter()
             first = pose_from_mosaic(frame, cam, spice, ren0, dem, band_px=band, mask=mask)
-            ren1 = drape(cam, first.pose, sun, mosaic)
+            ren1 = render_mosaic_drape(cam, first.pose, sun, mosaic=mosaic)
             second = pose_from_mosaic(frame, cam, first.pose, ren1, dem, band_px=band, mask=mask)
             runs.append({
                 "mosaic": mosaic, "band_px": list(band),
@@ -116,7 +107,6 @@ def run_image(iid: str, *, bands, mosaics, dem, tmp: Path) -> dict:
                            **compare(second.pose.R, second.pose.center_km, R_s, C_s)},
                 "R": second.pose.R.tolist(), "C_km": second.pose.center_km.tolist(),
                 "time_s": time.perf_counter() - t0})
-            t0 = time.perf_counter()
     # the reference: the mean over the bands of the finest mosaic (rotation mean on SO(3));
     # spread = repeatability. The half-resolution copy (4.3 km px) is reported beside it.
     best = [r for r in runs if r["mosaic"] == mosaics[-1]]

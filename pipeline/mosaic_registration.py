@@ -29,8 +29,34 @@ from scipy.spatial.transform import Rotation
 
 from pipeline.camera import Pose, intersect_dem, project_world, rays_world
 
-__all__ = ["band_pass", "register_homography", "homography_ties", "fit_pose_to_ties",
-           "MosaicPose", "pose_from_mosaic"]
+__all__ = ["render_mosaic_drape", "band_pass", "register_homography", "homography_ties",
+           "fit_pose_to_ties", "MosaicPose", "pose_from_mosaic"]
+
+
+def render_mosaic_drape(camera, pose: Pose, sun, *, mosaic: str = "wac") -> np.ndarray:
+    """An albedo mosaic draped on LOLA, seen through a camera (the simulator's ``mosaic`` shading).
+
+    Parameters
+    ----------
+    camera : FrameCamera or ApolloMetricCamera
+    pose : Pose
+    sun : array_like, shape (3,)
+        Unit vector towards the Sun (ME); the drape keeps the mosaic's own shading.
+    mosaic : str, optional
+        A name of :data:`pipeline.simulate.ALBEDO_FILES` (``wac``: the project's half-resolution
+        WAC copy; ``wac_full``: the full mosaic beside the checkout) or a path.
+
+    Returns
+    -------
+    ndarray of float32, shape (camera.height, camera.width)
+    """
+    from pipeline import simulate as sim
+
+    cfg = sim.SimConfig(shading="mosaic", albedo=mosaic, albedo_scale=1.0, albedo_offset=0.0,
+                        catalogue_craters=False, distractors=False,
+                        roughness_rms_slope_deg=0.0, psf_sigma_px=0.0)
+    return sim.render_scene(sim.Scene(0, 0, 1, seed=1), cfg, camera=camera, pose=pose,
+                            sun=np.asarray(sun, float)).image.astype(np.float32)
 
 
 def band_pass(image, *, sigma_lo_px: float, sigma_hi_px: float) -> np.ndarray:

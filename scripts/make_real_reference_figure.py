@@ -20,17 +20,15 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
-sys.path.insert(0, str(REPO / "bench"))
-
-from bench_real_reference import N_PX, drape  # noqa: E402
 
 from pipeline import simulate as sim  # noqa: E402
 from pipeline.apollo_metric import AlphaCube  # noqa: E402
 from pipeline.camera import Pose, camera_from_sidecar  # noqa: E402
 from pipeline.imageio import read_image  # noqa: E402
-from pipeline.mosaic_registration import band_pass  # noqa: E402
+from pipeline.mosaic_registration import band_pass, render_mosaic_drape  # noqa: E402
 
 IID = "AS15-M-0297"
+N_PX = 506  # the grid of bench/bench_real_reference.py
 
 
 def to8(a):
@@ -50,7 +48,8 @@ def main() -> int:
     for name in ("truth", "wac_reference"):
         t = json.loads((REPO / "sample_images" / f"{IID}.{name}.json").read_text())
         pose = Pose.from_center(np.array(t["cam_from_world_rotation"]), np.array(t["position_km"]))
-        d8 = to8(band_pass(drape(cam, pose, sun, mosaic), sigma_lo_px=1.0, sigma_hi_px=10.0))
+        d8 = to8(band_pass(render_mosaic_drape(cam, pose, sun, mosaic=mosaic), sigma_lo_px=1.0,
+                                     sigma_hi_px=10.0))
         y0, x0, n = 30, 30, 220
         rgb = np.dstack([d8, d8, f8])[y0:y0 + n, x0:x0 + n]  # BGR: frame red, drape cyan
         col = cv2.resize(rgb, (2 * n, 2 * n), interpolation=cv2.INTER_CUBIC)

@@ -127,7 +127,6 @@ def test_kill_batch_midway_then_rerun_gives_same_index(tmp_path):
 
 @pytest.mark.slow
 def test_dask_local_cluster_survives_a_killed_worker(tmp_path):
-    pytest.importorskip("distributed")
     images = make_archive(tmp_path / "in", 4)
     out = tmp_path / "out"
     marker = tmp_path / "died"

@@ -20,14 +20,6 @@ def _angle_deg(Ra, Rb):
     return float(np.degrees(np.linalg.norm(Rotation.from_matrix(Ra @ Rb.T).as_rotvec())))
 
 
-def _drape(cam, pose, sun):
-    cfg = sim.SimConfig(shading="mosaic", albedo="wac", albedo_scale=1.0, albedo_offset=0.0,
-                        catalogue_craters=False, distractors=False,
-                        roughness_rms_slope_deg=0.0, psf_sigma_px=0.0)
-    return sim.render_scene(sim.Scene(0, 0, 1, seed=1), cfg, camera=cam, pose=pose,
-                            sun=sun).image.astype(np.float32)
-
-
 @pytest.fixture(scope="module")
 def apollo(repo_root):
     side = json.loads((repo_root / "sample_images/AS15-M-0297.json").read_text())
@@ -60,8 +52,8 @@ def test_pose_from_mosaic_recovers_a_known_pose(apollo):
     d = rng.normal(size=3)
     C_true = pose.center_km + 2.0 * d / np.linalg.norm(d)
     R_true = Rotation.from_rotvec(np.radians(0.4) * np.array([0.6, -0.8, 0.0])).as_matrix() @ pose.R
-    frame = _drape(cam, Pose.from_center(R_true, C_true), sun)
-    trial = _drape(cam, pose, sun)
+    frame = mr.render_mosaic_drape(cam, Pose.from_center(R_true, C_true), sun)
+    trial = mr.render_mosaic_drape(cam, pose, sun)
     mask = np.zeros(frame.shape, bool)
     mask[12:-12, 12:-12] = True
     res = mr.pose_from_mosaic(frame, cam, pose, trial, dem, band_px=(1.0, 8.0), mask=mask,
@@ -83,8 +75,9 @@ def test_the_real_frame_sits_off_its_spice_pose(apollo, repo_root):
     frame = cv2.resize(np.asarray(frame, np.float32), (n, n), interpolation=cv2.INTER_AREA)
     mask = np.zeros(frame.shape, bool)
     mask[12:-12, 12:-12] = True
-    res = mr.pose_from_mosaic(frame, cam, pose, _drape(cam, pose, sun), dem, band_px=(1.5, 10.0),
-                              mask=mask, step_px=8.0, margin_px=20.0)
+    trial = mr.render_mosaic_drape(cam, pose, sun)
+    res = mr.pose_from_mosaic(frame, cam, pose, trial, dem, band_px=(1.5, 10.0), mask=mask,
+                              step_px=8.0, margin_px=20.0)
     assert res.ecc > 0.5
     off = _angle_deg(res.pose.R, pose.R)
     assert 0.2 < off < 0.9, off

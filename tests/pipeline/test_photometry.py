@@ -101,7 +101,7 @@ def test_wac_table_errors(tmp_path):
 
 
 def test_wac_table_matches_the_isis_cube(shared_data):
-    rasterio = pytest.importorskip("rasterio")
+    import rasterio
     cube = shared_data / "images/lro_wac/1x1_70NS_7b_wbhs_albflt_grid_geirist_tcorrect.reduced.cub"
     with rasterio.open(cube) as src:
         a = src.read().astype(float)

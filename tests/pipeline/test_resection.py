@@ -255,6 +255,17 @@ def test_real_isis_control_network_resection(repo_root):
     assert n_done >= 5
 
 
+def _view_118km(rng, *, tilt_deg, n):
+    """A view from 118 km over the Apollo 15 area: pose, the first ``n`` visible catalogue
+    centres of a random crater field (km) and their local vertical unit vectors."""
+    R, C = view_pose(-20.0, 145.0, 118.0, yaw_deg=30.0, tilt_deg=tilt_deg)
+    xyz, d = random_crater_field(120, -20.0, 145.0, 118.0, rng=rng)
+    v = synthetic_view(xyz, d, R, C, K, width=W, height=H, sigma_px=1.0, p_detect=1.0,
+                       n_spurious=0, rng=rng)
+    X = xyz[v.truth][:n]
+    return R, C, X, X / np.linalg.norm(X, axis=1, keepdims=True)
+
+
 def test_common_bias_nuisance_covers_a_systematic_offset():
     """Detections all shifted by one unknown 2D offset (|b| ~ 8 px) and catalogue centres all
     ~1 km below the detected rim plane (the pattern measured on the real Apollo frames,
@@ -269,12 +280,7 @@ def test_common_bias_nuisance_covers_a_systematic_offset():
     )
 
     rng = np.random.default_rng(7)
-    R, C = view_pose(-20.0, 145.0, 118.0, yaw_deg=30.0, tilt_deg=(2.0, -1.0))
-    xyz, d = random_crater_field(120, -20.0, 145.0, 118.0, rng=rng)
-    v = synthetic_view(xyz, d, R, C, K, width=W, height=H, sigma_px=1.0, p_detect=1.0,
-                       n_spurious=0, rng=rng)
-    X = xyz[v.truth][:25]
-    up = X / np.linalg.norm(X, axis=1, keepdims=True)
+    R, C, X, up = _view_118km(rng, tilt_deg=(2.0, -1.0), n=25)
     sb, sh = 8.0, 1.0
     m_plain, m_nuis, b_ok = [], [], []
     for _ in range(40):
@@ -358,12 +364,7 @@ def test_height_only_nuisance():
     )
 
     rng = np.random.default_rng(11)
-    R, C = view_pose(-20.0, 145.0, 118.0, yaw_deg=30.0, tilt_deg=(10.0, -6.0))
-    xyz, d = random_crater_field(120, -20.0, 145.0, 118.0, rng=rng)
-    v = synthetic_view(xyz, d, R, C, K, width=W, height=H, sigma_px=1.0, p_detect=1.0,
-                       n_spurious=0, rng=rng)
-    X = xyz[v.truth][:40]
-    up = X / np.linalg.norm(X, axis=1, keepdims=True)
+    R, C, X, up = _view_118km(rng, tilt_deg=(10.0, -6.0), n=40)
     uv = project_points(K, R, -R @ C, X + 0.8 * up)[0] + rng.normal(0, 0.3, (len(X), 2))
     cp = point_covariance_px(X, K, R, -R @ C, sigma_px=0.3)
     R2, t2, q, cov, _ = refine_pose_with_bias(uv, X, K, R, -R @ C, cp, bias_sigma_px=0.0,

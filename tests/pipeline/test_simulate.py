@@ -237,7 +237,8 @@ def test_bicubic_dem_passes_through_the_cells_and_across_the_poles():
 def test_renders_at_the_apollo_0297_pose_resemble_the_real_frame(repo_root):
     """Real data (sample_images): the WAC drape and the synthetic surface rendered through the
     ISIS Apollo Metric camera at the SPICE pose correlate with the real frame; 10 km off, not."""
-    cv2 = pytest.importorskip("cv2")
+    import cv2
+
     from pipeline.apollo_metric import AlphaCube
     from pipeline.camera import Pose, camera_from_sidecar
     from pipeline.imageio import read_image
