@@ -35,7 +35,9 @@ STABLE = ("image_id", "status", "reason", "stages")
 def render_archive(n: int, seed: int) -> Path:
     """Render (or reuse) the archive suite into bench/results/tmp/."""
     folder = ROOT / "bench" / "results" / "tmp" / f"archive-{seed}-{n}"
-    if not (folder / "index.json").is_file():
+    from pipeline.simulate import suite_is_current
+
+    if not suite_is_current(folder / "index.json", n=n):
         subprocess.run([sys.executable, "-m", "pipeline.cli", "simulate", "suite", "archive",
                         "--n", str(n), "--seed", str(seed), "--out", str(folder)], check=True,
                        stdout=subprocess.DEVNULL)

@@ -37,7 +37,7 @@ sys.path.insert(0, str(REPO))
 from pipeline.camera import Pose, camera_from_sidecar  # noqa: E402
 from pipeline.detect_eval import project_craters, score, sun_frame_offsets  # noqa: E402
 
-FULL = {"maria": 3, "highlands": 3, "oblique": 2}
+FULL = {"maria": 6, "highlands": 6, "oblique": 4}
 QUICK = {"maria": 1, "highlands": 1}
 #: suites of bench/detect_suites.yaml (a separate set: the Sun of the real Apollo frames)
 LOWSUN_FILE = REPO / "bench" / "detect_suites.yaml"
@@ -224,7 +224,15 @@ def aggregate(rows):
     rp = out["recall"] + out["precision"]
     out["f1"] = 2 * out["recall"] * out["precision"] / rp if rp > 0 else float("nan")
     for k in ("centre_err_px_median", "diameter_err_pct_median"):
-        out[k] = float(np.nanmedian([r["ours"][k] for r in rows]))
+        # (the median of the per-image medians, as version 1 reported it)
+        out[k + "_of_images"] = float(np.nanmedian([r["ours"][k] for r in rows]))
+    # pooled over every matched truth crater of the set: the headline numbers
+    ce = np.concatenate([np.asarray(r["ours"]["centre_err_px"]) for r in rows])
+    de = np.concatenate([np.asarray(r["ours"]["diameter_err_pct"]) for r in rows])
+    out["n_matched"] = int(len(ce))
+    out["centre_err_px_median"] = float(np.median(ce)) if len(ce) else float("nan")
+    out["centre_err_px_p90"] = float(np.percentile(ce, 90)) if len(ce) else float("nan")
+    out["diameter_err_pct_median"] = float(np.median(np.abs(de))) if len(de) else float("nan")
     nb = len(rows[0]["ours"]["bins"])
     bins = []
     for b in range(nb):
@@ -285,7 +293,8 @@ def run_simulated(folder: Path, row: dict, suite: str, cache: Path) -> dict:
     return {"suite": suite, "image_id": row["image_id"], "status": res.status,
             "sun_elevation_deg": row["sun_elevation_deg"], "gsd_km": row.get("gsd_km"),
             "ours": ours, "ours_fresh": {k: ours_fresh[k] for k in
-                                         ("n_true", "tp", "recall", "precision")},
+                                         ("n_true", "tp", "recall", "precision",
+                                          "centre_err_px")},
             "sun_offsets": {k: v for k, v in off.items() if not isinstance(v, np.ndarray)},
             "_off": off,
             "baseline": base, "s_per_mpx": info["detect_s"] / (npx / 1e6),
@@ -363,7 +372,7 @@ def main(argv=None) -> int:
     if args.fit_confidence:
         OVERRIDES.append("detect.min_confidence=0.0")
     cv2.setNumThreads(1)
-    from pipeline.simulate import render_suite
+    from pipeline.simulate import render_suite, suite_is_current
 
     cache = Path(args.cache)
     plan = QUICK if args.quick else FULL
@@ -382,7 +391,7 @@ def main(argv=None) -> int:
             tag = 'q384' if small else ('q768' if args.quick else 'f')
             folder = cache / f"{suite}-{args.seed}-{tag}"
             index = folder / "index.json"
-            if not index.exists() or json.loads(index.read_text()).get("n") != n:
+            if not suite_is_current(index, n=n, suites_path=suite_file):
                 render_suite(suite, n=n, seed=args.seed, out=folder,
                              overrides=overrides if small else None, path=suite_file)
             for row in json.loads(index.read_text())["images"]:
@@ -431,6 +440,15 @@ def main(argv=None) -> int:
     results["summary"]["simulated"]["recall_fresh"] = (sum(x["tp"] for x in fr) / n_f
                                                        if n_f else float("nan"))
     results["summary"]["simulated"]["n_true_fresh"] = n_f
+    ce_f = np.concatenate([np.asarray(x["centre_err_px"]) for x in fr]) if fr else np.zeros(0)
+    results["summary"]["simulated"]["centre_err_px_median_fresh"] = (
+        float(np.median(ce_f)) if len(ce_f) else float("nan"))
+    for k in ("simulated", "lowsun", "real", "real_wac"):
+        for r in results[k]:
+            for part in ("ours", "baseline", "ours_fresh"):
+                for a in ("centre_err_px", "diameter_err_pct", "matched_true"):
+                    if part in r:
+                        r[part].pop(a, None)
     results["summary"]["real"]["centre_err_px_after_similarity"] = float(np.nanmedian(
         [r["ours"]["centre_err_px_after_similarity"] for r in results["real"]]))
     results["wall_s"] = time.perf_counter() - t_all

@@ -545,6 +545,7 @@ def suite_simulated(names, n: int, seed: int, cache: Path | None = None) -> dict
     ``cache``: a folder that keeps the renders (``img/``) and the runs (``out/``) between calls
     (rendering costs ~5 s per image); without it a temporary folder is used."""
     from pipeline.cli import main as cli_main
+    from pipeline.simulate import suite_is_current
 
     root = Path(cache) if cache else Path(tempfile.mkdtemp(prefix="bench_fix_sim_"))
     rows = {k: [] for k in SIM_VARIANTS}
@@ -552,9 +553,13 @@ def suite_simulated(names, n: int, seed: int, cache: Path | None = None) -> dict
         for name in names:
             img = root / "img"
             pngs = sorted(img.glob(f"{name}-{seed}-*.png"))[:n]
-            if len(pngs) < n:
+            # (several suites share img/: each keeps a copy of its index, with the simulator's
+            # fingerprint, to tell renders of an older simulator)
+            stamp = img / f"{name}-{seed}.index.json"
+            if len(pngs) < n or not suite_is_current(stamp, n=n):
                 cli_main(["simulate", "suite", name, "--n", str(n), "--seed", str(seed),
                           "--out", str(img)])
+                shutil.copyfile(img / "index.json", stamp)
                 pngs = sorted(img.glob(f"{name}-{seed}-*.png"))[:n]
             for png in pngs:
                 iid = png.stem

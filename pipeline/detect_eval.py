@@ -116,7 +116,10 @@ def score(det_uv, det_d, true_uv, true_d, *, min_diameter_px: float = 10.0,
     -------
     dict
         ``n_true, n_det, tp, recall, precision, f1, centre_err_px_median,
-        diameter_err_pct_median, diameter_bias_pct, bins`` (a list of per-bin dicts).
+        diameter_err_pct_median, diameter_bias_pct, bins`` (a list of per-bin dicts), and
+        ``centre_err_px, diameter_err_pct, matched_true`` (ndarrays over the matched truth
+        craters of at least ``min_diameter_px``: centre error, px, signed diameter error, %,
+        and the truth row), for pooling over images.
     """
     du, dd = np.asarray(det_uv, float).reshape(-1, 2), np.asarray(det_d, float).reshape(-1)
     tu, td = np.asarray(true_uv, float).reshape(-1, 2), np.asarray(true_d, float).reshape(-1)
@@ -157,7 +160,8 @@ def score(det_uv, det_d, true_uv, true_d, *, min_diameter_px: float = 10.0,
             "centre_err_px_median": float(np.median(ce)) if len(ce) else float("nan"),
             "diameter_err_pct_median": float(np.median(np.abs(de))) if len(de) else float("nan"),
             "diameter_bias_pct": float(np.median(de)) if len(de) else float("nan"),
-            "bins": per_bin}
+            "bins": per_bin, "centre_err_px": ce, "diameter_err_pct": de,
+            "matched_true": sel[:, 1] if len(sel) else np.zeros(0, int)}
 
 
 def sun_frame_offsets(det_uv, det_d, true_uv, true_d, *, sun_azimuth_deg: float,

@@ -357,6 +357,71 @@ def file_sha256(path: Path) -> str:
     return h.hexdigest()
 
 
+#: What a rendering depends on besides its scene and configuration: the simulator's code and
+#: the data it draws (paths relative to the repository).
+FINGERPRINT_SOURCES = ("pipeline/simulate.py", "pipeline/render.py", "pipeline/crater_profile.py",
+                       "pipeline/photometry.py", "pipeline/camera.py", "pipeline/dem.py",
+                       "pipeline/catalogue.py", "pipeline/selenography.py")
+FINGERPRINT_DATA = ("data/albedo", "data/catalogue", "data/dem", "data/photometry")
+
+
+def simulator_fingerprint(suites_path: str | Path | None = None) -> str:
+    """A short hash of everything a suite's renders depend on besides the scene draw.
+
+    SHA-256 over the simulator's source files (:data:`FINGERPRINT_SOURCES`), the files under
+    :data:`FINGERPRINT_DATA` and the suites file, first 16 hex digits. :func:`render_suite`
+    writes it into ``index.json``; a cache of renders whose fingerprint differs is stale
+    (:func:`suite_is_current`).
+
+    Parameters
+    ----------
+    suites_path : str or Path, optional
+        The suites file (default ``configs/suites.yaml``).
+
+    Returns
+    -------
+    str
+    """
+    h = hashlib.sha256()
+    files = [REPO / f for f in FINGERPRINT_SOURCES]
+    for d in FINGERPRINT_DATA:
+        files += sorted(p for p in (REPO / d).rglob("*") if p.is_file())
+    files.append(Path(suites_path) if suites_path is not None else DEFAULT_SUITES)
+    for f in files:
+        h.update(f.name.encode())
+        h.update(bytes.fromhex(file_sha256(f)))
+    return h.hexdigest()[:16]
+
+
+def suite_is_current(index: str | Path, *, n: int, suites_path: str | Path | None = None) -> bool:
+    """True when the suite of ``index`` has at least ``n`` renders made by this simulator.
+
+    Image ``i`` of a suite depends only on ``(seed, i)`` (:func:`suite_scenes`), so a suite
+    rendered with more images holds the smaller one.
+
+    Parameters
+    ----------
+    index : str or Path
+        The ``index.json`` written by :func:`render_suite` (or a copy of it).
+    n : int
+        Number of images wanted (the first ``n``).
+    suites_path : str or Path, optional
+
+    Returns
+    -------
+    bool
+    """
+    index = Path(index)
+    if not index.is_file():
+        return False
+    try:
+        doc = json.loads(index.read_text())
+    except (OSError, ValueError):
+        return False
+    return (int(doc.get("n", 0)) >= n
+            and doc.get("fingerprint") == simulator_fingerprint(suites_path))
+
+
 # ----------------------------------------------------------------------------- surface
 def fractal_roughness(shape, cell_km: float, *, rms_slope_deg: float, hurst: float,
                       rng: np.random.Generator, cutoff_km: float = 15.0) -> np.ndarray:
@@ -1275,6 +1340,7 @@ def render_suite(name: str, *, n: int, seed: int, out: str | Path,
                      "gsd_km": r.truth["gsd_km"]["centre"],
                      "n_visible_craters": sum(c["visible"] for c in r.craters)})
     (out / "index.json").write_bytes(_json_bytes({"suite": name, "seed": seed, "n": n,
+                                                  "fingerprint": simulator_fingerprint(path),
                                                   "images": rows}))
     return rows
 

@@ -163,6 +163,30 @@ def test_cli_render_and_suite(tmp_path, capsys):
     rc = main(["simulate", "render", "--lat", "100", "--lon", "0", "--alt-km", "50",
                "--out", str(tmp_path / "x")])
     assert rc == 2
+    # the index carries the simulator's fingerprint: the cache is current for n <= 2 only
+    assert index["fingerprint"] == sim.simulator_fingerprint()
+    assert sim.suite_is_current(tmp_path / "s" / "index.json", n=2)
+    assert sim.suite_is_current(tmp_path / "s" / "index.json", n=1)
+    assert not sim.suite_is_current(tmp_path / "s" / "index.json", n=3)
+    assert not sim.suite_is_current(tmp_path / "nothing" / "index.json", n=1)
+
+
+def test_fingerprint_tells_renders_of_another_simulator(tmp_path):
+    """A render cache from an older simulator (or another suites file) is stale."""
+    fp = sim.simulator_fingerprint()
+    assert len(fp) == 16 and fp == sim.simulator_fingerprint()  # deterministic
+    other = tmp_path / "suites.yaml"
+    other.write_text(sim.DEFAULT_SUITES.read_text() + "\n# changed\n")
+    assert sim.simulator_fingerprint(other) != fp
+    index = tmp_path / "index.json"
+    index.write_text(json.dumps({"n": 4, "fingerprint": "0" * 16}))
+    assert not sim.suite_is_current(index, n=4)
+    index.write_text(json.dumps({"n": 4}))  # written before fingerprints existed
+    assert not sim.suite_is_current(index, n=4)
+    index.write_text(json.dumps({"n": 4, "fingerprint": fp}))
+    assert sim.suite_is_current(index, n=4)
+    index.write_text("{not json")
+    assert not sim.suite_is_current(index, n=4)
 
 
 def test_real_texture_drape_reproduces_the_mosaic():
