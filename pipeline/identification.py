@@ -265,7 +265,14 @@ def prealign_similarity(det_uv, pred_uv, cand, *, tol_px: float = 20.0,
 def guided_matching(det_uv, det_d_px, cat_xyz, cat_d_km, K, R, C, *, width: int, height: int,
                     max_error_px: float, size_log_gate: float,
                     rim_centre: bool = False) -> np.ndarray:
-    """One-to-one matches at a known pose: mutual nearest within a pixel and a size gate.
+    """One-to-one matches at a known pose, within a pixel and a size gate.
+
+    Every (detection, predicted catalogue crater) pair closer than ``max_error_px`` whose
+    diameters agree within ``size_log_gate`` (in log) is a candidate; pairs are taken in order
+    of increasing distance, each detection and each crater at most once. (Version 2 took
+    mutual nearest neighbours first and applied the size gate after, so a small detection
+    next to a matched crater, closer to its prediction, removed the match: frames at the
+    8-match minimum failed with RANSAC's inliers in hand.)
 
     With ``rim_centre`` the catalogue craters are predicted at the centre of their projected
     rim ellipse (:func:`pipeline.resection.rim_centre_offset_px`), where a detector that fits
@@ -284,13 +291,22 @@ def guided_matching(det_uv, det_d_px, cat_xyz, cat_d_km, K, R, C, *, width: int,
         return np.zeros((0, 2), int)
     if rim_centre:
         uv = uv + rim_centre_offset_px(cat_xyz[idx], cat_d_km[idx], K, R, -np.asarray(R) @ C)
-    d1, j = cKDTree(uv).query(det_uv)
-    d2, i_back = cKDTree(det_uv).query(uv)
-    i = np.arange(len(det_uv))
-    ok = (d1 <= max_error_px) & (i_back[j] == i)
-    ok &= np.abs(np.log(np.maximum(np.asarray(det_d_px, float), 1e-6))
-                 - np.log(np.maximum(d_px[j], 1e-6))) <= size_log_gate
-    return np.c_[i[ok], idx[j[ok]]].astype(int)
+    near = cKDTree(det_uv).sparse_distance_matrix(cKDTree(uv), max_error_px,
+                                                  output_type="ndarray")
+    if len(near) == 0:
+        return np.zeros((0, 2), int)
+    i, j, dist = near["i"], near["j"], near["v"]
+    log_d = np.log(np.maximum(np.asarray(det_d_px, float).reshape(-1), 1e-6))
+    ok = np.abs(log_d[i] - np.log(np.maximum(d_px[j], 1e-6))) <= size_log_gate
+    i, j, dist = i[ok], j[ok], dist[ok]
+    used_i, used_j, out = set(), set(), []
+    for k in np.lexsort((j, i, dist)):  # nearest first (ties: by index, deterministic)
+        if i[k] in used_i or j[k] in used_j:
+            continue
+        used_i.add(i[k])
+        used_j.add(j[k])
+        out.append((i[k], idx[j[k]]))
+    return np.array(sorted(out), int).reshape(-1, 2)
 
 
 def _refine_with_guided(det_uv, det_d_px, cat_xyz, cat_d_km, K, est: PoseEstimate, *,
@@ -423,8 +439,13 @@ def identify_tracking(
         max_error_px=max_error_px, size_log_gate=size_gate_sigma * size_sig,
         min_inliers=min_inliers, seed=seed, method=method, rim_centre=rim_centre)
     if len(pairs) == 0:
+        # (a detection may pair with two catalogue rows of one crater, an unmerged
+        # cross-source duplicate: RANSAC counts both, the one-to-one matching one)
+        n_det_in = len(np.unique(cand[est.inliers, 0])) if len(est.inliers) == len(cand) \
+            else est.n_inliers
         out.reason = (f"guided matching at the RANSAC pose ({est.n_inliers} inliers of "
-                      f"{len(cand)} candidates) found fewer than {min_inliers} matches")
+                      f"{len(cand)} candidates, {n_det_in} distinct detections) found fewer "
+                      f"than {min_inliers} one-to-one matches")
         out.pose = PoseEstimate(method=est.method, reason=out.reason)
         out.time_s = time.perf_counter() - t0
         return out

@@ -9,6 +9,7 @@ from pipeline.errors import InputError
 from pipeline.identification import (
     choose_mode,
     gate_candidates,
+    guided_matching,
     identify_lost,
     identify_tracking,
     predict_catalogue,
@@ -92,6 +93,31 @@ def test_tracking_many_views(field):
             assert np.linalg.norm(res.pose.center_km - v.C) < 0.5
             n_ok += 1
     assert n_ok >= 14
+
+
+def test_guided_matching_gates_size_before_pairing(field):
+    """A small detection closer to a crater's prediction than the crater's own detection
+    does not take its match (version 2 paired mutual nearest neighbours first, then dropped
+    the pair on size); matches stay one-to-one and nearest first."""
+    xyz, d = field
+    R, C = view_pose(-20, 145, 100)
+    idx, uv, dpx = predict_catalogue(xyz, d, K, R, C, width=W, height=H)
+    big = np.flatnonzero(dpx > 20)[:6]
+    assert len(big) == 6
+    det_uv = uv[big] + 1.5                      # the craters, 2.1 px off their predictions
+    det_d = dpx[big]
+    small_uv = uv[big] + 0.3                    # ... and a 4 px crater next to each, closer
+    duv = np.r_[det_uv, small_uv]
+    dd = np.r_[det_d, np.full(len(big), 4.0)]
+    pairs = guided_matching(duv, dd, xyz, d, K, R, C, width=W, height=H, max_error_px=4.0,
+                            size_log_gate=0.5)
+    assert sorted(pairs[:, 0].tolist()) == list(range(6))
+    assert np.array_equal(np.sort(pairs[:, 1]), np.sort(idx[big]))
+    # two detections of the right size at one crater: the nearer one gets it, once
+    two = guided_matching(np.r_[uv[big[:1]] + 0.5, uv[big[:1]] + 2.0], np.r_[det_d[:1], det_d[:1]],
+                          xyz, d, K, R, C, width=W, height=H, max_error_px=4.0,
+                          size_log_gate=0.5)
+    assert two.tolist() == [[0, int(idx[big[0]])]]
 
 
 def test_tracking_fails_cleanly_without_craters(field):
