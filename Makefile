@@ -38,6 +38,7 @@ bench: $(STAMP_TEST)
 		name=$$(basename $$f .py); name=$${name#bench_}; \
 		echo "== $$name"; $(BIN)/python $$f --out bench/results/$$name.json $(BENCH_ARGS); \
 	done
+	$(BIN)/python scripts/make_bench_figures.py
 
 lint: $(STAMP_TEST)
 	$(BIN)/ruff check .

@@ -214,6 +214,23 @@ def offsets_summary(rows):
     return out
 
 
+#: Bins of the simulator's depth/diameter (lower edges), for recall against degradation.
+DEPTH_BINS = (0.0, 0.05, 0.08, 0.10, 0.15)
+
+
+def by_depth_ratio(rows) -> list[dict]:
+    """Recall of the truth craters >= 10 px per depth/diameter bin, pooled over ``rows``."""
+    dd = np.concatenate([r["_depth"][0] for r in rows]) if rows else np.zeros(0)
+    hit = np.concatenate([r["_depth"][1] for r in rows]) if rows else np.zeros(0, bool)
+    edges = list(DEPTH_BINS) + [np.inf]
+    out = []
+    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+        m = (dd >= lo) & (dd < hi)
+        out.append({"dd_min": lo, "dd_max": hi if np.isfinite(hi) else None, "n_true": int(m.sum()),
+                    "recall": float(hit[m].mean()) if m.any() else float("nan")})
+    return out
+
+
 def aggregate(rows):
     keys = ("n_true", "n_det", "tp")
     out = {k: int(sum(r["ours"][k] for r in rows)) for k in keys}
@@ -276,6 +293,9 @@ def run_simulated(folder: Path, row: dict, suite: str, cache: Path) -> dict:
     ours_fresh = score(uv, d, t_uv[fresh], t_d[fresh],
                        extra_uv=np.r_[x_uv, t_uv[~fresh]], extra_d=np.r_[x_d, t_d[~fresh]])
     off = sun_frame_offsets(uv, d, t_uv, t_d, sun_azimuth_deg=sun_azimuth_raw(cor))
+    big = t_d >= 10
+    hit = np.zeros(len(t_d), bool)
+    hit[np.asarray(ours["matched_true"], int)] = True
     b_uv, b_d, b_dt = baseline(cor)
     base = score(b_uv, b_d, t_uv, t_d, extra_uv=x_uv, extra_d=x_d)
     fit = None
@@ -296,7 +316,7 @@ def run_simulated(folder: Path, row: dict, suite: str, cache: Path) -> dict:
                                          ("n_true", "tp", "recall", "precision",
                                           "centre_err_px")},
             "sun_offsets": {k: v for k, v in off.items() if not isinstance(v, np.ndarray)},
-            "_off": off,
+            "_off": off, "_depth": (t_dd[big], hit[big]),
             "baseline": base, "s_per_mpx": info["detect_s"] / (npx / 1e6),
             "baseline_s_per_mpx": b_dt / (npx / 1e6), "warnings": info["warnings"],
             "_fit": fit}
@@ -430,11 +450,14 @@ def main(argv=None) -> int:
                           "lowsun": aggregate(results["lowsun"]),
                           "real": aggregate(results["real"]),
                           "real_wac": aggregate(results["real_wac"])}
+    for k in ("simulated", "lowsun"):
+        results["summary"][k]["by_depth_ratio"] = by_depth_ratio(results[k])
     results["sun_offsets"] = {k: offsets_summary(results[k])
                               for k in ("simulated", "lowsun", "real")}
     for k in ("simulated", "lowsun", "real"):
         for r in results[k]:
             r.pop("_off", None)
+            r.pop("_depth", None)
     fr = [r["ours_fresh"] for r in results["simulated"]]
     n_f = sum(x["n_true"] for x in fr)
     results["summary"]["simulated"]["recall_fresh"] = (sum(x["tp"] for x in fr) / n_f
