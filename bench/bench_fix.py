@@ -632,12 +632,12 @@ def main(argv=None) -> int:
     ap.add_argument("--sim-cache", default="",
                     help="keep the rendered images and their runs in this folder")
     ap.add_argument("--n-sim", type=int, default=0,
-                    help="rendered images per suite (default 12; --quick: 1)")
+                    help="rendered images per suite (default 16; --quick: 1)")
     ap.add_argument("--n-trn", type=int, default=100, help="rendered trn images")
     ap.add_argument("--n-trn-dense", type=int, default=60, help="rendered trn_dense images")
     ap.add_argument("--no-apollo", action="store_true", help="skip the real-frame suite")
     args = ap.parse_args(argv)
-    n_track, n_lost, n_sim = (30, 8, 1) if args.quick else (200, 100, 12)
+    n_track, n_lost, n_sim = (30, 8, 1) if args.quick else (200, 100, 16)
     n_sim = args.n_sim or n_sim
     cat = load_catalogue(REPO / "data" / "catalogue" / "unified.parquet")
     xyz = cat.xyz_km
