@@ -365,7 +365,8 @@ def suite_apollo(position_km=10.0, attitude_deg=1.0, seed=0):
     variants = {"default": [], "uncapped": ["--set", "resect.max_position_sigma_gsd=1000"],
                 "nuisance_8px_1km": ["--set", "resect.bias_sigma_px=8", "--set",
                                      "resect.height_sigma_km=1", "--set",
-                                     "resect.max_position_sigma_gsd=1000"]}
+                                     "resect.max_position_sigma_gsd=1000"],
+                "opencv": ["--set", "resect.method=opencv-usac_magsac"]}
     try:
         for img in sorted((REPO / "sample_images").glob("AS15-M-*.truth.json")):
             iid = img.name.split(".")[0]
@@ -441,6 +442,8 @@ SIM_VARIANTS = {
     "default": {},
     "simulator": SIMULATOR_MODEL,
     "simulator_uncapped": {**SIMULATOR_MODEL, "max_position_sigma_gsd": 1000.0},
+    # the OpenCV baseline of the resection's RANSAC (USAC MAGSAC++), side by side
+    "simulator_opencv": {**SIMULATOR_MODEL, "method": "opencv-usac_magsac"},
 }
 
 
@@ -582,7 +585,7 @@ def suite_simulated(names, n: int, seed: int, cache: Path | None = None) -> dict
                                             root / "resect" / vname / iid, **ov)
                         ig = fix.get("integrity", {}).get("position_sigma", {})
                         row.update(status=fix["status"], reason=fix.get("reason", "")[:120],
-                                   n_inliers=fix.get("n_inliers"),
+                                   n_inliers=fix.get("n_inliers"), time_s=fix.get("time_s"),
                                    sigma_gsd=(ig["value"] / fix["gsd_nadir_km"]
                                               if ig.get("value") else None))
                         if fix["status"] == "fixed":
@@ -619,6 +622,10 @@ def suite_simulated(names, n: int, seed: int, cache: Path | None = None) -> dict
             if fixed else None,
             "median_sigma_gsd": float(np.median([r["sigma_gsd"] for r in res_
                                                  if r["sigma_gsd"]])) if res_ else None,
+            "median_resect_time_s": (float(np.median([r["time_s"] for r in res_
+                                                      if r.get("time_s") is not None]))
+                                     if any(r.get("time_s") is not None for r in res_)
+                                     else None),
             "no_fix": dict(sorted(reasons.items(), key=lambda kv: -kv[1])),
             "rows": rr}
     return out
