@@ -13,13 +13,16 @@ Suites (all seeded; identify runs with the configured ``identify`` section):
   attitude unknown.
 * ``simulated``: images rendered by ``selenofix simulate suite highlands`` and ``maria``
   through detect and identify, then resect alone under several settings (``SIM_VARIANTS``:
-  version 2, the default, and the default with ``configs/simulator.yaml``); error against the
-  simulator's truth. ``simulated_trn`` / ``simulated_trn_dense``: the same for the navigation
-  suites ``trn`` (GSD 150-400 m, |lat| <= 55) and ``trn_dense`` (60-150 m over the D >= 1 km
-  Wang tile), the simulator's own 2 km / 0.3 deg priors.
+  version 2, the default, the default with ``configs/simulator.yaml``, that with the
+  ``position_sigma`` cap lifted, and that with OpenCV's USAC MAGSAC++ for the RANSAC, the
+  baseline); error against the simulator's truth. ``simulated_trn`` /
+  ``simulated_trn_dense``: the same for the navigation suites ``trn`` (GSD 150-400 m,
+  |lat| <= 55) and ``trn_dense`` (60-150 m over the D >= 1 km Wang tile), the simulator's own
+  2 km / 0.3 deg priors.
 * ``apollo``: the real Apollo 15 Metric frames of ``sample_images/`` through the whole pipeline
   (correct, detect, identify, resect), prior perturbed to 10 km / 1 deg off the SPICE pose of the
-  ISIS cube; error against that SPICE pose and against the WAC-registered reference.
+  ISIS cube, under the default, uncapped, the version-2 nuisances and the OpenCV baseline;
+  error against that SPICE pose and against the WAC-registered reference.
 
 Every no-fix is counted by its reason (the failed check, or identify's failing step) and by
 the number of catalogue craters detected in the view (``by_seen``).
