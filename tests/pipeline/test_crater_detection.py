@@ -240,3 +240,26 @@ def test_confidence_grows_with_the_rim_evidence():
     assert np.all((c > 0) & (c < 1)) and np.all(np.diff(c) > 0)
     with pytest.raises(ValueError, match="weights"):
         rim_confidence(agreement=agree, weights=np.zeros(len(CONFIDENCE_FEATURES) - 1), **kw)
+
+
+def test_benchmark_pools_errors_over_matches_and_bins_depth():
+    """bench_detect's aggregate: centre error pooled over every match (not a median of
+    per-image medians); by_depth_ratio: recall per depth/diameter bin."""
+    from bench.bench_detect import aggregate, by_depth_ratio
+    from pipeline.detect_eval import score
+
+    t_uv = np.array([[100.0, 100.0], [300.0, 300.0], [500.0, 500.0]])
+    t_d = np.array([40.0, 40.0, 40.0])
+    rows = []
+    for shift, n in ((0.1, 3), (3.0, 1)):  # 3 matches off by 0.1 px, 1 by 3 px
+        uv = t_uv[:n] + [shift, 0.0]
+        s = score(uv, t_d[:n], t_uv[:n], t_d[:n])
+        rows.append({"ours": s, "baseline": s, "s_per_mpx": 1.0, "baseline_s_per_mpx": 1.0,
+                     "_depth": (np.array([0.03, 0.12, 0.2])[:n], np.ones(n, bool))})
+    a = aggregate(rows)
+    assert a["n_matched"] == 4
+    assert a["centre_err_px_median"] == pytest.approx(0.1)  # pooled: 0.1, 0.1, 0.1, 3.0
+    assert a["centre_err_px_median_of_images"] == pytest.approx(1.55)  # (0.1 + 3.0) / 2
+    bins = by_depth_ratio(rows)
+    assert [b["n_true"] for b in bins] == [2, 0, 0, 1, 1]
+    assert bins[0]["recall"] == 1.0 and np.isnan(bins[1]["recall"])
