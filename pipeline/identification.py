@@ -441,8 +441,7 @@ def identify_tracking(
     if len(pairs) == 0:
         # (a detection may pair with two catalogue rows of one crater, an unmerged
         # cross-source duplicate: RANSAC counts both, the one-to-one matching one)
-        n_det_in = len(np.unique(cand[est.inliers, 0])) if len(est.inliers) == len(cand) \
-            else est.n_inliers
+        n_det_in = len(np.unique(cand[est.inliers, 0]))
         out.reason = (f"guided matching at the RANSAC pose ({est.n_inliers} inliers of "
                       f"{len(cand)} candidates, {n_det_in} distinct detections) found fewer "
                       f"than {min_inliers} one-to-one matches")
