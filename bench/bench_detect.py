@@ -281,6 +281,18 @@ def aggregate(rows):
     return out
 
 
+def current_suite(suite: str, *, n: int, seed: int, folder: Path, suites_path=None,
+                  overrides=None) -> list[dict]:
+    """The index rows of a rendered suite in ``folder``, rendered again when absent or made
+    by another simulator (:func:`pipeline.simulate.suite_is_current`)."""
+    from pipeline.simulate import render_suite, suite_is_current
+
+    index = folder / "index.json"
+    if not suite_is_current(index, n=n, suites_path=suites_path):
+        render_suite(suite, n=n, seed=seed, out=folder, overrides=overrides, path=suites_path)
+    return json.loads(index.read_text())["images"][:n]
+
+
 def run_simulated(folder: Path, row: dict, suite: str, cache: Path) -> dict:
     """correct + detect on one simulated frame, scored against its truth."""
     image = folder / row["image"]
@@ -392,8 +404,6 @@ def main(argv=None) -> int:
     if args.fit_confidence:
         OVERRIDES.append("detect.min_confidence=0.0")
     cv2.setNumThreads(1)
-    from pipeline.simulate import render_suite, suite_is_current
-
     cache = Path(args.cache)
     plan = QUICK if args.quick else FULL
     overrides = {"width": 384, "height": 384} if args.quick else None
@@ -410,11 +420,9 @@ def main(argv=None) -> int:
             small = args.quick and set_name == "simulated"
             tag = 'q384' if small else ('q768' if args.quick else 'f')
             folder = cache / f"{suite}-{args.seed}-{tag}"
-            index = folder / "index.json"
-            if not suite_is_current(index, n=n, suites_path=suite_file):
-                render_suite(suite, n=n, seed=args.seed, out=folder,
-                             overrides=overrides if small else None, path=suite_file)
-            for row in json.loads(index.read_text())["images"]:
+            for row in current_suite(suite, n=n, seed=args.seed, folder=folder,
+                                     suites_path=suite_file,
+                                     overrides=overrides if small else None):
                 results[set_name].append(run_simulated(folder, row, suite, cache))
     for iid in REAL[:1] if args.quick else REAL:
         image = REPO / "sample_images" / f"{iid}.png"

@@ -21,7 +21,6 @@ Takes about 8 min per seed on 2 cores (renders are cached under bench/results/tm
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -37,8 +36,6 @@ def collect(seed: int) -> tuple[np.ndarray, np.ndarray, int]:
     import bench_detect as bd
     import cv2
 
-    from pipeline.simulate import render_suite, suite_is_current
-
     bd.FIT[0] = True
     bd.OVERRIDES[:] = ["detect.min_confidence=0.0"]
     cv2.setNumThreads(1)
@@ -47,9 +44,8 @@ def collect(seed: int) -> tuple[np.ndarray, np.ndarray, int]:
     for plan, suites_file in ((bd.FULL, None), (bd.FULL_LOWSUN, bd.LOWSUN_FILE)):
         for suite, n in plan.items():
             folder = cache / f"{suite}-{seed}-f"
-            if not suite_is_current(folder / "index.json", n=n, suites_path=suites_file):
-                render_suite(suite, n=n, seed=seed, out=folder, path=suites_file)
-            for row in json.loads((folder / "index.json").read_text())["images"]:
+            for row in bd.current_suite(suite, n=n, seed=seed, folder=folder,
+                                        suites_path=suites_file):
                 r = bd.run_simulated(folder, row, suite, cache / "ceiling")
                 X.append(r["_fit"][0])
                 lab.append(r["_fit"][1])

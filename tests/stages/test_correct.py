@@ -84,7 +84,7 @@ def test_kornia_refuses_clahe(tmp_path):
     from pipeline.errors import InputError
 
     if not ck.available():
-        pytest.skip("torch/kornia not installed")
+        pytest.skip("torch/kornia not installed (pip install selenofix[gpu])")
     with pytest.raises(InputError, match="kornia"):
         run_image(SAMPLE, settings=_settings("correct.backend=kornia", "correct.contrast=clahe"),
                   out_dir=tmp_path, stages=[Correct])
