@@ -54,7 +54,12 @@ sys.path.insert(0, str(REPO))
 
 from pipeline.catalogue import load_catalogue  # noqa: E402
 from pipeline.identification import identify_lost, identify_tracking  # noqa: E402
-from pipeline.resection import crlb_pose, integrity_checks, rotation_angle_deg  # noqa: E402
+from pipeline.resection import (  # noqa: E402
+    crlb_pose,
+    integrity_checks,
+    project_points,
+    rotation_angle_deg,
+)
 from pipeline.selenography import R_MOON_KM  # noqa: E402
 from pipeline.synthetic_views import (  # noqa: E402
     intrinsics,
@@ -488,10 +493,8 @@ def simulator_error_model(truth_files, *, rim_rel: float = 0.03, rim_max_km: flo
         for r in rows:
             k = where[r["catalogue_id"]]
             up = cat.xyz_km[k] / np.linalg.norm(cat.xyz_km[k])
-            p0, z0 = (lambda Xc: (Kt[:2, :2] @ (Xc[:2] / Xc[2]) + Kt[:2, 2], Xc[2]))(
-                R @ (up * (R_MOON_KM + h_cat[k])) + tt)
-            p1 = (lambda Xc: Kt[:2, :2] @ (Xc[:2] / Xc[2]) + Kt[:2, 2])(
-                R @ (up * (R_MOON_KM + h_cat[k] + 1.0)) + tt)
+            (p0, p1), (z0, _) = project_points(
+                Kt, R, tt, up * (R_MOON_KM + h_cat[k] + np.array([[0.0], [1.0]])))
             g = p1 - p0
             if g @ g < 0.25:  # < 0.5 px per km: the height is not seen there
                 continue
