@@ -35,7 +35,12 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from pipeline.camera import Pose, camera_from_sidecar  # noqa: E402
-from pipeline.detect_eval import project_craters, score, sun_frame_offsets  # noqa: E402
+from pipeline.detect_eval import (  # noqa: E402
+    pooled_rate_ci,
+    project_craters,
+    score,
+    sun_frame_offsets,
+)
 
 FULL = {"maria": 6, "highlands": 6, "oblique": 4}
 QUICK = {"maria": 1, "highlands": 1}
@@ -45,6 +50,8 @@ FULL_LOWSUN = {"lowsun": 6}
 QUICK_LOWSUN = {"lowsun": 1}
 REAL = ("AS15-M-0297", "AS15-M-0298")
 FRESH_DEPTH_RATIO = 0.1
+#: seeds the cluster bootstrap of the recall and precision intervals
+BOOTSTRAP_SEED = 0
 
 
 OVERRIDES: list[str] = []
@@ -240,6 +247,12 @@ def aggregate(rows):
     out["precision"] = tp_det / out["n_det"] if out["n_det"] else float("nan")
     rp = out["recall"] + out["precision"]
     out["f1"] = 2 * out["recall"] * out["precision"] / rp if rp > 0 else float("nan")
+    # 95 % intervals, whole images resampled (detect_eval.pooled_rate_ci)
+    out["recall_ci95"] = pooled_rate_ci([r["ours"]["tp"] for r in rows],
+                                        [r["ours"]["n_true"] for r in rows], seed=BOOTSTRAP_SEED)
+    out["precision_ci95"] = pooled_rate_ci(
+        [np.nan_to_num(r["ours"]["precision"]) * r["ours"]["n_det"] for r in rows],
+        [r["ours"]["n_det"] for r in rows], seed=BOOTSTRAP_SEED)
     for k in ("centre_err_px_median", "diameter_err_pct_median"):
         # (the median of the per-image medians, as version 1 reported it)
         out[k + "_of_images"] = float(np.nanmedian([r["ours"][k] for r in rows]))

@@ -21,7 +21,7 @@ from pipeline.crater_detection import match_craters
 from pipeline.selenography import R_MOON_KM
 
 __all__ = ["project_craters", "score", "sun_frame_offsets", "detection_labels", "fit_logistic",
-           "DEFAULT_BINS"]
+           "pooled_rate_ci", "DEFAULT_BINS"]
 
 #: Diameter bins, px (lower edges; the last is open).
 DEFAULT_BINS = (10.0, 20.0, 40.0, 80.0, 160.0)
@@ -214,6 +214,49 @@ def sun_frame_offsets(det_uv, det_d, true_uv, true_d, *, sun_azimuth_deg: float,
             coef = (nan, nan)
         out[f"{name}_const_px"], out[f"{name}_slope"] = float(coef[0]), float(coef[1])
     return out
+
+
+def pooled_rate_ci(hits, totals, *, confidence: float = 0.95, n_resamples: int = 4000,
+                   seed: int = 0) -> tuple[float, float]:
+    """Confidence interval of a pooled rate ``sum(hits) / sum(totals)`` over images.
+
+    A cluster bootstrap: whole images are resampled (:func:`scipy.stats.bootstrap`, paired,
+    percentile method), so the interval carries the image-to-image variation of a benchmark
+    set, not only the binomial noise of its craters (craters of one frame share its terrain,
+    Sun and GSD and are not independent draws).
+
+    Parameters
+    ----------
+    hits, totals : array_like, shape (N,)
+        Per image: e.g. matched truth craters and truth craters (recall), or correct and all
+        detections (precision).
+    confidence : float, optional
+    n_resamples : int, optional
+    seed : int, optional
+        Seeds the resampling.
+
+    Returns
+    -------
+    (float, float)
+        Lower and upper bound; NaN for fewer than 2 images or no totals.
+    """
+    from scipy.stats import bootstrap
+
+    hits = np.asarray(hits, dtype=float)
+    totals = np.asarray(totals, dtype=float)
+    if hits.shape != totals.shape or hits.ndim != 1:
+        raise ValueError(f"hits {hits.shape} and totals {totals.shape} must be equal 1-D shapes")
+    if len(hits) < 2 or totals.sum() <= 0:
+        return float("nan"), float("nan")
+
+    def rate(h, t, axis=-1):
+        tot = t.sum(axis=axis)
+        return np.where(tot > 0, h.sum(axis=axis) / np.where(tot > 0, tot, 1.0), np.nan)
+
+    res = bootstrap((hits, totals), rate, paired=True, vectorized=True, method="percentile",
+                    confidence_level=confidence, n_resamples=n_resamples,
+                    rng=np.random.default_rng(seed))
+    return float(res.confidence_interval.low), float(res.confidence_interval.high)
 
 
 def detection_labels(det_uv, det_d, true_uv, true_d, *, extra_uv=None, extra_d=None):

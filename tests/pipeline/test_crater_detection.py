@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-import time
 from pathlib import Path
 
 import numpy as np
@@ -58,25 +57,15 @@ def test_the_sun_model_matters(scene):
     assert s_w["recall"] < 0.5 * s_r["recall"]
 
 
-def test_one_megapixel_in_about_a_second():
-    import cv2
-
+def test_a_megapixel_scene():
+    """A 1 Mpx scene of 60 craters (the speed target, < 1 s on one core, is measured by
+    bench/bench_detect.py, s/Mpx, not asserted by a timed test)."""
     rng = np.random.default_rng(2)
     cr = random_craters((1000, 1000), 60, min_diameter_px=8, max_diameter_px=150, rng=rng)
     img = crater_scene((1000, 1000), cr, sun_azimuth_deg=30.0, sun_elevation_deg=30.0,
                        noise=0.02, seed=1)
-    n = cv2.getNumThreads()
-    cv2.setNumThreads(1)
-    try:
-        detect_craters(img, sun_azimuth_deg=30.0, sun_elevation_deg=30.0)  # templates cached
-        t0 = time.perf_counter()
-        det = detect_craters(img, sun_azimuth_deg=30.0, sun_elevation_deg=30.0)
-        dt = time.perf_counter() - t0
-    finally:
-        cv2.setNumThreads(n)
+    det = detect_craters(img, sun_azimuth_deg=30.0, sun_elevation_deg=30.0)
     assert len(det) > 40
-    # target < 1 s on one core; the shared test machine gets a margin
-    assert dt < 2.5
 
 
 @pytest.mark.parametrize("kind", ["blank", "saturated", "nan", "tiny", "flat"])
@@ -263,3 +252,19 @@ def test_benchmark_pools_errors_over_matches_and_bins_depth():
     bins = by_depth_ratio(rows)
     assert [b["n_true"] for b in bins] == [2, 0, 0, 1, 1]
     assert bins[0]["recall"] == 1.0 and np.isnan(bins[1]["recall"])
+
+
+def test_pooled_rate_ci_resamples_whole_images():
+    """The interval holds the pooled rate, narrows with agreeing images, widens with images
+    that disagree (the variation a per-crater binomial interval would miss), is seeded."""
+    from pipeline.detect_eval import pooled_rate_ci
+
+    same = pooled_rate_ci([8] * 10, [10] * 10)
+    assert same == (pytest.approx(0.8), pytest.approx(0.8))
+    hits, totals = [10, 0, 9, 1, 10, 0, 8, 2], [10] * 8  # pooled 0.5, images 0 or 1
+    lo, hi = pooled_rate_ci(hits, totals, seed=3)
+    assert lo < 0.5 < hi and hi - lo > 0.3
+    assert pooled_rate_ci(hits, totals, seed=3) == (lo, hi)
+    assert all(np.isnan(pooled_rate_ci([1], [2])))
+    with pytest.raises(ValueError, match="equal 1-D shapes"):
+        pooled_rate_ci([1, 2], [3])
