@@ -156,6 +156,20 @@ def _score(res, v, near, cat_xyz, alt, prior, t_s, method):
     return row
 
 
+def rate_ci(k: int, n: int) -> dict:
+    """95 % intervals of a rate of ``k`` in ``n`` images (:func:`scipy.stats.binomtest`):
+    ``ci95``, Wilson's score interval; ``upper95``, the exact (Clopper-Pearson) one-sided
+    upper bound, the one to quote for a count of wrong fixes (0 of 200: 1.5 %)."""
+    from scipy.stats import binomtest
+
+    if n <= 0:
+        return {"ci95": [None, None], "upper95": None}
+    t = binomtest(int(k), int(n))
+    ci = t.proportion_ci(confidence_level=0.95, method="wilson")
+    up = t.proportion_ci(confidence_level=0.90, method="exact").high  # one-sided 95 %
+    return {"ci95": [float(ci.low), float(ci.high)], "upper95": float(up)}
+
+
 def _summary(rows):
     n = len(rows)
     fixed = [r for r in rows if r["status"] == "fixed"]
@@ -164,13 +178,17 @@ def _summary(rows):
         return float(np.median([r[k] for r in fixed])) if fixed else None
 
     rich = [r for r in rows if r["n_catalogue_detected"] >= 15]
+    n_rich_fixed = sum(r["status"] == "fixed" for r in rich)
+    n_wrong = sum(r["wrong"] for r in fixed)
     return {
         "n_images": n, "fix_rate": len(fixed) / n if n else 0.0,
+        "fix_rate_ci95": rate_ci(len(fixed), n)["ci95"],
         "n_images_15plus": len(rich),
-        "fix_rate_15plus": (sum(r["status"] == "fixed" for r in rich) / len(rich)
-                            if rich else None),
-        "wrong_fixes": sum(r["wrong"] for r in fixed),
-        "wrong_fix_rate": sum(r["wrong"] for r in fixed) / n if n else 0.0,
+        "fix_rate_15plus": n_rich_fixed / len(rich) if rich else None,
+        "fix_rate_15plus_ci95": rate_ci(n_rich_fixed, len(rich))["ci95"],
+        "wrong_fixes": n_wrong,
+        "wrong_fix_rate": n_wrong / n if n else 0.0,
+        "wrong_fix_rate_upper95": rate_ci(n_wrong, n)["upper95"],
         "median_err_m": med("err_m"), "median_err_gsd": med("err_gsd"),
         "p95_err_m": float(np.percentile([r["err_m"] for r in fixed], 95)) if fixed else None,
         "median_att_deg": med("att_deg"), "median_err_over_crlb": med("err_over_crlb"),
@@ -265,9 +283,10 @@ def _latest_file(image_dir: Path, stage: str, name: str) -> Path | None:
 
 
 def resect_direct(run_dir: Path, image_path: Path, meta_path: Path, out_dir: Path,
-                  **overrides) -> dict:
+                  identify_dir: Path | None = None, **overrides) -> dict:
     """Stage ``resect`` alone on a run's saved detect/identify outputs; its ``fix.json``.
 
+    ``identify_dir`` replaces the run's identify output (e.g. a copy with a match removed).
     ``overrides`` replace fields of the configured ``resect`` section; a key the section
     does not have yet (read by the stage with ``getattr``) is set on the instance, so that
     candidate settings can be measured before they are config keys.
@@ -291,7 +310,7 @@ def resect_direct(run_dir: Path, image_path: Path, meta_path: Path, out_dir: Pat
         image_id=image_path.stem, image_path=image_path, meta_path=meta_path,
         sidecar=load_sidecar(meta_path), config=cfg, settings=settings,
         inputs={"detect": _latest(run_dir / "02_detect"),
-                "identify": _latest(run_dir / "03_identify")},
+                "identify": identify_dir or _latest(run_dir / "03_identify")},
         out=out_dir, resources={"catalogue": resolve_resource(settings.catalogue.path),
                                 "image": image_path, "meta": meta_path})
     Resect().run(ctx)
@@ -615,10 +634,13 @@ def suite_simulated(names, n: int, seed: int, cache: Path | None = None) -> dict
                 k = _reason_key(r["reason"]).split(":")[0:2]
                 k = ":".join(k)[:60]
                 reasons[k] = reasons.get(k, 0) + 1
+        n_wrong = sum(r["wrong"] for r in fixed)
         out[vname] = {
             "n_images": len(rr), "n_resected": len(res_), "fixed": len(fixed),
             "fix_rate": len(fixed) / len(rr) if rr else 0.0,
-            "wrong_fixes": sum(r["wrong"] for r in fixed),
+            "fix_rate_ci95": rate_ci(len(fixed), len(rr))["ci95"],
+            "wrong_fixes": n_wrong,
+            "wrong_fix_rate_upper95": rate_ci(n_wrong, len(rr))["upper95"],
             "median_err_gsd": float(np.median([r["err_gsd"] for r in fixed])) if fixed else None,
             "median_att_deg": float(np.median([r["att_deg"] for r in fixed])) if fixed else None,
             "median_err_over_crlb": (float(np.median([r["err_over_crlb"] for r in fixed

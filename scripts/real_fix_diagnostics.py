@@ -1,0 +1,166 @@
+"""Why the two Apollo 15 fixes land where they do: leave-one-out and the frame-to-frame baseline.
+
+Runs the whole pipeline on AS15-M-0297 and AS15-M-0298 from their sidecar priors, with the
+``position_sigma`` cap lifted (so that 0298, refused by the cap, shows its estimate), then:
+
+* **leave-one-out**: stage ``resect`` again with each identified match removed in turn; the
+  spread of the fix against the WAC-registered reference shows whether one crater (a wrong
+  identification, a bad catalogue position) drives the error;
+* **errors in the orbit's axes**: each fix minus the reference, along-track (the SPICE
+  baseline between the frames, made horizontal), cross-track and radial, with the fix's own
+  sigmas on those axes;
+* **the baseline**: the position of 0298 minus that of 0297, from the fixes, from the WAC
+  reference and from SPICE. The orbit between two frames a few seconds apart is known far
+  better than either position, so a baseline that differs from SPICE's shows an error that
+  the two fixes do not share.
+
+Writes ``bench/results/real_fix_diagnostics.json`` (about 1 min). See docs/real-frames.md.
+
+    python scripts/real_fix_diagnostics.py [--out FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "bench"))
+
+from bench_fix import _latest, resect_direct  # noqa: E402
+
+from pipeline.cli import main as cli_main  # noqa: E402
+from pipeline.resection import rotation_angle_deg  # noqa: E402
+
+FRAMES = ("AS15-M-0297", "AS15-M-0298")
+UNCAPPED = {"max_position_sigma_gsd": 1000.0}
+
+
+def _pose(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    d = json.loads(path.read_text())
+    return np.array(d["cam_from_world_rotation"]), np.array(d["position_km"])
+
+
+def orbit_axes(c_first, c_second) -> np.ndarray:
+    """Rows: along-track (the baseline, made horizontal), cross-track, radial (unit vectors).
+
+    Parameters
+    ----------
+    c_first, c_second : array_like, shape (3,)
+        Positions of two frames of one orbit, km.
+
+    Returns
+    -------
+    ndarray, shape (3, 3)
+    """
+    c0, c1 = np.asarray(c_first, float), np.asarray(c_second, float)
+    if c0.shape != (3,) or c1.shape != (3,):
+        raise ValueError("positions must have shape (3,)")
+    up = c0 / np.linalg.norm(c0)
+    cross = np.cross(up, c1 - c0)
+    cross /= np.linalg.norm(cross)
+    return np.array([np.cross(cross, up), cross, up])
+
+
+def _score(fix: dict, R_ref, C_ref) -> dict:
+    C = np.array(fix["position_km"])
+    return {"err_km": float(np.linalg.norm(C - C_ref)),
+            "att_deg": rotation_angle_deg(np.array(fix["cam_from_world_rotation"]), R_ref),
+            "n_inliers": fix.get("n_inliers")}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default=str(REPO / "bench" / "results" / "real_fix_diagnostics.json"))
+    args = ap.parse_args(argv)
+    tmp = Path(tempfile.mkdtemp(prefix="real_fix_diag_"))
+    res: dict = {"setting": "sidecar priors, resect uncapped (max_position_sigma_gsd 1000)"}
+    fixes, spice, ref = {}, {}, {}
+    try:
+        for iid in FRAMES:
+            png = REPO / "sample_images" / f"{iid}.png"
+            meta = REPO / "sample_images" / f"{iid}.json"
+            code = cli_main(["run", str(png), "--out", str(tmp / "out"), "--to", "resect",
+                             "--no-report", "--quiet", "--set",
+                             "resect.max_position_sigma_gsd=1000"])
+            run = tmp / "out" / iid
+            spice[iid] = _pose(REPO / "sample_images" / f"{iid}.truth.json")
+            ref[iid] = _pose(REPO / "sample_images" / f"{iid}.wac_reference.json")
+            fix = json.loads((_latest(run / "04_resect") / "fix.json").read_text())
+            if code != 0 or fix.get("status") != "fixed":
+                raise SystemExit(f"{iid}: the uncapped run did not fix ({fix.get('reason')})")
+            fixes[iid] = fix
+            ident = _latest(run / "03_identify")
+            lines = (ident / "matches.csv").read_text().splitlines()
+            loo = []
+            for k in range(1, len(lines)):
+                cut = tmp / "loo" / iid / f"{k}"
+                shutil.copytree(ident, cut)
+                (cut / "matches.csv").write_text("\n".join(lines[:k] + lines[k + 1:]) + "\n")
+                f = resect_direct(run, png, meta, cut / "resect", identify_dir=cut, **UNCAPPED)
+                row = {"dropped": lines[k].split(",")[1],
+                       "was_inlier": lines[k].split(",")[2] == "1",
+                       "status": f.get("status")}
+                if f.get("status") == "fixed":
+                    row.update(_score(f, *ref[iid]))
+                loo.append(row)
+            errs = [r["err_km"] for r in loo if "err_km" in r]
+            res[iid] = {"all": _score(fix, *ref[iid]), "vs_spice": _score(fix, *spice[iid]),
+                        "leave_one_out": loo,
+                        "leave_one_out_err_km_range": [min(errs), max(errs)] if errs else None}
+        A = orbit_axes(spice[FRAMES[0]][1], spice[FRAMES[1]][1])
+
+        def on_axes(v):
+            return dict(zip(("along", "cross", "radial"), np.asarray(v).tolist(), strict=True))
+
+        for iid in FRAMES:
+            C = np.array(fixes[iid]["position_km"])
+            P = np.array(fixes[iid]["position_cov_km2"])
+            res[iid]["orbit_axes_vs_reference_km"] = on_axes(A @ (C - ref[iid][1]))
+            res[iid]["orbit_axes_sigma_km"] = on_axes(np.sqrt(np.diag(A @ P @ A.T)))
+            res[iid]["orbit_axes_reference_minus_spice_km"] = on_axes(
+                A @ (ref[iid][1] - spice[iid][1]))
+        c0, c1 = (np.array(fixes[i]["position_km"]) for i in FRAMES)
+        b_fix = c1 - c0
+        b_spice = spice[FRAMES[1]][1] - spice[FRAMES[0]][1]
+        b_ref = ref[FRAMES[1]][1] - ref[FRAMES[0]][1]
+        Pb = sum(np.array(fixes[i]["position_cov_km2"]) for i in FRAMES)
+        d = b_fix - b_spice
+        res["baseline"] = {
+            "spice_km": float(np.linalg.norm(b_spice)), "fixes_km": float(np.linalg.norm(b_fix)),
+            "reference_km": float(np.linalg.norm(b_ref)),
+            "fixes_minus_spice_km": on_axes(A @ d),
+            "fixes_minus_spice_sigma_km": on_axes(np.sqrt(np.diag(A @ Pb @ A.T))),
+            "fixes_minus_spice_mahalanobis": float(np.sqrt(d @ np.linalg.solve(Pb, d))),
+            "reference_minus_spice_norm_km": float(np.linalg.norm(b_ref - b_spice)),
+            "note": "sigma from the two fixes' covariances summed (as if independent)"}
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(res, indent=1) + "\n")
+    for iid in FRAMES:
+        r = res[iid]
+        lo, hi = r["leave_one_out_err_km_range"]
+        ax, sg = r["orbit_axes_vs_reference_km"], r["orbit_axes_sigma_km"]
+        print(f"{iid}: {r['all']['err_km']:.2f} km, {r['all']['att_deg']:.3f} deg from the "
+              f"reference; leave-one-out {lo:.2f}-{hi:.2f} km; along/cross/radial "
+              f"{ax['along']:+.2f}/{ax['cross']:+.2f}/{ax['radial']:+.2f} km "
+              f"(sigma {sg['along']:.2f}/{sg['cross']:.2f}/{sg['radial']:.2f})")
+    b = res["baseline"]
+    print(f"baseline: SPICE {b['spice_km']:.3f} km, fixes {b['fixes_km']:.3f} km, reference "
+          f"{b['reference_km']:.3f} km; fixes - SPICE along "
+          f"{b['fixes_minus_spice_km']['along']:+.2f} km, "
+          f"m = {b['fixes_minus_spice_mahalanobis']:.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
