@@ -201,9 +201,9 @@ def gate_candidates(det_uv, det_d_px, pred_uv, pred_d_px, pred_cov, *,
 
 
 def prealign_similarity(det_uv, pred_uv, cand, *, tol_px: float = 20.0,
-                        n_samples: int = 4000, max_log_scale: float = 0.3,
-                        max_rotation_rad: float = 0.3, seed: int = 0):
-    """The 2D similarity that brings most candidate predictions onto their detections.
+                        n_samples: int = 20000, max_log_scale: float = 0.3,
+                        max_rotation_rad: float = 0.3, n_hypotheses: int = 1, seed: int = 0):
+    """The 2D similarities that bring most candidate predictions onto their detections.
 
     A prior pose error moves the whole predicted pattern almost rigidly (translation from
     position and pitch/roll, scale from range, rotation from yaw), so a 2-point RANSAC over
@@ -218,23 +218,30 @@ def prealign_similarity(det_uv, pred_uv, cand, *, tol_px: float = 20.0,
     tol_px : float
         Residual under the similarity that counts as agreement (covers tilt and relief).
     n_samples : int
-        Random 2-point samples tried.
+        Random 2-point samples tried. (4000 before identify version 4: at the 3 % of true
+        candidates a 10 km / 1 deg prior leaves on a real Apollo frame, that draws about 3
+        all-true samples, and missed them all in one of the bench's draws.)
     max_log_scale, max_rotation_rad : float
         Similarities outside these bounds are not considered.
+    n_hypotheses : int
+        How many distinct similarities to return, best first: a lower-ranked one is kept
+        when at most half of its agreeing candidates agree with a better one (a chance
+        pattern of a dense frame can outvote the true similarity, whose consensus the
+        perspective of a wide field spreads).
     seed : int
 
     Returns
     -------
-    keep : ndarray (P,) bool
-        Candidates within ``tol_px`` of the best similarity (all True when none was found).
-    m : complex
-        The similarity ``z_det = m z_pred + c`` (complex pixels); ``c`` is returned third.
-    c : complex
+    list of (keep, m, c)
+        ``keep`` (P,) bool: the candidates within ``tol_px`` of the similarity
+        ``z_det = m z_pred + c`` (complex pixels). One entry, with every candidate kept,
+        when no similarity was found.
     """
     cand = np.asarray(cand, int).reshape(-1, 2)
     P = len(cand)
+    none = [(np.ones(P, bool), 1.0 + 0j, 0j)]
     if P < 3:
-        return np.ones(P, bool), 1.0 + 0j, 0j
+        return none
     zd = det_uv[cand[:, 0], 0] + 1j * det_uv[cand[:, 0], 1]
     zp = pred_uv[cand[:, 1], 0] + 1j * pred_uv[cand[:, 1], 1]
     rng = np.random.default_rng(seed)
@@ -250,16 +257,19 @@ def prealign_similarity(det_uv, pred_uv, cand, *, tol_px: float = 20.0,
         c = zd[i] - m * zp[i]
     m, c = m[ok], c[ok]
     if len(m) == 0:
-        return np.ones(P, bool), 1.0 + 0j, 0j
-    best, best_k = -1, 0
-    for s in range(0, len(m), 512):
-        r = np.abs(zd[None, :] - (m[s:s + 512, None] * zp[None, :] + c[s:s + 512, None]))
-        score = (r <= tol_px).sum(axis=1)
-        k = int(np.argmax(score))
-        if score[k] > best:
-            best, best_k = int(score[k]), s + k
-    keep = np.abs(zd - (m[best_k] * zp + c[best_k])) <= tol_px
-    return keep, complex(m[best_k]), complex(c[best_k])
+        return none
+    score = np.concatenate([
+        (np.abs(zd[None, :] - (m[s:s + 512, None] * zp[None, :] + c[s:s + 512, None]))
+         <= tol_px).sum(axis=1) for s in range(0, len(m), 512)])
+    order = np.argsort(-score, kind="stable")
+    out = []
+    for k in order[: 50 * n_hypotheses]:
+        keep = np.abs(zd - (m[k] * zp + c[k])) <= tol_px
+        if all(np.count_nonzero(keep & kp) <= 0.5 * np.count_nonzero(keep) for kp, _, _ in out):
+            out.append((keep, complex(m[k]), complex(c[k])))
+            if len(out) == n_hypotheses:
+                break
+    return out
 
 
 def guided_matching(det_uv, det_d_px, cat_xyz, cat_d_km, K, R, C, *, width: int, height: int,
@@ -419,18 +429,37 @@ def identify_tracking(
         out.reason = f"only {len(cand)} candidate pairs inside the gates"
         out.time_s = time.perf_counter() - t0
         return out
-    keep, m, _ = prealign_similarity(det_uv, pred_uv, cand, tol_px=prealign_tol_px,
-                                     seed=seed)
-    out.info.update({"n_prealigned": int(keep.sum()), "prealign_scale": float(abs(m)),
-                     "prealign_rotation_deg": float(np.degrees(np.angle(m)))})
-    if keep.sum() >= min_inliers:
-        cand = cand[keep]
-    cand_cat = idx[cand[:, 1]]
-    est = estimate_pose(det_uv[cand[:, 0]], cat_xyz[cand_cat], K, method=method, width=width,
-                        height=height, max_error_px=max_error_px, min_inliers=min_inliers,
-                        seed=seed, min_inlier_ratio=0.02)
+    # the similarity a prior error can cause: scale from the range error, rotation from the
+    # yaw error (4 sigma each; never wider than the function's defaults); the pose RANSAC
+    # tries the best three distinct similarities in turn
+    max_log_scale = min(0.3, 4.0 * float(np.median(position_sigma_km / z)) + 0.02)
+    max_rotation = min(0.3, 4.0 * np.radians(attitude_sigma_deg) + 0.01)
+    hyps = prealign_similarity(det_uv, pred_uv, cand, tol_px=prealign_tol_px,
+                               max_log_scale=max_log_scale, max_rotation_rad=max_rotation,
+                               n_hypotheses=3, seed=seed)
+    all_cand = cand
+    est, first = None, None
+    for h, (keep, m, _) in enumerate(hyps):
+        cand = all_cand[keep] if keep.sum() >= min_inliers else all_cand
+        cand_cat = idx[cand[:, 1]]
+        est = estimate_pose(det_uv[cand[:, 0]], cat_xyz[cand_cat], K, method=method,
+                            width=width, height=height, max_error_px=max_error_px,
+                            min_inliers=min_inliers, seed=seed, min_inlier_ratio=0.02)
+        if h == 0:
+            first = (est, len(cand))
+            out.info.update({"n_prealigned": int(keep.sum()), "prealign_scale": float(abs(m)),
+                             "prealign_rotation_deg": float(np.degrees(np.angle(m)))})
+        if est:
+            out.info.update({"prealign_hypothesis": h, "n_prealigned": int(keep.sum()),
+                             "prealign_scale": float(abs(m)),
+                             "prealign_rotation_deg": float(np.degrees(np.angle(m)))})
+            break
+    out.info["n_prealign_hypotheses"] = len(hyps)
     if not est:
-        out.reason = f"RANSAC over {len(cand)} candidates: {est.reason}"
+        est, n_first = first
+        out.reason = f"RANSAC over {n_first} candidates: {est.reason}"
+        if len(hyps) > 1:
+            out.reason += f" (and at the {len(hyps) - 1} next pre-alignments)"
         out.pose = est
         out.time_s = time.perf_counter() - t0
         return out

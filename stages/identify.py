@@ -119,7 +119,7 @@ class Identify(Stage):
     """Identify detected craters in the catalogue (tracking or lost-in-space)."""
 
     name = "identify"
-    version = 3  # 3: guided matching size-gated before one-to-one (was: mutual nearest first)
+    version = 4  # 4: up to three pre-alignments tried (3: guided matching size-gated first)
     needs = ("detect",)
     Config = IdentifyConfig
     uses = ("image", "meta", "catalogue")

@@ -12,6 +12,7 @@ from pipeline.identification import (
     guided_matching,
     identify_lost,
     identify_tracking,
+    prealign_similarity,
     predict_catalogue,
 )
 from pipeline.synthetic_views import (
@@ -118,6 +119,31 @@ def test_guided_matching_gates_size_before_pairing(field):
                           xyz, d, K, R, C, width=W, height=H, max_error_px=4.0,
                           size_log_gate=0.5)
     assert two.tolist() == [[0, int(idx[big[0]])]]
+
+
+def test_prealign_returns_distinct_similarities_best_first():
+    """Two planted similarities among random candidates: both come back, the one more
+    candidates agree with first; a near copy of a returned one is not returned again."""
+    rng = np.random.default_rng(5)
+    pred = rng.uniform(0, 1000, (200, 2))
+    det = rng.uniform(0, 1000, (400, 2))
+    cand = [(int(rng.integers(400)), int(rng.integers(200))) for _ in range(600)]  # chance
+    for n, (m, c) in ((40, (1.05 * np.exp(0.02j), 30 - 20j)), (25, (0.9, -40 + 15j))):
+        for k in rng.choice(200, n, replace=False):
+            z = m * (pred[k, 0] + 1j * pred[k, 1]) + c + complex(*rng.normal(0, 2, 2))
+            det = np.vstack([det, [z.real, z.imag]])
+            cand.append((len(det) - 1, int(k)))
+    cand = np.array(cand)
+    hyps = prealign_similarity(det, pred, cand, tol_px=10.0, n_hypotheses=3, seed=1)
+    assert len(hyps) >= 2
+    (k1, m1, _), (k2, m2, _) = hyps[:2]
+    assert abs(m1 - 1.05 * np.exp(0.02j)) < 0.02 and k1.sum() >= 40
+    assert abs(m2 - 0.9) < 0.02 and k2.sum() >= 25
+    assert np.count_nonzero(k1 & k2) <= 0.5 * k2.sum()
+    # one hypothesis asked: the best only; nothing to align: every candidate kept
+    assert len(prealign_similarity(det, pred, cand, tol_px=10.0, seed=1)) == 1
+    (keep, m, c), = prealign_similarity(det, pred, cand[:2], tol_px=10.0)
+    assert keep.all() and m == 1 and c == 0
 
 
 def test_tracking_fails_cleanly_without_craters(field):
