@@ -3,10 +3,11 @@
 Simulated: images of the simulator's suites (``configs/suites.yaml``), truth = the visible
 catalogue craters with their projected rims, plus the distractor craters (not catalogued,
 projected with the true pose: a detection of one is not a false positive). Real: the Apollo
-15 Metric frames AS15-M-0297/0298 of ``sample_images/`` (truth = catalogue craters inside the
-footprint projected with the ISIS SPICE pose; that pose is itself off by about 10 px, so the
-centre error is also given after a fitted 2-D similarity; set ``real_wac``: the same craters
-projected with the WAC-registered reference pose of docs/real-frames.md).
+15 Metric frames AS15-M-0295..0298 of ``sample_images/`` (truth = catalogue craters inside the
+footprint projected with the ISIS SPICE pose of 0297/0298 and its extrapolation along the
+orbit for 0295/0296; that pose is itself off by about 10 px, so the centre error is also
+given after a fitted 2-D similarity; set ``real_wac``: the same craters projected with the
+WAC-registered reference pose of docs/real-frames.md).
 
 Reported per set: recall, precision, F1 for craters >= 10 px, per diameter bin, median centre
 error (px), median |diameter error| (%), detection time per megapixel on one core. Baseline
@@ -48,7 +49,10 @@ QUICK = {"maria": 1, "highlands": 1}
 LOWSUN_FILE = REPO / "bench" / "detect_suites.yaml"
 FULL_LOWSUN = {"lowsun": 6}
 QUICK_LOWSUN = {"lowsun": 1}
-REAL = ("AS15-M-0297", "AS15-M-0298")
+#: 0297/0298 with their cubes' SPICE pose; 0295/0296 with that pose extrapolated along the
+#: orbit (sample_images/README.md); all four with a WAC-registered reference pose
+REAL = ("AS15-M-0295", "AS15-M-0296", "AS15-M-0297", "AS15-M-0298")
+REAL_QUICK = ("AS15-M-0297",)
 FRESH_DEPTH_RATIO = 0.1
 #: seeds the cluster bootstrap of the recall and precision intervals
 BOOTSTRAP_SEED = 0
@@ -437,7 +441,7 @@ def main(argv=None) -> int:
                                      suites_path=suite_file,
                                      overrides=overrides if small else None):
                 results[set_name].append(run_simulated(folder, row, suite, cache))
-    for iid in REAL[:1] if args.quick else REAL:
+    for iid in REAL_QUICK if args.quick else REAL:
         image = REPO / "sample_images" / f"{iid}.png"
         res, uv, d, info, cor = run_pipeline(image, cache / "runs")
         t_uv, t_d, npx = real_truth(iid)

@@ -373,12 +373,15 @@ def _score_fix(fix: dict, R, C, gsd_km: float) -> dict:
             "wrong": bool(m > 5 or np.linalg.norm(e) > 10 * gsd_km)}
 
 
-def suite_apollo(position_km=10.0, attitude_deg=1.0, seed=0):
+def suite_apollo(position_km=10.0, attitude_deg=1.0, seed=0, n_draws: int = 5):
     """The real frames through the whole pipeline; error against the ISIS SPICE pose.
 
-    Each frame is run with the default resect settings, then resect alone again with the
-    ``position_sigma`` cap lifted (``uncapped``: what the estimate and its covariance are) and
-    with the version-2 systematic nuisances (8 px, 1 km, uncapped). Each fix is scored against
+    Each frame is run ``n_draws`` times, from priors drawn ``position_km`` and
+    ``attitude_deg`` off its SPICE pose in random directions (seeded by ``seed``, the frame
+    and the draw, so a frame's draws do not depend on which other frames there are), with the
+    default resect settings, then resect alone again with the ``position_sigma`` cap lifted
+    (``uncapped``: what the estimate and its covariance are), with the version-2 systematic
+    nuisances (8 px, 1 km, uncapped) and with OpenCV's RANSAC. Each fix is scored against
     SPICE and against the WAC-registered reference (``sample_images/*.wac_reference.json``)."""
     from scipy.spatial.transform import Rotation
 
@@ -386,7 +389,6 @@ def suite_apollo(position_km=10.0, attitude_deg=1.0, seed=0):
     from pipeline.cli import main as cli_main
     from pipeline.runner import run_image  # noqa: F401  (fails early when absent)
 
-    rng = np.random.default_rng(seed)
     rows = []
     tmp = Path(tempfile.mkdtemp(prefix="bench_fix_"))
     variants = {"default": [], "uncapped": ["--set", "resect.max_position_sigma_gsd=1000"],
@@ -395,8 +397,11 @@ def suite_apollo(position_km=10.0, attitude_deg=1.0, seed=0):
                                      "resect.max_position_sigma_gsd=1000"],
                 "opencv": ["--set", "resect.method=opencv-usac_magsac"]}
     try:
-        for img in sorted((REPO / "sample_images").glob("AS15-M-*.truth.json")):
+        frames = [(img, k) for img in sorted((REPO / "sample_images").glob("AS15-M-*.truth.json"))
+                  for k in range(n_draws)]
+        for img, draw in frames:
             iid = img.name.split(".")[0]
+            rng = np.random.default_rng([seed, int(iid.rsplit("-", 1)[1]), draw])
             truth = json.loads(img.read_text())
             meta = json.loads((REPO / "sample_images" / f"{iid}.json").read_text())
             R, C = np.array(truth["cam_from_world_rotation"]), np.array(truth["position_km"])
@@ -407,21 +412,22 @@ def suite_apollo(position_km=10.0, attitude_deg=1.0, seed=0):
                 .as_matrix() @ R
             meta["prior"].update(position_km=Cp.tolist(), cam_from_world_rotation=Rp.tolist(),
                                  position_sigma_km=position_km, attitude_sigma_deg=attitude_deg)
-            mp = tmp / f"{iid}.json"
+            mp = tmp / f"{iid}-{draw}.json"
             mp.write_text(json.dumps(meta))
-            row = {"image_id": iid}
+            out_dir = tmp / f"out-{draw}"
+            row = {"image_id": iid, "draw": draw}
             ref_path = REPO / "sample_images" / f"{iid}.wac_reference.json"
             ref = json.loads(ref_path.read_text()) if ref_path.exists() else None
             for name, extra in variants.items():
                 t0 = time.perf_counter()
                 args = ["run", str(REPO / "sample_images" / f"{iid}.png"), "--meta", str(mp),
-                        "--out", str(tmp / "out"), "--to", "resect", "--no-report", "--quiet",
+                        "--out", str(out_dir), "--to", "resect", "--no-report", "--quiet",
                         *extra]
                 if name != "default":
                     args += ["--from", "resect"]
                 code = cli_main(args)
                 dt = time.perf_counter() - t0
-                fix_path = _latest_file(tmp / "out" / iid, "04_resect", "fix.json")
+                fix_path = _latest_file(out_dir / iid, "04_resect", "fix.json")
                 fix = json.loads(fix_path.read_text()) if fix_path else {}
                 v = {"exit": code, "status": fix.get("status"), "reason": fix.get("reason", ""),
                      "time_s_pipeline": dt, "n_detected": fix.get("n_detected"),
@@ -434,18 +440,54 @@ def suite_apollo(position_km=10.0, attitude_deg=1.0, seed=0):
                             fix, np.array(ref["cam_from_world_rotation"]),
                             np.array(ref["position_km"]), fix["gsd_nadir_km"])
                 row[name] = v
-            try:
-                dj = json.loads(_latest_file(tmp / "out" / iid, "02_detect", "detect.json")
-                                .read_text())
-                row["spice_residuals"] = spice_residuals(
-                    tmp / "out" / iid, iid, camera_from_sidecar(meta["camera"]), R, C,
-                    dj["sun_azimuth_deg"])
-            except (AttributeError, TypeError, KeyError, ValueError) as exc:
-                row["spice_residuals"] = {"error": f"{type(exc).__name__}: {exc}"}
+            if draw == 0:
+                try:
+                    dj = json.loads(_latest_file(out_dir / iid, "02_detect", "detect.json")
+                                    .read_text())
+                    row["spice_residuals"] = spice_residuals(
+                        out_dir / iid, iid, camera_from_sidecar(meta["camera"]), R, C,
+                        dj["sun_azimuth_deg"])
+                except (AttributeError, TypeError, KeyError, ValueError) as exc:
+                    row["spice_residuals"] = {"error": f"{type(exc).__name__}: {exc}"}
             rows.append(row)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return rows
+
+
+def _apollo_stats(rows, variant: str) -> dict:
+    """Trials, fixes and the fixes' errors of one variant over ``rows`` of suite_apollo."""
+    fx = [r[variant] for r in rows if r[variant].get("status") == "fixed"]
+    w = [f["vs_wac_reference"] for f in fx if "vs_wac_reference" in f]
+
+    def med(xs):
+        return float(np.median(xs)) if xs else None
+
+    return {"n": len(rows), "fixed": len(fx),
+            "fix_rate_ci95": rate_ci(len(fx), len(rows))["ci95"],
+            "median_vs_wac_km": med([x["err_km"] for x in w]),
+            "max_vs_wac_km": max([x["err_km"] for x in w]) if w else None,
+            "median_vs_wac_deg": med([x["att_deg"] for x in w]),
+            "median_vs_wac_mahalanobis": med([x["mahalanobis"] for x in w]),
+            "median_vs_spice_km": med([f["err_km"] for f in fx]),
+            "within_target": sum(x["err_km"] <= 1.0 and x["att_deg"] <= 0.1 for x in w),
+            "no_fix": sorted({_reason_key(r[variant].get("reason", ""))
+                              for r in rows if r[variant].get("status") != "fixed"})}
+
+
+def apollo_summary(rows) -> dict:
+    """Per variant of :func:`suite_apollo`: trials, fixes, and the errors of the fixes against
+    the WAC reference and SPICE (medians, worst), overall and per frame; ``within_target``
+    counts fixes within 1 km and 0.1 deg of the WAC reference (issue 6's target, applied to
+    the independent reference)."""
+    if not rows:
+        return {}
+    variants = [k for k, v in rows[0].items() if isinstance(v, dict) and "status" in v]
+    frames = sorted({r["image_id"] for r in rows})
+    return {v: {**_apollo_stats(rows, v),
+                "frames": {iid: _apollo_stats([r for r in rows if r["image_id"] == iid], v)
+                           for iid in frames}}
+            for v in variants}
 
 
 # resect settings compared on the rendered suites (docs/resect.md, "Catalogue and detection
@@ -671,6 +713,8 @@ def main(argv=None) -> int:
     ap.add_argument("--n-trn", type=int, default=100, help="rendered trn images")
     ap.add_argument("--n-trn-dense", type=int, default=60, help="rendered trn_dense images")
     ap.add_argument("--no-apollo", action="store_true", help="skip the real-frame suite")
+    ap.add_argument("--apollo-draws", type=int, default=5,
+                    help="priors drawn per real frame (10 km / 1 deg off SPICE)")
     args = ap.parse_args(argv)
     n_track, n_lost, n_sim = (30, 8, 1) if args.quick else (200, 100, 16)
     n_sim = args.n_sim or n_sim
@@ -707,7 +751,9 @@ def main(argv=None) -> int:
             res[key] = {"error": f"{type(exc).__name__}: {exc}"}
     if not args.no_apollo:
         try:
-            res["apollo"] = suite_apollo(seed=args.seed)
+            res["apollo"] = suite_apollo(seed=args.seed,
+                                         n_draws=1 if args.quick else args.apollo_draws)
+            res["apollo_summary"] = apollo_summary(res["apollo"])
         except Exception as exc:  # noqa: BLE001 - the real suite needs the other stages
             res["apollo"] = {"error": f"{type(exc).__name__}: {exc}"}
     res["elapsed_s"] = time.perf_counter() - t0

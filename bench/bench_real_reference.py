@@ -1,7 +1,8 @@
 """An independent reference pose for the real Apollo 15 frames: registration to the WAC mosaic.
 
-For AS15-M-0297/0298: the LROC WAC mosaic draped on LOLA is rendered through the frame's
-camera model at the ISIS SPICE pose, the frame is registered to it (ECC homography,
+For AS15-M-0295..0298: the LROC WAC mosaic draped on LOLA is rendered through the frame's
+camera model at the ISIS SPICE pose (0295/0296: 0297's, extrapolated along the orbit,
+``sample_images/README.md``), the frame is registered to it (ECC homography,
 band-passed), the ties give a pose (``pipeline.mosaic_registration``); then the drape is
 rendered again at that pose and registered once more (the second pass shows the first was
 converged). The spread over four pass bands and two copies of the mosaic is the reference's
@@ -37,7 +38,7 @@ from pipeline.dem import open_dem  # noqa: E402
 from pipeline.imageio import read_image  # noqa: E402
 from pipeline.mosaic_registration import pose_from_mosaic, render_mosaic_drape  # noqa: E402
 
-IMAGES = ("AS15-M-0297", "AS15-M-0298")
+IMAGES = ("AS15-M-0295", "AS15-M-0296", "AS15-M-0297", "AS15-M-0298")
 BANDS = ((1.0, 8.0), (2.0, 10.0), (3.0, 20.0), (1.0, 30.0))
 N_PX = 506          # rendering grid: half the sample frames' 1012 px (WAC pixel = 6 px here)
 MARGIN_PX = 25      # border left out of the registration (film edge, fiducial band)

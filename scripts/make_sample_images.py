@@ -10,6 +10,8 @@
   frame, Moon rotation extrapolated from the 0297 and 0298 BodyRotation tables), with the
   frame interval of 0297 -> 0298. The same extrapolation 0297 -> 0298 is checked against
   0298's SPICE pose and the error is printed (and written into the sidecar's ``source``).
+  The extrapolated pose is also written as the frame's ``*.truth.json`` (its SPICE-derived
+  reference, with that ``pose_source``); their priors are that pose unperturbed.
 
 Usage: ``python scripts/make_sample_images.py [--shared ../shared/data]``.
 """
@@ -32,7 +34,7 @@ sys.path.insert(0, str(REPO))
 from pipeline.camera import Pose  # noqa: E402
 from pipeline.commands import import_isis  # noqa: E402
 from pipeline.isis import read_cube_geometry  # noqa: E402
-from pipeline.sidecar import write_sidecar  # noqa: E402
+from pipeline.sidecar import write_json_atomic, write_sidecar  # noqa: E402
 
 GM_MOON_KM3_S2 = 4902.800066  # DE421
 PERTURB = {"AS15-M-0297": (3.0, 0.3, 297), "AS15-M-0298": (4.0, 0.25, 298)}
@@ -140,6 +142,10 @@ def main(argv=None) -> int:
                                         position_sigma_km=5.0, attitude_sigma_deg=1.0,
                                         extra={"source": source})
         write_sidecar(out / f"{image_id}.json", doc)
+        # the same pose as the frame's SPICE-derived reference (no SPICE table of its own)
+        write_json_atomic(out / f"{image_id}.truth.json",
+                          {"schema": "selenofix.truth/1", "image_id": image_id,
+                           "frame": "MOON_ME", **pose.to_dict(), "source": source})
         print(out / f"{image_id}.json")
     for f in out.glob("AS15-M-*.json"):
         f.chmod(0o644)

@@ -1,20 +1,20 @@
 """Why the two Apollo 15 fixes land where they do: leave-one-out and the frame-to-frame baseline.
 
-Runs the whole pipeline on AS15-M-0297 and AS15-M-0298 from their sidecar priors, with the
-``position_sigma`` cap lifted (so that 0298, refused by the cap, shows its estimate), then:
+Runs the whole pipeline on AS15-M-0295..0298 from their sidecar priors, with the
+``position_sigma`` cap lifted (so that the frames the cap refuses show their estimates), then:
 
 * **leave-one-out**: stage ``resect`` again with each identified match removed in turn; the
   spread of the fix against the WAC-registered reference shows whether one crater (a wrong
   identification, a bad catalogue position) drives the error;
 * **errors in the orbit's axes**: each fix minus the reference, along-track (the SPICE
-  baseline between the frames, made horizontal), cross-track and radial, with the fix's own
+  baseline from 0297 to 0298, made horizontal), cross-track and radial, with the fix's own
   sigmas on those axes;
-* **the baseline**: the position of 0298 minus that of 0297, from the fixes, from the WAC
-  reference and from SPICE. The orbit between two frames a few seconds apart is known far
-  better than either position, so a baseline that differs from SPICE's shows an error that
-  the two fixes do not share.
+* **the baselines**: the position of each frame minus that of the one before, from the fixes,
+  from the WAC reference and from SPICE (for 0295/0296: its two-body extrapolation). The
+  orbit between two frames 25 s apart is known far better than either position, so a
+  baseline that differs from SPICE's shows an error that the two fixes do not share.
 
-Writes ``bench/results/real_fix_diagnostics.json`` (about 1 min). See docs/real-frames.md.
+Writes ``bench/results/real_fix_diagnostics.json`` (about 20 s). See docs/real-frames.md.
 
     python scripts/real_fix_diagnostics.py [--out FILE]
 """
@@ -39,7 +39,8 @@ from bench_fix import _latest, resect_direct  # noqa: E402
 from pipeline.cli import main as cli_main  # noqa: E402
 from pipeline.resection import rotation_angle_deg  # noqa: E402
 
-FRAMES = ("AS15-M-0297", "AS15-M-0298")
+#: consecutive frames, 25.2 s apart; 0295/0296's SPICE pose is 0297's extrapolated along the orbit
+FRAMES = ("AS15-M-0295", "AS15-M-0296", "AS15-M-0297", "AS15-M-0298")
 UNCAPPED = {"max_position_sigma_gsd": 1000.0}
 
 
@@ -115,7 +116,7 @@ def main(argv=None) -> int:
             res[iid] = {"all": _score(fix, *ref[iid]), "vs_spice": _score(fix, *spice[iid]),
                         "leave_one_out": loo,
                         "leave_one_out_err_km_range": [min(errs), max(errs)] if errs else None}
-        A = orbit_axes(spice[FRAMES[0]][1], spice[FRAMES[1]][1])
+        A = orbit_axes(spice["AS15-M-0297"][1], spice["AS15-M-0298"][1])
 
         def on_axes(v):
             return dict(zip(("along", "cross", "radial"), np.asarray(v).tolist(), strict=True))
@@ -127,20 +128,22 @@ def main(argv=None) -> int:
             res[iid]["orbit_axes_sigma_km"] = on_axes(np.sqrt(np.diag(A @ P @ A.T)))
             res[iid]["orbit_axes_reference_minus_spice_km"] = on_axes(
                 A @ (ref[iid][1] - spice[iid][1]))
-        c0, c1 = (np.array(fixes[i]["position_km"]) for i in FRAMES)
-        b_fix = c1 - c0
-        b_spice = spice[FRAMES[1]][1] - spice[FRAMES[0]][1]
-        b_ref = ref[FRAMES[1]][1] - ref[FRAMES[0]][1]
-        Pb = sum(np.array(fixes[i]["position_cov_km2"]) for i in FRAMES)
-        d = b_fix - b_spice
-        res["baseline"] = {
-            "spice_km": float(np.linalg.norm(b_spice)), "fixes_km": float(np.linalg.norm(b_fix)),
-            "reference_km": float(np.linalg.norm(b_ref)),
-            "fixes_minus_spice_km": on_axes(A @ d),
-            "fixes_minus_spice_sigma_km": on_axes(np.sqrt(np.diag(A @ Pb @ A.T))),
-            "fixes_minus_spice_mahalanobis": float(np.sqrt(d @ np.linalg.solve(Pb, d))),
-            "reference_minus_spice_norm_km": float(np.linalg.norm(b_ref - b_spice)),
-            "note": "sigma from the two fixes' covariances summed (as if independent)"}
+        res["baselines"] = {}
+        for a, b in zip(FRAMES[:-1], FRAMES[1:], strict=True):
+            b_fix = np.array(fixes[b]["position_km"]) - np.array(fixes[a]["position_km"])
+            b_spice = spice[b][1] - spice[a][1]
+            b_ref = ref[b][1] - ref[a][1]
+            Pb = np.array(fixes[a]["position_cov_km2"]) + np.array(fixes[b]["position_cov_km2"])
+            d = b_fix - b_spice
+            res["baselines"][f"{a}->{b}"] = {
+                "spice_km": float(np.linalg.norm(b_spice)),
+                "fixes_km": float(np.linalg.norm(b_fix)),
+                "reference_km": float(np.linalg.norm(b_ref)),
+                "fixes_minus_spice_km": on_axes(A @ d),
+                "fixes_minus_spice_sigma_km": on_axes(np.sqrt(np.diag(A @ Pb @ A.T))),
+                "fixes_minus_spice_mahalanobis": float(np.sqrt(d @ np.linalg.solve(Pb, d))),
+                "reference_minus_spice_km": on_axes(A @ (b_ref - b_spice)),
+                "note": "sigma from the two fixes' covariances summed (as if independent)"}
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     out = Path(args.out)
@@ -154,11 +157,11 @@ def main(argv=None) -> int:
               f"reference; leave-one-out {lo:.2f}-{hi:.2f} km; along/cross/radial "
               f"{ax['along']:+.2f}/{ax['cross']:+.2f}/{ax['radial']:+.2f} km "
               f"(sigma {sg['along']:.2f}/{sg['cross']:.2f}/{sg['radial']:.2f})")
-    b = res["baseline"]
-    print(f"baseline: SPICE {b['spice_km']:.3f} km, fixes {b['fixes_km']:.3f} km, reference "
-          f"{b['reference_km']:.3f} km; fixes - SPICE along "
-          f"{b['fixes_minus_spice_km']['along']:+.2f} km, "
-          f"m = {b['fixes_minus_spice_mahalanobis']:.2f}")
+    for pair, b in res["baselines"].items():
+        print(f"baseline {pair}: SPICE {b['spice_km']:.3f} km, fixes {b['fixes_km']:.3f} km, "
+              f"reference {b['reference_km']:.3f} km; fixes - SPICE along "
+              f"{b['fixes_minus_spice_km']['along']:+.2f} km, "
+              f"m = {b['fixes_minus_spice_mahalanobis']:.2f}")
     return 0
 
 
