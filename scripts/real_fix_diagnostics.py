@@ -12,7 +12,10 @@ Runs the whole pipeline on AS15-M-0295..0298 from their sidecar priors, with the
 * **the baselines**: the position of each frame minus that of the one before, from the fixes,
   from the WAC reference and from SPICE (for 0295/0296: its two-body extrapolation). The
   orbit between two frames 25 s apart is known far better than either position, so a
-  baseline that differs from SPICE's shows an error that the two fixes do not share.
+  baseline that differs from SPICE's shows an error that the two fixes do not share;
+* **the joint fit** (:func:`pipeline.strip.fit_strip`) of the four frames from each frame's
+  inliers and error model (stage ``resect``'s): each frame alone, all four with one offset
+  per shared crater, and the same with the SPICE baselines as constraints.
 
 Writes ``bench/results/real_fix_diagnostics.json`` (about 20 s). See docs/real-frames.md.
 
@@ -38,6 +41,8 @@ from bench_fix import _latest, resect_direct  # noqa: E402
 
 from pipeline.cli import main as cli_main  # noqa: E402
 from pipeline.resection import rotation_angle_deg  # noqa: E402
+
+BASELINE_SIGMA_KM = 0.05  # of each component of a SPICE baseline between frames 25 s apart
 
 #: consecutive frames, 25.2 s apart; 0295/0296's SPICE pose is 0297's extrapolated along the orbit
 FRAMES = ("AS15-M-0295", "AS15-M-0296", "AS15-M-0297", "AS15-M-0298")
@@ -70,6 +75,92 @@ def orbit_axes(c_first, c_second) -> np.ndarray:
     return np.array([np.cross(cross, up), cross, up])
 
 
+def strip_frame(run: Path, meta: Path, cat, cfg):
+    """The :class:`pipeline.strip.StripFrame` of one run (its resect inliers, their noise and
+    rim-centre offsets as the stage used them) and the catalogue rows of its craters."""
+    import csv
+
+    from pipeline.camera import Pose, camera_from_sidecar, project_world
+    from pipeline.sidecar import load_sidecar
+    from pipeline.strip import StripFrame
+    from stages._fix_inputs import read_craters, sigma_model
+
+    camera = camera_from_sidecar(load_sidecar(meta).camera, path=meta)
+    fix = json.loads((_latest(run / "04_resect") / "fix.json").read_text())
+    with open(_latest(run / "04_resect") / "residuals.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    _, d_px = read_craters(_latest(run / "02_detect") / "craters.csv")
+    where = {c: k for k, c in enumerate(cat.column("id"))}
+    rows_cat = np.array([where[r["catalogue_id"]] for r in rows])
+    X = rim_points(cat, rows_cat, cfg)
+    R = np.array(fix["cam_from_world_rotation"])
+    C = np.array(fix["position_km"])
+    uv = np.array([[float(r["u_px"]), float(r["v_px"])] for r in rows])
+    proj = np.array([[float(r["u_proj_px"]), float(r["v_proj_px"])] for r in rows])
+    offset = proj - project_world(camera, Pose.from_center(R, C), X)[0]
+    sig = sigma_model(d_px[[int(r["detection"]) for r in rows]], sigma_px=cfg.sigma_px,
+                      sigma_rel=cfg.sigma_rel)
+    return StripFrame(camera, R, C, uv, np.zeros(len(rows), int), sig, offset), rows_cat
+
+
+def rim_points(cat, rows, cfg) -> np.ndarray:
+    """Catalogue points on the rim plane, as stage ``resect`` matches them, ME km."""
+    X = cat.xyz_km[rows]
+    D = np.asarray(cat.column("diameter_km"), float)[rows]
+    h = np.minimum(cfg.cat_rim_height_rel * D, cfg.cat_rim_height_max_km)
+    return X + h[:, None] * X / np.linalg.norm(X, axis=1, keepdims=True)
+
+
+def joint_fits(runs: dict, metas: dict, spice: dict, ref: dict) -> dict:
+    """Each frame alone, the four jointly, and jointly with the SPICE baselines."""
+    from dataclasses import replace
+
+    from pipeline.catalogue import load_catalogue
+    from pipeline.config import load_settings
+    from pipeline.strip import fit_strip
+
+    cfg = load_settings().section("resect")
+    cat = load_catalogue()
+    frames, cat_rows = [], []
+    for iid in FRAMES:
+        f, rows = strip_frame(runs[iid], metas[iid], cat, cfg)
+        frames.append(f)
+        cat_rows.append(rows)
+    table = np.unique(np.concatenate(cat_rows))
+    pos = {r: k for k, r in enumerate(table)}
+    frames = [replace(f, crater=np.array([pos[r] for r in rows]))
+              for f, rows in zip(frames, cat_rows, strict=True)]
+    X = rim_points(cat, table, cfg)
+    D = np.asarray(cat.column("diameter_km"), float)[table]
+    s_xy = np.hypot(cfg.cat_sigma_km, cfg.cat_sigma_xy_rel * D)
+    s_h = np.hypot(cfg.cat_sigma_h_floor_km, np.minimum(cfg.cat_sigma_h_rel * D,
+                                                        cfg.cat_sigma_h_max_km))
+    base = np.diff(np.array([spice[i][1] for i in FRAMES]), axis=0)
+    fits = {"alone": [fit_strip([f], X, s_xy, s_h) for f in frames],
+            "joint": fit_strip(frames, X, s_xy, s_h),
+            "joint_baselines": fit_strip(frames, X, s_xy, s_h, baselines=base,
+                                         baseline_sigma_km=BASELINE_SIGMA_KM)}
+    out = {"n_craters": int(len(table)), "n_shared": fits["joint"].n_shared,
+           "baseline_sigma_km": BASELINE_SIGMA_KM}
+    for name, fit in fits.items():
+        rows = {}
+        for i, iid in enumerate(FRAMES):
+            one = fit[i] if name == "alone" else fit
+            k = 0 if name == "alone" else i
+            R, C, P = one.R[k], one.C[k], one.position_cov(k)
+            row = {}
+            for rname, (Rr, Cr) in (("vs_reference", ref[iid]), ("vs_spice", spice[iid])):
+                e = C - Cr
+                row[rname] = {"err_km": float(np.linalg.norm(e)),
+                              "att_deg": rotation_angle_deg(R, Rr),
+                              "mahalanobis": float(np.sqrt(e @ np.linalg.solve(P, e)))}
+            row["position_sigma_km"] = np.sqrt(np.diag(P)).tolist()
+            row["rms_px"] = float(one.rms_px[k])
+            rows[iid] = row
+        out[name] = rows
+    return out
+
+
 def _score(fix: dict, R_ref, C_ref) -> dict:
     C = np.array(fix["position_km"])
     return {"err_km": float(np.linalg.norm(C - C_ref)),
@@ -83,7 +174,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     tmp = Path(tempfile.mkdtemp(prefix="real_fix_diag_"))
     res: dict = {"setting": "sidecar priors, resect uncapped (max_position_sigma_gsd 1000)"}
-    fixes, spice, ref = {}, {}, {}
+    fixes, spice, ref, runs, metas = {}, {}, {}, {}, {}
     try:
         for iid in FRAMES:
             png = REPO / "sample_images" / f"{iid}.png"
@@ -92,6 +183,7 @@ def main(argv=None) -> int:
                              "--no-report", "--quiet", "--set",
                              "resect.max_position_sigma_gsd=1000"])
             run = tmp / "out" / iid
+            runs[iid], metas[iid] = run, meta
             spice[iid] = _pose(REPO / "sample_images" / f"{iid}.truth.json")
             ref[iid] = _pose(REPO / "sample_images" / f"{iid}.wac_reference.json")
             fix = json.loads((_latest(run / "04_resect") / "fix.json").read_text())
@@ -128,6 +220,7 @@ def main(argv=None) -> int:
             res[iid]["orbit_axes_sigma_km"] = on_axes(np.sqrt(np.diag(A @ P @ A.T)))
             res[iid]["orbit_axes_reference_minus_spice_km"] = on_axes(
                 A @ (ref[iid][1] - spice[iid][1]))
+        res["joint_fit"] = joint_fits(runs, metas, spice, ref)
         res["baselines"] = {}
         for a, b in zip(FRAMES[:-1], FRAMES[1:], strict=True):
             b_fix = np.array(fixes[b]["position_km"]) - np.array(fixes[a]["position_km"])
@@ -157,6 +250,13 @@ def main(argv=None) -> int:
               f"reference; leave-one-out {lo:.2f}-{hi:.2f} km; along/cross/radial "
               f"{ax['along']:+.2f}/{ax['cross']:+.2f}/{ax['radial']:+.2f} km "
               f"(sigma {sg['along']:.2f}/{sg['cross']:.2f}/{sg['radial']:.2f})")
+    j = res["joint_fit"]
+    print(f"joint fit: {j['n_craters']} craters, {j['n_shared']} in more than one frame")
+    for name in ("alone", "joint", "joint_baselines"):
+        print(f"  {name:16s}" + "  ".join(
+            f"{iid[-4:]} {r['vs_reference']['err_km']:.2f} km {r['vs_reference']['att_deg']:.3f}"
+            f" deg (m {r['vs_reference']['mahalanobis']:.1f}, sigma "
+            f"{max(r['position_sigma_km']):.2f})" for iid, r in j[name].items()))
     for pair, b in res["baselines"].items():
         print(f"baseline {pair}: SPICE {b['spice_km']:.3f} km, fixes {b['fixes_km']:.3f} km, "
               f"reference {b['reference_km']:.3f} km; fixes - SPICE along "
