@@ -373,7 +373,8 @@ def _score_fix(fix: dict, R, C, gsd_km: float) -> dict:
             "wrong": bool(m > 5 or np.linalg.norm(e) > 10 * gsd_km)}
 
 
-def suite_apollo(position_km=10.0, attitude_deg=1.0, seed=0, n_draws: int = 5):
+def suite_apollo(position_km=10.0, attitude_deg=1.0, seed=0, n_draws: int = 5,
+                 lost: bool = False):
     """The real frames through the whole pipeline; error against the ISIS SPICE pose.
 
     Each frame is run ``n_draws`` times, from priors drawn ``position_km`` and
@@ -382,7 +383,12 @@ def suite_apollo(position_km=10.0, attitude_deg=1.0, seed=0, n_draws: int = 5):
     default resect settings, then resect alone again with the ``position_sigma`` cap lifted
     (``uncapped``: what the estimate and its covariance are), with the version-2 systematic
     nuisances (8 px, 1 km, uncapped) and with OpenCV's RANSAC. Each fix is scored against
-    SPICE and against the WAC-registered reference (``sample_images/*.wac_reference.json``)."""
+    SPICE and against the WAC-registered reference (``sample_images/*.wac_reference.json``).
+
+    ``lost``: lost in space instead. The prior is ``position_km`` off along the surface in a
+    random direction with that sigma, and its attitude is unknown: a uniformly random
+    rotation, sigma 180 deg. Stage ``detect`` then takes the Sun's azimuth from the image.
+    Only the default and uncapped resects are run."""
     from scipy.spatial.transform import Rotation
 
     from pipeline.camera import camera_from_sidecar
@@ -401,17 +407,26 @@ def suite_apollo(position_km=10.0, attitude_deg=1.0, seed=0, n_draws: int = 5):
                   for k in range(n_draws)]
         for img, draw in frames:
             iid = img.name.split(".")[0]
-            rng = np.random.default_rng([seed, int(iid.rsplit("-", 1)[1]), draw])
+            rng = np.random.default_rng([seed, int(iid.rsplit("-", 1)[1]), draw]
+                                        + ([1] if lost else []))
             truth = json.loads(img.read_text())
             meta = json.loads((REPO / "sample_images" / f"{iid}.json").read_text())
             R, C = np.array(truth["cam_from_world_rotation"]), np.array(truth["position_km"])
             d = rng.normal(size=3)
-            Cp = C + position_km * d / np.linalg.norm(d)
-            ax = rng.normal(size=3)
-            Rp = Rotation.from_rotvec(np.radians(attitude_deg) * ax / np.linalg.norm(ax)) \
-                .as_matrix() @ R
+            if lost:
+                up = C / np.linalg.norm(C)
+                d -= (d @ up) * up
+                Cp = C + position_km * d / np.linalg.norm(d)
+                Rp = Rotation.random(random_state=rng).as_matrix()
+                att_sigma = 180.0
+            else:
+                Cp = C + position_km * d / np.linalg.norm(d)
+                ax = rng.normal(size=3)
+                Rp = Rotation.from_rotvec(np.radians(attitude_deg) * ax / np.linalg.norm(ax)) \
+                    .as_matrix() @ R
+                att_sigma = attitude_deg
             meta["prior"].update(position_km=Cp.tolist(), cam_from_world_rotation=Rp.tolist(),
-                                 position_sigma_km=position_km, attitude_sigma_deg=attitude_deg)
+                                 position_sigma_km=position_km, attitude_sigma_deg=att_sigma)
             mp = tmp / f"{iid}-{draw}.json"
             mp.write_text(json.dumps(meta))
             out_dir = tmp / f"out-{draw}"
@@ -419,6 +434,8 @@ def suite_apollo(position_km=10.0, attitude_deg=1.0, seed=0, n_draws: int = 5):
             ref_path = REPO / "sample_images" / f"{iid}.wac_reference.json"
             ref = json.loads(ref_path.read_text()) if ref_path.exists() else None
             for name, extra in variants.items():
+                if lost and name not in ("default", "uncapped"):
+                    continue
                 t0 = time.perf_counter()
                 args = ["run", str(REPO / "sample_images" / f"{iid}.png"), "--meta", str(mp),
                         "--out", str(out_dir), "--to", "resect", "--no-report", "--quiet",
@@ -440,7 +457,7 @@ def suite_apollo(position_km=10.0, attitude_deg=1.0, seed=0, n_draws: int = 5):
                             fix, np.array(ref["cam_from_world_rotation"]),
                             np.array(ref["position_km"]), fix["gsd_nadir_km"])
                 row[name] = v
-            if draw == 0:
+            if draw == 0 and not lost:
                 try:
                     dj = json.loads(_latest_file(out_dir / iid, "02_detect", "detect.json")
                                     .read_text())
@@ -715,6 +732,8 @@ def main(argv=None) -> int:
     ap.add_argument("--no-apollo", action="store_true", help="skip the real-frame suite")
     ap.add_argument("--apollo-draws", type=int, default=5,
                     help="priors drawn per real frame (10 km / 1 deg off SPICE)")
+    ap.add_argument("--apollo-lost-draws", type=int, default=3,
+                    help="lost-in-space priors per real frame (100 km off, attitude unknown)")
     args = ap.parse_args(argv)
     n_track, n_lost, n_sim = (30, 8, 1) if args.quick else (200, 100, 16)
     n_sim = args.n_sim or n_sim
@@ -754,6 +773,9 @@ def main(argv=None) -> int:
             res["apollo"] = suite_apollo(seed=args.seed,
                                          n_draws=1 if args.quick else args.apollo_draws)
             res["apollo_summary"] = apollo_summary(res["apollo"])
+            res["apollo_lost"] = suite_apollo(position_km=100.0, seed=args.seed, lost=True,
+                                              n_draws=1 if args.quick else args.apollo_lost_draws)
+            res["apollo_lost_summary"] = apollo_summary(res["apollo_lost"])
         except Exception as exc:  # noqa: BLE001 - the real suite needs the other stages
             res["apollo"] = {"error": f"{type(exc).__name__}: {exc}"}
     res["elapsed_s"] = time.perf_counter() - t0

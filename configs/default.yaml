@@ -22,6 +22,7 @@ correct:
   contrast_sigma_px: 32.0      # scale of the local normalisation, px
   clahe_clip: 2.0
   mapping_step_px: 8           # grid step of mapping.npz, px
+  max_attitude_sigma_deg: 10.0 # a larger prior attitude sigma = attitude unknown: no photometric angles, Sun from the image
 
 detect:
   min_diameter_px: 6.0
@@ -44,6 +45,7 @@ detect:
   amplitude_ref: 0.8           # pattern strength (vs the image's texture) for full confidence
   vote_min_diameter_px: 16.0   # smallest crater diameter, px, for gradient-voting candidates
   vote_threshold: 0.5          # lowest vote score of a vote candidate (.inf: off)
+  sun_azimuth: auto            # the Sun in the image: prior (pose) | image (from the craters) | auto (image when correct has none)
 
 identify:
   mode: auto                         # auto | tracking | lost

@@ -35,6 +35,7 @@ import cv2
 import numpy as np
 
 __all__ = ["Craters", "detect_craters", "crater_template", "sun_direction_in_image",
+           "estimate_sun_azimuth",
            "match_craters", "nadir_homography", "warp_homography", "apply_homography",
            "rim_confidence", "confidence_features", "CONFIDENCE_WEIGHTS", "CONFIDENCE_FEATURES"]
 
@@ -263,6 +264,110 @@ def _subpixel_peaks(score, js, is_):
     dx = np.where((is_ > 0) & (is_ < w - 1), np.clip(dx, -0.5, 0.5), 0.0)
     dy = np.where((js > 0) & (js < h - 1), np.clip(dy, -0.5, 0.5), 0.0)
     return dx, dy
+
+
+def estimate_sun_azimuth(image, *, sun_elevation_deg: float, mask=None, n_azimuths: int = 12,
+                         max_side_px: int = 512, fine_step_deg: float = 5.0,
+                         radii_px=(4.0, 5.7, 8.0), n_peaks: int = 50
+                         ) -> tuple[float, np.ndarray, np.ndarray]:
+    """The direction towards the Sun in an image of craters, from the image alone.
+
+    For a lost camera whose attitude is unknown, the Sun's azimuth in the image cannot come
+    from the pose. The craters give it. The image is reduced (area averaging) to at most
+    ``max_side_px``.
+
+    1. **Coarse**: :func:`detect_craters` runs at each of ``n_azimuths`` azimuths, and the
+       score is the sum of the confidences of what it detects. The rim fit wants the
+       Sun-predicted edge signs on both halves of a rim, so the score is near zero
+       away from the true azimuth.
+    2. **Fine**: between the coarse best's neighbours, in ``fine_step_deg`` steps, the
+       templates of ``radii_px`` (:func:`crater_template`) are correlated with the image.
+       The score is the mean of the ``n_peaks`` highest local maxima of the correlation,
+       refined by a parabola.
+
+    (Templates alone, over the whole circle, were tried first. They mistake the raised
+    rims of a sparse scene, lit from the opposite side, for bowls, and on `crater_scene`
+    test scenes of 40 craters they came out 155-180 deg off.)
+
+    Parameters
+    ----------
+    image : ndarray, shape (H, W)
+        Brightness (NaN = invalid).
+    sun_elevation_deg : float
+        The Sun's elevation, degrees (shapes the templates; a few degrees off do not matter).
+    mask : ndarray, shape (H, W), bool, optional
+        Valid pixels.
+    n_azimuths : int, optional
+        Coarse azimuths, evenly spaced.
+    max_side_px : int, optional
+    fine_step_deg : float, optional
+    radii_px : sequence of float, optional
+        Template radii of the fine search, px of the reduced image.
+    n_peaks : int, optional
+
+    Returns
+    -------
+    azimuth_deg : float
+        ``atan2(dv, du)`` of the image direction towards the Sun, degrees in [0, 360); NaN
+        when nothing crater-like is found at any azimuth.
+    azimuths_deg, scores : ndarray, shape (n_azimuths,)
+        The coarse azimuths and their scores.
+    """
+    img = np.asarray(image, dtype=np.float32)
+    if img.ndim != 2:
+        raise ValueError(f"image must have shape (H, W), got {img.shape}")
+    if mask is not None and np.shape(mask) != img.shape:
+        raise ValueError(f"mask {np.shape(mask)} must match image {img.shape}")
+    az = np.arange(n_azimuths) * (360.0 / n_azimuths)
+    valid = np.isfinite(img) if mask is None else (np.asarray(mask, bool) & np.isfinite(img))
+    if valid.sum() < 16:
+        return float("nan"), az, np.zeros(n_azimuths)
+    lev = 0
+    while max(img.shape) / 2.0**lev > max_side_px:
+        lev += 1
+    size = (max(1, img.shape[1] >> lev), max(1, img.shape[0] >> lev))
+    fill = float(np.median(img[valid]))
+    small = cv2.resize(np.where(valid, img, fill), size, interpolation=cv2.INTER_AREA)
+    small_valid = cv2.resize(valid.astype(np.float32), size, interpolation=cv2.INTER_AREA) > 0.99
+    scores = np.zeros(n_azimuths)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for k, a in enumerate(az):
+            c = detect_craters(np.where(small_valid, small, np.nan), sun_azimuth_deg=float(a),
+                               sun_elevation_deg=sun_elevation_deg, mask=small_valid,
+                               min_confidence=0.5)
+            scores[k] = float(np.sum(c.confidence)) if len(c) else 0.0
+    if scores.max() <= 0:
+        return float("nan"), az, scores
+    best = az[int(np.argmax(scores))]
+    step = 360.0 / n_azimuths
+    fine = best + np.arange(-step, step + 1e-9, fine_step_deg)
+    std, sval, _ = _standardise(small, small_valid)
+    if std is None:
+        return float(best % 360.0), az, scores
+    L = std
+    fscore = np.zeros(len(fine))
+    for k, a in enumerate(fine):
+        peaks = []
+        for r in radii_px:
+            tmpl = _cached_template(round(float(r), 3), round(float(a) % 360.0, 2),
+                                    round(float(sun_elevation_deg), 2))
+            h = tmpl.shape[0] // 2
+            if L.shape[0] <= tmpl.shape[0] or L.shape[1] <= tmpl.shape[1]:
+                continue
+            pad = cv2.copyMakeBorder(L, h, h, h, h, cv2.BORDER_CONSTANT, value=0.0)
+            sc = np.nan_to_num(cv2.matchTemplate(pad, tmpl, cv2.TM_CCOEFF_NORMED))
+            ker = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * h + 1, 2 * h + 1))
+            peaks.append(sc[(sc >= cv2.dilate(sc, ker)) & (sc > 0)])
+        vals = np.sort(np.concatenate(peaks))[::-1][:n_peaks] if peaks else np.zeros(0)
+        fscore[k] = float(vals.mean()) if len(vals) else 0.0
+    b = int(np.argmax(fscore))
+    frac = 0.0
+    if 0 < b < len(fine) - 1:
+        y0, y1, y2 = fscore[b - 1], fscore[b], fscore[b + 1]
+        den = y0 - 2.0 * y1 + y2
+        frac = float(np.clip(0.5 * (y0 - y2) / den, -0.5, 0.5)) if den < 0 else 0.0
+    return float((fine[b] + frac * fine_step_deg) % 360.0), az, scores
 
 
 def detect_craters(image, *, sun_azimuth_deg: float, sun_elevation_deg: float = 30.0,

@@ -55,6 +55,7 @@ class CorrectConfig:
     contrast_sigma_px: float = 32.0
     clahe_clip: float = 2.0
     mapping_step_px: int = 8
+    max_attitude_sigma_deg: float = 10.0
 
 
 class Correct(Stage):
@@ -122,12 +123,19 @@ class Correct(Stage):
         pose = Pose(np.asarray(prior.cam_from_world_rotation),
                     -np.asarray(prior.cam_from_world_rotation) @ np.asarray(prior.position_km))
         radius = ctx.settings.body.radius_km
+        # a lost camera whose attitude is unknown: the pose cannot say where each pixel looks,
+        # so no photometric angles and no Sun direction in the image (detect finds it)
+        attitude_known = prior.attitude_sigma_deg <= cfg.max_attitude_sigma_deg
+        if not attitude_known:
+            report["warnings"].append(
+                f"attitude unknown (prior sigma {prior.attitude_sigma_deg:g} deg > "
+                f"{cfg.max_attitude_sigma_deg:g}): no photometric angle correction")
         inc, emi, pha = corr.view_angles((h, w), fx=cam.fx, fy=cam.fy, cx=cam.cx, cy=cam.cy,
                                          rotation=pose.R, center_km=pose.center_km,
                                          sun_direction=ctx.sidecar.sun_direction,
                                          radius_km=radius)
         factor = None
-        if cfg.photometry != "none":
+        if cfg.photometry != "none" and attitude_known:
             from pipeline import photometry
 
             hp = photometry.wac_hapke_params(band_nm=cfg.hapke_band_nm) \
@@ -174,7 +182,12 @@ class Correct(Stage):
         ideal = FrameCamera(w, h, cam.fx, cam.fy, cam.cx, cam.cy)
         o, d = rays_world(ideal, pose, np.array([[cam.cx, cam.cy]]))
         ground = intersect_sphere(o, d, radius_km=radius)[0]
-        if np.all(np.isfinite(ground)):
+        if not attitude_known:
+            # at the sub-camera point: the Sun's elevation, the GSD of a nadir view
+            up = pose.center_km / np.linalg.norm(pose.center_km)
+            el = float(np.degrees(np.arcsin(np.clip(ctx.sidecar.sun_direction @ up, -1, 1))))
+            az, gsd = float("nan"), float((np.linalg.norm(pose.center_km) - radius) / cam.fx)
+        elif np.all(np.isfinite(ground)):
             az, el = sun_direction_in_image(lambda X: project_world(ideal, pose, X)[0], ground,
                                             ctx.sidecar.sun_direction)
             gsd = ground_sample_distance_km(ideal, pose, radius_km=radius)
@@ -196,6 +209,7 @@ class Correct(Stage):
             "max_displacement_px": dmax,
             "valid_fraction": float(valid.mean()),
             "sun_azimuth_deg": az, "sun_elevation_deg": el, "gsd_km": gsd,
+            "attitude_known": bool(attitude_known),
             "incidence_deg_centre": float(inc[h // 2, w // 2]),
             "emission_deg_centre": float(emi[h // 2, w // 2]),
             "photometry": cfg.photometry, "contrast": cfg.contrast, "backend": cfg.backend,

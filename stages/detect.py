@@ -26,7 +26,7 @@ from typing import Literal
 
 import numpy as np
 
-from pipeline.crater_detection import COLUMNS, Craters, detect_craters
+from pipeline.crater_detection import COLUMNS, Craters, detect_craters, estimate_sun_azimuth
 from pipeline.errors import StageError
 from pipeline.stage import Outcome, Stage, StageContext
 
@@ -60,6 +60,7 @@ class DetectConfig:
     amplitude_ref: float = 0.8
     vote_min_diameter_px: float = 16.0
     vote_threshold: float = 0.5
+    sun_azimuth: Literal["auto", "prior", "image"] = "auto"
 
 
 def detect_options(cfg: DetectConfig, *, shape) -> dict:
@@ -114,8 +115,22 @@ class Detect(Stage):
             raise StageError(f"{src}: unreadable output of stage correct ({exc})") from None
         valid = mask > 0
         az, el = meta.get("sun_azimuth_deg"), meta.get("sun_elevation_deg")
-        view = _detection_view(img, valid, meta, cfg, ctx)
+        sun_from = sun_source(cfg, meta)
+        sun_info = {"sun_azimuth_source": sun_from, "sun_azimuth_prior_deg": az}
         t0 = time.perf_counter()
+        if sun_from == "image":
+            # no rectification (it needs the attitude); the Sun's elevation as stage correct
+            # gives it (at the sub-camera point when the attitude is unknown), its azimuth
+            # from the craters themselves
+            view = {"image": img, "mask": valid, "H": None, "tilt_deg": None, "gsd_km": None}
+            if el is not None and math.isfinite(el) and el > 0:
+                az, azs, scores = estimate_sun_azimuth(np.where(valid, img, np.nan),
+                                                       sun_elevation_deg=el, mask=valid)
+                sun_info.update(sun_azimuth_scores=[round(float(x), 4) for x in scores],
+                                sun_azimuth_tried_deg=azs.tolist())
+            view["sun_azimuth_deg"] = az
+        else:
+            view = _detection_view(img, valid, meta, cfg, ctx)
         if az is None or el is None or not math.isfinite(az):
             craters = Craters.empty("the Sun's direction in the image is unknown (prior pose)")
         elif el <= 0:
@@ -138,6 +153,7 @@ class Detect(Stage):
         report = {"schema": "selenofix.detect/1", "image_id": ctx.image_id,
                   "n_detected": len(rows["u_px"]), "warnings": craters.warnings,
                   "stats": craters.stats, "sun_azimuth_deg": az, "sun_elevation_deg": el,
+                  **sun_info,
                   "rectified": view["H"] is not None, "tilt_deg": view["tilt_deg"],
                   "detection_view_shape": list(view["image"].shape),
                   "detect_s": round(t_detect, 3), "config": asdict(cfg)}
@@ -151,6 +167,23 @@ class Detect(Stage):
         ctx.log.info("%s: %d craters detected in %.2f s", ctx.image_id, len(rows["u_px"]),
                      t_detect)
         return None
+
+
+def sun_source(cfg: DetectConfig, meta: dict) -> str:
+    """Where the Sun's azimuth in the image comes from: ``"prior"`` (the prior pose, through
+    stage ``correct``) or ``"image"`` (:func:`pipeline.crater_detection.estimate_sun_azimuth`;
+    ``auto`` chooses it when ``correct`` had no azimuth to give: the attitude unknown, its
+    ``max_attitude_sigma_deg``, or the image centre's ray off the Moon)."""
+    if cfg.sun_azimuth not in ("auto", "prior", "image"):
+        from pipeline.errors import ConfigError
+
+        raise ConfigError(None, f"detect.sun_azimuth must be auto, prior or image, got "
+                                f"{cfg.sun_azimuth!r}")
+    if cfg.sun_azimuth == "auto":
+        az = meta.get("sun_azimuth_deg")
+        known = meta.get("attitude_known", True) and az is not None and math.isfinite(az)
+        return "prior" if known else "image"
+    return cfg.sun_azimuth
 
 
 def _pose_and_camera(meta: dict, ctx: StageContext):

@@ -268,3 +268,28 @@ def test_pooled_rate_ci_resamples_whole_images():
     assert all(np.isnan(pooled_rate_ci([1], [2])))
     with pytest.raises(ValueError, match="equal 1-D shapes"):
         pooled_rate_ci([1, 2], [3])
+
+
+@pytest.mark.parametrize("az", [0.0, 75.0, 200.0, 305.0])
+def test_sun_azimuth_from_the_craters(az):
+    """estimate_sun_azimuth on crater_scene images lit from a known azimuth, 25 deg high."""
+    from pipeline.crater_detection import estimate_sun_azimuth
+
+    rng = np.random.default_rng(int(az))
+    cr = random_craters((600, 600), 40, min_diameter_px=10, max_diameter_px=80, rng=rng)
+    img = crater_scene((600, 600), cr, sun_azimuth_deg=az, sun_elevation_deg=25.0,
+                       noise=0.02, seed=2)
+    est, tried, scores = estimate_sun_azimuth(img, sun_elevation_deg=25.0)
+    assert abs((est - az + 180) % 360 - 180) < 8
+    assert tried.shape == scores.shape == (12,)
+    # lit from the opposite side, the rims disagree with the Sun: (almost) nothing detected
+    assert scores.max() > 4 * scores[(np.argmax(scores) + 6) % 12]
+
+
+def test_sun_azimuth_of_a_blank_image_is_nan():
+    from pipeline.crater_detection import estimate_sun_azimuth
+
+    est, _, scores = estimate_sun_azimuth(np.full((100, 100), 3.0), sun_elevation_deg=20.0)
+    assert np.isnan(est) and (scores == 0).all()
+    with pytest.raises(ValueError):
+        estimate_sun_azimuth(np.zeros((4, 4, 3)), sun_elevation_deg=20.0)

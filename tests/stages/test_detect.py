@@ -84,3 +84,31 @@ def test_oblique_simulated_frame_is_rectified(tmp_path):
     assert s["tp"] >= 10
     assert s["precision"] >= 0.8
     assert s["centre_err_px_median"] <= 1.0
+
+
+def test_attitude_unknown_takes_the_sun_from_the_image(tmp_path):
+    """A lost camera: the prior attitude is a random rotation with sigma 180 deg. correct
+    skips the photometric angles and gives no Sun azimuth; detect finds it in the image
+    (within 5 deg of the SPICE pose's) and detects as many craters as with the pose."""
+    import json
+
+    from scipy.spatial.transform import Rotation
+
+    meta = json.loads(SAMPLE.with_suffix(".json").read_text())
+    truth = json.loads(SAMPLE.with_name("AS15-M-0297.truth.json").read_text())
+    meta["prior"]["cam_from_world_rotation"] = Rotation.from_rotvec(
+        [0.3, -2.2, 1.1]).as_matrix().tolist()
+    meta["prior"]["attitude_sigma_deg"] = 180.0
+    meta["prior"]["position_km"] = truth["position_km"]
+    (tmp_path / "lost.json").write_text(json.dumps(meta))
+    shutil.copy(SAMPLE, tmp_path / "AS15-M-0297.png")
+    res = run_image(tmp_path / "AS15-M-0297.png", meta_path=tmp_path / "lost.json",
+                    settings=_settings(), out_dir=tmp_path / "out", stages=[Correct, Detect])
+    assert res.status != "no_fix"
+    cor = json.loads(next((tmp_path / "out").glob("*/01_correct/v*/mapping.json")).read_text())
+    assert cor["attitude_known"] is False and cor["sun_azimuth_deg"] is None
+    assert 15 < cor["sun_elevation_deg"] < 30  # at the sub-camera point (22 deg at the centre)
+    det = json.loads(next((tmp_path / "out").glob("*/02_detect/v*/detect.json")).read_text())
+    assert det["sun_azimuth_source"] == "image"
+    assert abs((det["sun_azimuth_deg"] - 173.7 + 180) % 360 - 180) < 5
+    assert det["n_detected"] > 300  # 399 with the pose's Sun
