@@ -122,7 +122,10 @@ class Detect(Stage):
             # no rectification (it needs the attitude); the Sun's elevation as stage correct
             # gives it (at the sub-camera point when the attitude is unknown), its azimuth
             # from the craters themselves
-            view = {"image": img, "mask": valid, "H": None, "tilt_deg": None, "gsd_km": None}
+            # (diameters in km: the nadir GSD of correct when the attitude is unknown, as the
+            # prior's rays go anywhere; else per crater from the prior pose)
+            gsd = meta.get("gsd_km") if meta.get("attitude_known") is False else None
+            view = {"image": img, "mask": valid, "H": None, "tilt_deg": None, "gsd_km": gsd}
             if el is not None and math.isfinite(el) and el > 0:
                 az, azs, scores = estimate_sun_azimuth(np.where(valid, img, np.nan),
                                                        sun_elevation_deg=el, mask=valid)

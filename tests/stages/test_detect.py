@@ -112,3 +112,9 @@ def test_attitude_unknown_takes_the_sun_from_the_image(tmp_path):
     assert det["sun_azimuth_source"] == "image"
     assert abs((det["sun_azimuth_deg"] - 173.7 + 180) % 360 - 180) < 5
     assert det["n_detected"] > 300  # 399 with the pose's Sun
+    rows, _ = _rows(tmp_path / "out")
+    d_km = np.array([float(r["diameter_km"]) for r in rows])
+    d_px = np.array([float(r["diameter_px"]) for r in rows])
+    # the nadir GSD (km per px of the detection view; raw diameters differ by the correction)
+    assert np.allclose(d_km / d_px, cor["gsd_km"], rtol=0.05)
+    assert 0.15 < cor["gsd_km"] < 0.2
