@@ -536,6 +536,89 @@ SIM_VARIANTS = {
 D_BINS_KM = ((3, 5), (5, 8), (8, 12), (12, 20), (20, 30), (30, 50), (50, 80), (80, 200))
 
 
+LOST_VARIANTS = {"default": {}, "simulator": SIMULATOR_MODEL,
+                 "simulator_uncapped": {**SIMULATOR_MODEL, "max_position_sigma_gsd": 1000.0}}
+
+
+def suite_simulated_lost(name: str, n: int, seed: int, cache: Path, *, position_km=100.0):
+    """Rendered images lost in space: the whole pipeline from a prior ``position_km`` off
+    along the surface (that sigma) with the attitude unknown (a random rotation, sigma 180
+    deg), on the first ``n`` renders of suite ``name`` already in ``cache/img`` (the
+    ``simulated_*`` suites render them); resect under ``LOST_VARIANTS``; error against the
+    simulator's truth."""
+    from scipy.spatial.transform import Rotation
+
+    from pipeline.cli import main as cli_main
+
+    img = Path(cache) / "img"
+    pngs = sorted(img.glob(f"{name}-{seed}-*.png"))[:n]
+    root = Path(tempfile.mkdtemp(prefix="bench_fix_lost_"))
+    rows = {k: [] for k in LOST_VARIANTS}
+    try:
+        for k, png in enumerate(pngs):
+            iid = png.stem
+            truth = json.loads((img / f"{iid}.truth.json").read_text())
+            R, C = np.array(truth["cam_from_world_rotation"]), np.array(truth["position_km"])
+            gsd = truth["gsd_km"]["centre"]
+            rng = np.random.default_rng([seed, k, 2])
+            up = C / np.linalg.norm(C)
+            d = rng.normal(size=3)
+            d -= (d @ up) * up
+            meta = json.loads((img / f"{iid}.json").read_text())
+            meta["prior"].update(position_km=(C + position_km * d / np.linalg.norm(d)).tolist(),
+                                 cam_from_world_rotation=Rotation.random(
+                                     random_state=rng).as_matrix().tolist(),
+                                 position_sigma_km=position_km, attitude_sigma_deg=180.0)
+            mp = root / f"{iid}.json"
+            mp.write_text(json.dumps(meta))
+            t0 = time.perf_counter()
+            cli_main(["run", str(png), "--meta", str(mp), "--out", str(root / "out"), "--to",
+                      "identify", "--no-report", "--quiet"])
+            t_id = time.perf_counter() - t0
+            idf = _latest_file(root / "out" / iid, "03_identify", "identify.json")
+            idj = json.loads(idf.read_text()) if idf else {"reason": "not run"}
+            dtf = _latest_file(root / "out" / iid, "02_detect", "detect.json")
+            dj = json.loads(dtf.read_text()) if dtf else {}
+            for vname, ov in LOST_VARIANTS.items():
+                row = {"image_id": iid, "gsd_m": gsd * 1000, "time_s_to_identify": t_id,
+                       "sun_azimuth_source": dj.get("sun_azimuth_source"),
+                       "n_detected": dj.get("n_detected"), "mode": idj.get("mode")}
+                if idj.get("status") != "ok":
+                    row.update(status="no_fix",
+                               reason="identify: " + str(idj.get("reason", ""))[:100])
+                else:
+                    fix = resect_direct(root / "out" / iid, png, mp, root / "resect" / vname / iid,
+                                        **ov)
+                    row.update(status=fix["status"], reason=fix.get("reason", "")[:120],
+                               n_inliers=fix.get("n_inliers"))
+                    if fix["status"] == "fixed":
+                        row.update(_score_fix(fix, R, C, gsd))
+                rows[vname].append(row)
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
+    out = {"suite": name, "n": len(pngs), "seed": seed, "position_km": position_km}
+    for vname, rr in rows.items():
+        fixed = [r for r in rr if r["status"] == "fixed"]
+        n_wrong = sum(r["wrong"] for r in fixed)
+        reasons: dict[str, int] = {}
+        for r in rr:
+            if r["status"] != "fixed":
+                key = ":".join(_reason_key(r["reason"]).split(":")[0:2])[:60]
+                reasons[key] = reasons.get(key, 0) + 1
+        out[vname] = {
+            "n_images": len(rr), "identified": sum(r.get("n_inliers") is not None for r in rr),
+            "fixed": len(fixed), "fix_rate_ci95": rate_ci(len(fixed), len(rr))["ci95"],
+            "wrong_fixes": n_wrong, "wrong_fix_rate_upper95": rate_ci(n_wrong, len(rr))["upper95"],
+            "median_err_gsd": float(np.median([r["err_gsd"] for r in fixed])) if fixed else None,
+            "median_att_deg": float(np.median([r["att_deg"] for r in fixed])) if fixed else None,
+            "mean_nees": float(np.mean([r["mahalanobis"] ** 2 for r in fixed]))
+            if fixed else None,
+            "median_time_s_to_identify": float(np.median([r["time_s_to_identify"] for r in rr]))
+            if rr else None,
+            "no_fix": dict(sorted(reasons.items(), key=lambda kv: -kv[1])), "rows": rr}
+    return out
+
+
 def simulator_error_model(truth_files, *, rim_rel: float = 0.03, rim_max_km: float = 1.5,
                           runs: Path | None = None) -> dict:
     """The catalogue-centre error of the simulator's truth, measured per diameter bin.
@@ -729,6 +812,8 @@ def main(argv=None) -> int:
                     help="rendered images per suite (default 16; --quick: 1)")
     ap.add_argument("--n-trn", type=int, default=100, help="rendered trn images")
     ap.add_argument("--n-trn-dense", type=int, default=60, help="rendered trn_dense images")
+    ap.add_argument("--n-trn-lost", type=int, default=30,
+                    help="trn renders run lost in space (100 km, attitude unknown)")
     ap.add_argument("--no-apollo", action="store_true", help="skip the real-frame suite")
     ap.add_argument("--apollo-draws", type=int, default=5,
                     help="priors drawn per real frame (10 km / 1 deg off SPICE)")
@@ -756,7 +841,9 @@ def main(argv=None) -> int:
     lost15, lost15_info, _ = suite_lost(xyz, dkm, n_track if not args.quick else n_lost,
                                         args.seed + 11, index=index, min_seen=15)
     res["lost_15plus"] = {**_summary(lost15), **lost15_info}
-    cache = Path(args.sim_cache) if args.sim_cache else None
+    # the renders and runs of the rendered suites (a temporary folder without --sim-cache,
+    # removed at the end; the lost-in-space suite reuses the trn renders)
+    cache = Path(args.sim_cache) if args.sim_cache else Path(tempfile.mkdtemp(prefix="bench_fix_"))
     # rendered suites: highlands + maria (GSD 50-400 m, few catalogue craters in many frames)
     # and the navigation suites trn (150-400 m, |lat| <= 55) and trn_dense (60-150 m over the
     # D >= 1 km Wang tile) of configs/suites.yaml
@@ -768,6 +855,13 @@ def main(argv=None) -> int:
             res[key] = suite_simulated(names, n, args.seed, cache)
         except Exception as exc:  # noqa: BLE001 - needs the simulator and the detect stage
             res[key] = {"error": f"{type(exc).__name__}: {exc}"}
+    try:  # (on the trn renders of the simulated_trn suite)
+        res["simulated_trn_lost"] = suite_simulated_lost(
+            "trn", min(n_trn, args.n_trn_lost), args.seed, cache)
+    except Exception as exc:  # noqa: BLE001 - needs the rendered suite and every stage
+        res["simulated_trn_lost"] = {"error": f"{type(exc).__name__}: {exc}"}
+    if not args.sim_cache:
+        shutil.rmtree(cache, ignore_errors=True)
     if not args.no_apollo:
         try:
             res["apollo"] = suite_apollo(seed=args.seed,
@@ -785,7 +879,7 @@ def main(argv=None) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(res, indent=1, default=float))
     show = {k: v for k, v in res.items() if k != "rows"}
-    for key in ("simulated", "simulated_trn", "simulated_trn_dense"):
+    for key in ("simulated", "simulated_trn", "simulated_trn_dense", "simulated_trn_lost"):
         if isinstance(show.get(key), dict):
             show[key] = {k: ({kk: vv for kk, vv in v.items() if kk != "rows"}
                              if isinstance(v, dict) else v) for k, v in show[key].items()}
