@@ -65,7 +65,7 @@ identify:
   index_side_min_km: 10.0
   index_side_max_km: 70.0
   index_max_neighbours: 20
-  lost_n_det_max: 30
+  lost_n_det_max: 45
   lost_ratio_tol: 0.015
   lost_size_log_tol: 0.35
   lost_max_hypotheses: 4000

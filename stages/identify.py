@@ -71,7 +71,7 @@ class IdentifyConfig:
     index_side_min_km: float = 10.0
     index_side_max_km: float = 70.0
     index_max_neighbours: int = 20
-    lost_n_det_max: int = 30
+    lost_n_det_max: int = 45
     lost_ratio_tol: float = 0.015
     lost_size_log_tol: float = 0.35
     lost_max_hypotheses: int = 4000
