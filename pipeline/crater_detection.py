@@ -266,6 +266,19 @@ def _subpixel_peaks(score, js, is_):
     return dx, dy
 
 
+def _correlate(std, tmpl) -> np.ndarray:
+    """Normalised correlation of a template with a standardised image, same shape as it.
+
+    The image is padded by the template's half size with its median (0 when standardised),
+    so that craters cut by the edge score too; ``score[j, i]`` is the template centred on
+    pixel ``[j, i]``. Flat windows (NaN or infinite correlation) score 0.
+    """
+    k = tmpl.shape[0] // 2
+    padded = cv2.copyMakeBorder(std, k, k, k, k, cv2.BORDER_CONSTANT, value=0.0)
+    sc = cv2.matchTemplate(padded, tmpl, cv2.TM_CCOEFF_NORMED)
+    return np.nan_to_num(sc, nan=0.0, posinf=0.0, neginf=0.0)
+
+
 def estimate_sun_azimuth(image, *, sun_elevation_deg: float, mask=None, n_azimuths: int = 12,
                          max_side_px: int = 512, fine_step_deg: float = 5.0,
                          radii_px=(4.0, 5.7, 8.0), n_peaks: int = 50
@@ -330,22 +343,19 @@ def estimate_sun_azimuth(image, *, sun_elevation_deg: float, mask=None, n_azimut
     small = cv2.resize(np.where(valid, img, fill), size, interpolation=cv2.INTER_AREA)
     small_valid = cv2.resize(valid.astype(np.float32), size, interpolation=cv2.INTER_AREA) > 0.99
     scores = np.zeros(n_azimuths)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        for k, a in enumerate(az):
-            c = detect_craters(np.where(small_valid, small, np.nan), sun_azimuth_deg=float(a),
-                               sun_elevation_deg=sun_elevation_deg, mask=small_valid,
-                               min_confidence=0.5)
-            scores[k] = float(np.sum(c.confidence)) if len(c) else 0.0
+    for k, a in enumerate(az):
+        c = detect_craters(np.where(small_valid, small, np.nan), sun_azimuth_deg=float(a),
+                           sun_elevation_deg=sun_elevation_deg, mask=small_valid,
+                           min_confidence=0.5)
+        scores[k] = float(np.sum(c.confidence)) if len(c) else 0.0
     if scores.max() <= 0:
         return float("nan"), az, scores
     best = az[int(np.argmax(scores))]
     step = 360.0 / n_azimuths
     fine = best + np.arange(-step, step + 1e-9, fine_step_deg)
-    std, sval, _ = _standardise(small, small_valid)
+    std, _, _ = _standardise(small, small_valid)
     if std is None:
         return float(best % 360.0), az, scores
-    L = std
     fscore = np.zeros(len(fine))
     for k, a in enumerate(fine):
         peaks = []
@@ -353,10 +363,9 @@ def estimate_sun_azimuth(image, *, sun_elevation_deg: float, mask=None, n_azimut
             tmpl = _cached_template(round(float(r), 3), round(float(a) % 360.0, 2),
                                     round(float(sun_elevation_deg), 2))
             h = tmpl.shape[0] // 2
-            if L.shape[0] <= tmpl.shape[0] or L.shape[1] <= tmpl.shape[1]:
+            if std.shape[0] <= tmpl.shape[0] or std.shape[1] <= tmpl.shape[1]:
                 continue
-            pad = cv2.copyMakeBorder(L, h, h, h, h, cv2.BORDER_CONSTANT, value=0.0)
-            sc = np.nan_to_num(cv2.matchTemplate(pad, tmpl, cv2.TM_CCOEFF_NORMED))
+            sc = _correlate(std, tmpl)
             ker = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * h + 1, 2 * h + 1))
             peaks.append(sc[(sc >= cv2.dilate(sc, ker)) & (sc > 0)])
         vals = np.sort(np.concatenate(peaks))[::-1][:n_peaks] if peaks else np.zeros(0)
@@ -496,12 +505,7 @@ def detect_craters(image, *, sun_azimuth_deg: float, sun_elevation_deg: float = 
             k = tmpl.shape[0] // 2
             if lim.shape[0] <= tmpl.shape[0] or lim.shape[1] <= tmpl.shape[1]:
                 break
-            # padded by the template's half size (with the standardised image's median, 0),
-            # so that craters cut by the image edge are candidates too; score[j, i] is then
-            # the template centred on pixel [j, i]
-            padded = cv2.copyMakeBorder(lim, k, k, k, k, cv2.BORDER_CONSTANT, value=0.0)
-            sc = cv2.matchTemplate(padded, tmpl, cv2.TM_CCOEFF_NORMED)
-            sc = np.nan_to_num(sc, nan=0.0, posinf=0.0, neginf=0.0)
+            sc = _correlate(lim, tmpl)
             score = sc if score is None else np.maximum(score, sc)
         if score is None:
             continue
