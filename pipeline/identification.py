@@ -437,27 +437,22 @@ def identify_tracking(
     hyps = prealign_similarity(det_uv, pred_uv, cand, tol_px=prealign_tol_px,
                                max_log_scale=max_log_scale, max_rotation_rad=max_rotation,
                                n_hypotheses=3, seed=seed)
-    all_cand = cand
-    est, first = None, None
+    all_cand, chosen = cand, None
     for h, (keep, m, _) in enumerate(hyps):
-        cand = all_cand[keep] if keep.sum() >= min_inliers else all_cand
-        cand_cat = idx[cand[:, 1]]
-        est = estimate_pose(det_uv[cand[:, 0]], cat_xyz[cand_cat], K, method=method,
-                            width=width, height=height, max_error_px=max_error_px,
-                            min_inliers=min_inliers, seed=seed, min_inlier_ratio=0.02)
-        if h == 0:
-            first = (est, len(cand))
-            out.info.update({"n_prealigned": int(keep.sum()), "prealign_scale": float(abs(m)),
-                             "prealign_rotation_deg": float(np.degrees(np.angle(m)))})
-        if est:
-            out.info.update({"prealign_hypothesis": h, "n_prealigned": int(keep.sum()),
-                             "prealign_scale": float(abs(m)),
-                             "prealign_rotation_deg": float(np.degrees(np.angle(m)))})
+        sub = all_cand[keep] if keep.sum() >= min_inliers else all_cand
+        e = estimate_pose(det_uv[sub[:, 0]], cat_xyz[idx[sub[:, 1]]], K, method=method,
+                          width=width, height=height, max_error_px=max_error_px,
+                          min_inliers=min_inliers, seed=seed, min_inlier_ratio=0.02)
+        if chosen is None or e:  # the first that succeeds, else the best one's failure
+            chosen = (h, keep, m, sub, e)
+        if e:
             break
-    out.info["n_prealign_hypotheses"] = len(hyps)
+    h, keep, m, cand, est = chosen
+    out.info.update({"prealign_hypothesis": h, "n_prealign_hypotheses": len(hyps),
+                     "n_prealigned": int(keep.sum()), "prealign_scale": float(abs(m)),
+                     "prealign_rotation_deg": float(np.degrees(np.angle(m)))})
     if not est:
-        est, n_first = first
-        out.reason = f"RANSAC over {n_first} candidates: {est.reason}"
+        out.reason = f"RANSAC over {len(cand)} candidates: {est.reason}"
         if len(hyps) > 1:
             out.reason += f" (and at the {len(hyps) - 1} next pre-alignments)"
         out.pose = est
