@@ -389,8 +389,6 @@ def suite_apollo(position_km=10.0, attitude_deg=1.0, seed=0, n_draws: int = 5,
     random direction with that sigma, and its attitude is unknown: a uniformly random
     rotation, sigma 180 deg. Stage ``detect`` then takes the Sun's azimuth from the image.
     Only the default and uncapped resects are run."""
-    from scipy.spatial.transform import Rotation
-
     from pipeline.camera import camera_from_sidecar
     from pipeline.cli import main as cli_main
     from pipeline.runner import run_image  # noqa: F401  (fails early when absent)
@@ -412,19 +410,8 @@ def suite_apollo(position_km=10.0, attitude_deg=1.0, seed=0, n_draws: int = 5,
             truth = json.loads(img.read_text())
             meta = json.loads((REPO / "sample_images" / f"{iid}.json").read_text())
             R, C = np.array(truth["cam_from_world_rotation"]), np.array(truth["position_km"])
-            d = rng.normal(size=3)
-            if lost:
-                up = C / np.linalg.norm(C)
-                d -= (d @ up) * up
-                Cp = C + position_km * d / np.linalg.norm(d)
-                Rp = Rotation.random(random_state=rng).as_matrix()
-                att_sigma = 180.0
-            else:
-                Cp = C + position_km * d / np.linalg.norm(d)
-                ax = rng.normal(size=3)
-                Rp = Rotation.from_rotvec(np.radians(attitude_deg) * ax / np.linalg.norm(ax)) \
-                    .as_matrix() @ R
-                att_sigma = attitude_deg
+            Cp, Rp, att_sigma = draw_prior(R, C, rng, position_km=position_km,
+                                           attitude_deg=attitude_deg, lost=lost)
             meta["prior"].update(position_km=Cp.tolist(), cam_from_world_rotation=Rp.tolist(),
                                  position_sigma_km=position_km, attitude_sigma_deg=att_sigma)
             mp = tmp / f"{iid}-{draw}.json"
@@ -536,6 +523,47 @@ SIM_VARIANTS = {
 D_BINS_KM = ((3, 5), (5, 8), (8, 12), (12, 20), (20, 30), (30, 50), (50, 80), (80, 200))
 
 
+def _rendered_summary(rr) -> dict:
+    """Fixes, wrong fixes (with their intervals), median errors, NEES and the no-fix reasons
+    of one setting's rows over rendered images."""
+    fixed = [r for r in rr if r["status"] == "fixed"]
+    n_wrong = sum(r["wrong"] for r in fixed)
+    reasons: dict[str, int] = {}
+    for r in rr:
+        if r["status"] != "fixed":
+            key = ":".join(_reason_key(r["reason"]).split(":")[0:2])[:60]
+            reasons[key] = reasons.get(key, 0) + 1
+    return {
+        "n_images": len(rr), "fixed": len(fixed),
+        "fix_rate_ci95": rate_ci(len(fixed), len(rr))["ci95"],
+        "wrong_fixes": n_wrong, "wrong_fix_rate_upper95": rate_ci(n_wrong, len(rr))["upper95"],
+        "median_err_gsd": float(np.median([r["err_gsd"] for r in fixed])) if fixed else None,
+        "median_att_deg": float(np.median([r["att_deg"] for r in fixed])) if fixed else None,
+        "mean_nees": float(np.mean([r["mahalanobis"] ** 2 for r in fixed])) if fixed else None,
+        "no_fix": dict(sorted(reasons.items(), key=lambda kv: -kv[1]))}
+
+
+def draw_prior(R, C, rng, *, position_km: float, attitude_deg: float = 1.0,
+               lost: bool = False) -> tuple[np.ndarray, np.ndarray, float]:
+    """A prior drawn around a true pose: ``(C_prior, R_prior, attitude_sigma_deg)``.
+
+    Tracking: ``position_km`` off in a random 3-D direction and ``attitude_deg`` about a
+    random axis. ``lost``: ``position_km`` off along the surface in a random direction, the
+    attitude unknown (a uniformly random rotation, sigma 180 deg).
+    """
+    from scipy.spatial.transform import Rotation
+
+    d = rng.normal(size=3)
+    if lost:
+        up = C / np.linalg.norm(C)
+        d -= (d @ up) * up
+        return (C + position_km * d / np.linalg.norm(d),
+                Rotation.random(random_state=rng).as_matrix(), 180.0)
+    ax = rng.normal(size=3)
+    Rp = Rotation.from_rotvec(np.radians(attitude_deg) * ax / np.linalg.norm(ax)).as_matrix() @ R
+    return C + position_km * d / np.linalg.norm(d), Rp, attitude_deg
+
+
 LOST_VARIANTS = {"default": {}, "simulator": SIMULATOR_MODEL,
                  "simulator_uncapped": {**SIMULATOR_MODEL, "max_position_sigma_gsd": 1000.0}}
 
@@ -546,8 +574,6 @@ def suite_simulated_lost(name: str, n: int, seed: int, cache: Path, *, position_
     deg), on the first ``n`` renders of suite ``name`` already in ``cache/img`` (the
     ``simulated_*`` suites render them); resect under ``LOST_VARIANTS``; error against the
     simulator's truth."""
-    from scipy.spatial.transform import Rotation
-
     from pipeline.cli import main as cli_main
 
     img = Path(cache) / "img"
@@ -560,15 +586,11 @@ def suite_simulated_lost(name: str, n: int, seed: int, cache: Path, *, position_
             truth = json.loads((img / f"{iid}.truth.json").read_text())
             R, C = np.array(truth["cam_from_world_rotation"]), np.array(truth["position_km"])
             gsd = truth["gsd_km"]["centre"]
-            rng = np.random.default_rng([seed, k, 2])
-            up = C / np.linalg.norm(C)
-            d = rng.normal(size=3)
-            d -= (d @ up) * up
+            Cp, Rp, att_sigma = draw_prior(R, C, np.random.default_rng([seed, k, 2]),
+                                           position_km=position_km, lost=True)
             meta = json.loads((img / f"{iid}.json").read_text())
-            meta["prior"].update(position_km=(C + position_km * d / np.linalg.norm(d)).tolist(),
-                                 cam_from_world_rotation=Rotation.random(
-                                     random_state=rng).as_matrix().tolist(),
-                                 position_sigma_km=position_km, attitude_sigma_deg=180.0)
+            meta["prior"].update(position_km=Cp.tolist(), cam_from_world_rotation=Rp.tolist(),
+                                 position_sigma_km=position_km, attitude_sigma_deg=att_sigma)
             mp = root / f"{iid}.json"
             mp.write_text(json.dumps(meta))
             t0 = time.perf_counter()
@@ -598,24 +620,12 @@ def suite_simulated_lost(name: str, n: int, seed: int, cache: Path, *, position_
         shutil.rmtree(root, ignore_errors=True)
     out = {"suite": name, "n": len(pngs), "seed": seed, "position_km": position_km}
     for vname, rr in rows.items():
-        fixed = [r for r in rr if r["status"] == "fixed"]
-        n_wrong = sum(r["wrong"] for r in fixed)
-        reasons: dict[str, int] = {}
-        for r in rr:
-            if r["status"] != "fixed":
-                key = ":".join(_reason_key(r["reason"]).split(":")[0:2])[:60]
-                reasons[key] = reasons.get(key, 0) + 1
         out[vname] = {
-            "n_images": len(rr), "identified": sum(r.get("n_inliers") is not None for r in rr),
-            "fixed": len(fixed), "fix_rate_ci95": rate_ci(len(fixed), len(rr))["ci95"],
-            "wrong_fixes": n_wrong, "wrong_fix_rate_upper95": rate_ci(n_wrong, len(rr))["upper95"],
-            "median_err_gsd": float(np.median([r["err_gsd"] for r in fixed])) if fixed else None,
-            "median_att_deg": float(np.median([r["att_deg"] for r in fixed])) if fixed else None,
-            "mean_nees": float(np.mean([r["mahalanobis"] ** 2 for r in fixed]))
-            if fixed else None,
+            **_rendered_summary(rr),
+            "identified": sum(r.get("n_inliers") is not None for r in rr),
             "median_time_s_to_identify": float(np.median([r["time_s_to_identify"] for r in rr]))
             if rr else None,
-            "no_fix": dict(sorted(reasons.items(), key=lambda kv: -kv[1])), "rows": rr}
+            "rows": rr}
     return out
 
 
@@ -770,33 +780,19 @@ def suite_simulated(names, n: int, seed: int, cache: Path | None = None) -> dict
     for vname, rr in rows.items():
         fixed = [r for r in rr if r["status"] == "fixed"]
         res_ = [r for r in rr if r.get("n_inliers")]
-        reasons: dict[str, int] = {}
-        for r in rr:
-            if r["status"] != "fixed":
-                k = _reason_key(r["reason"]).split(":")[0:2]
-                k = ":".join(k)[:60]
-                reasons[k] = reasons.get(k, 0) + 1
-        n_wrong = sum(r["wrong"] for r in fixed)
         out[vname] = {
-            "n_images": len(rr), "n_resected": len(res_), "fixed": len(fixed),
+            **_rendered_summary(rr),
+            "n_resected": len(res_),
             "fix_rate": len(fixed) / len(rr) if rr else 0.0,
-            "fix_rate_ci95": rate_ci(len(fixed), len(rr))["ci95"],
-            "wrong_fixes": n_wrong,
-            "wrong_fix_rate_upper95": rate_ci(n_wrong, len(rr))["upper95"],
-            "median_err_gsd": float(np.median([r["err_gsd"] for r in fixed])) if fixed else None,
-            "median_att_deg": float(np.median([r["att_deg"] for r in fixed])) if fixed else None,
             "median_err_over_crlb": (float(np.median([r["err_over_crlb"] for r in fixed
                                                       if r.get("err_over_crlb")]))
                                      if fixed else None),
-            "mean_nees": float(np.mean([r["mahalanobis"] ** 2 for r in fixed]))
-            if fixed else None,
             "median_sigma_gsd": float(np.median([r["sigma_gsd"] for r in res_
                                                  if r["sigma_gsd"]])) if res_ else None,
             "median_resect_time_s": (float(np.median([r["time_s"] for r in res_
                                                       if r.get("time_s") is not None]))
                                      if any(r.get("time_s") is not None for r in res_)
                                      else None),
-            "no_fix": dict(sorted(reasons.items(), key=lambda kv: -kv[1])),
             "rows": rr}
     return out
 
