@@ -215,15 +215,19 @@ def fit_strip(frames, X, sigma_xy_km, sigma_h_km, *, baselines=None,
         offsets = np.einsum("mk,mkj->mj", w * scale, E)
         return poses, w, offsets
 
+    def pose_of(poses, i):
+        f = frames[i]
+        return Rotation.from_rotvec(poses[i, :3]).as_matrix() @ f.R0, f.C0 + poses[i, 3:]
+
+    def projected(f, R, C, offsets):
+        uv, _ = project_world(f.camera, Pose.from_center(R, C), X[f.crater] + offsets[f.crater])
+        return uv if f.offset_px is None else uv + f.offset_px
+
     def residuals(p):
         poses, w, offsets = unpack(p)
         out = []
         for i, f in enumerate(frames):
-            R = Rotation.from_rotvec(poses[i, :3]).as_matrix() @ f.R0
-            C = f.C0 + poses[i, 3:]
-            uv, _ = project_world(f.camera, Pose.from_center(R, C), X[f.crater] + offsets[f.crater])
-            if f.offset_px is not None:
-                uv = uv + f.offset_px
+            uv = projected(f, *pose_of(poses, i), offsets)
             out.append(((uv - f.uv) / f.sigma_px[:, None]).ravel())
         out.append(w.ravel())
         if baselines is not None:
@@ -242,15 +246,10 @@ def fit_strip(frames, X, sigma_xy_km, sigma_h_km, *, baselines=None,
     J = res.jac.toarray() if hasattr(res.jac, "toarray") else res.jac
     cov_all = np.linalg.pinv(J.T @ J)
     cov = cov_all[:6 * F, :6 * F] * max(1.0, chi2 / dof)
-    R = np.stack([Rotation.from_rotvec(poses[i, :3]).as_matrix() @ f.R0
-                  for i, f in enumerate(frames)])
-    C = np.stack([f.C0 + poses[i, 3:] for i, f in enumerate(frames)])
+    R, C = (np.stack(a) for a in zip(*(pose_of(poses, i) for i in range(F)), strict=True))
     rms = []
     for i, f in enumerate(frames):
-        uv, _ = project_world(f.camera, Pose.from_center(R[i], C[i]), X[f.crater]
-                              + offsets[f.crater])
-        if f.offset_px is not None:
-            uv = uv + f.offset_px
+        uv = projected(f, R[i], C[i], offsets)
         rms.append(float(np.sqrt(np.mean(np.sum((uv - f.uv) ** 2, axis=1)))) if len(uv)
                    else float("nan"))
     return StripFit(R=R, C=C, cov=cov, offsets_km=offsets, chi2=chi2, dof=dof,

@@ -75,24 +75,26 @@ def orbit_axes(c_first, c_second) -> np.ndarray:
     return np.array([np.cross(cross, up), cross, up])
 
 
-def strip_frame(run: Path, meta: Path, cat, cfg):
+def strip_frame(run: Path, meta: Path, cat, where: dict, cfg):
     """The :class:`pipeline.strip.StripFrame` of one run (its resect inliers, their noise and
-    rim-centre offsets as the stage used them) and the catalogue rows of its craters."""
+    rim-centre offsets as the stage used them) and the catalogue rows of its craters
+    (``where``: catalogue id -> row)."""
     import csv
 
     from pipeline.camera import Pose, camera_from_sidecar, project_world
     from pipeline.sidecar import load_sidecar
     from pipeline.strip import StripFrame
     from stages._fix_inputs import read_craters, sigma_model
+    from stages.resect import rim_plane_points
 
     camera = camera_from_sidecar(load_sidecar(meta).camera, path=meta)
     fix = json.loads((_latest(run / "04_resect") / "fix.json").read_text())
     with open(_latest(run / "04_resect") / "residuals.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
     _, d_px = read_craters(_latest(run / "02_detect") / "craters.csv")
-    where = {c: k for k, c in enumerate(cat.column("id"))}
     rows_cat = np.array([where[r["catalogue_id"]] for r in rows])
-    X = rim_points(cat, rows_cat, cfg)
+    X = rim_plane_points(cat.xyz_km[rows_cat],
+                         np.asarray(cat.column("diameter_km"), float)[rows_cat], cfg)
     R = np.array(fix["cam_from_world_rotation"])
     C = np.array(fix["position_km"])
     uv = np.array([[float(r["u_px"]), float(r["v_px"])] for r in rows])
@@ -103,14 +105,6 @@ def strip_frame(run: Path, meta: Path, cat, cfg):
     return StripFrame(camera, R, C, uv, np.zeros(len(rows), int), sig, offset), rows_cat
 
 
-def rim_points(cat, rows, cfg) -> np.ndarray:
-    """Catalogue points on the rim plane, as stage ``resect`` matches them, ME km."""
-    X = cat.xyz_km[rows]
-    D = np.asarray(cat.column("diameter_km"), float)[rows]
-    h = np.minimum(cfg.cat_rim_height_rel * D, cfg.cat_rim_height_max_km)
-    return X + h[:, None] * X / np.linalg.norm(X, axis=1, keepdims=True)
-
-
 def joint_fits(runs: dict, metas: dict, spice: dict, ref: dict) -> dict:
     """Each frame alone, the four jointly, and jointly with the SPICE baselines."""
     from dataclasses import replace
@@ -118,23 +112,23 @@ def joint_fits(runs: dict, metas: dict, spice: dict, ref: dict) -> dict:
     from pipeline.catalogue import load_catalogue
     from pipeline.config import load_settings
     from pipeline.strip import fit_strip
+    from stages.resect import catalogue_sigmas, rim_plane_points
 
     cfg = load_settings().section("resect")
     cat = load_catalogue()
+    where = {c: k for k, c in enumerate(cat.column("id"))}
     frames, cat_rows = [], []
     for iid in FRAMES:
-        f, rows = strip_frame(runs[iid], metas[iid], cat, cfg)
+        f, rows = strip_frame(runs[iid], metas[iid], cat, where, cfg)
         frames.append(f)
         cat_rows.append(rows)
     table = np.unique(np.concatenate(cat_rows))
     pos = {r: k for k, r in enumerate(table)}
     frames = [replace(f, crater=np.array([pos[r] for r in rows]))
               for f, rows in zip(frames, cat_rows, strict=True)]
-    X = rim_points(cat, table, cfg)
     D = np.asarray(cat.column("diameter_km"), float)[table]
-    s_xy = np.hypot(cfg.cat_sigma_km, cfg.cat_sigma_xy_rel * D)
-    s_h = np.hypot(cfg.cat_sigma_h_floor_km, np.minimum(cfg.cat_sigma_h_rel * D,
-                                                        cfg.cat_sigma_h_max_km))
+    X = rim_plane_points(cat.xyz_km[table], D, cfg)
+    s_xy, s_h = catalogue_sigmas(D, cfg)
     base = np.diff(np.array([spice[i][1] for i in FRAMES]), axis=0)
     fits = {"alone": [fit_strip([f], X, s_xy, s_h) for f in frames],
             "joint": fit_strip(frames, X, s_xy, s_h),

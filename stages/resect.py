@@ -57,6 +57,24 @@ _CHECK_TEXT = {
 }
 
 
+def rim_plane_points(X, D_km, cfg: ResectConfig) -> np.ndarray:
+    """Catalogue centres raised to the rim plane the detected ellipse belongs to
+    (``cat_rim_height_rel`` x D, at most ``cat_rim_height_max_km``), ME km, shape (N, 3)."""
+    X = np.asarray(X, float)
+    rim_h = np.minimum(cfg.cat_rim_height_rel * np.asarray(D_km, float), cfg.cat_rim_height_max_km)
+    return X + rim_h[:, None] * X / np.linalg.norm(X, axis=1, keepdims=True)
+
+
+def catalogue_sigmas(D_km, cfg: ResectConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The catalogue error model: horizontal (per axis) and height sigma of each crater's
+    position, km, shapes (N,), from its diameter and the ``cat_sigma_*`` settings."""
+    D_km = np.asarray(D_km, float)
+    s_xy = np.hypot(cfg.cat_sigma_km, cfg.cat_sigma_xy_rel * D_km)
+    s_h = np.hypot(cfg.cat_sigma_h_floor_km,
+                   np.minimum(cfg.cat_sigma_h_rel * D_km, cfg.cat_sigma_h_max_km))
+    return s_xy, s_h
+
+
 def _describe(check) -> str:
     """One readable phrase for a failed integrity check (its name, value and threshold)."""
     text = _CHECK_TEXT.get(check.name, check.name + " {v:.4g} vs {t:.4g}")
@@ -133,10 +151,7 @@ class Resect(Stage):
                                           f"(e.g. {missing[0]!r})")
         X = cat.xyz_km[[where[c] for c in cat_ids]]
         D_km = np.asarray(cat.column("diameter_km"), float)[[where[c] for c in cat_ids]]
-        if cfg.cat_rim_height_rel:  # the rim plane the detected ellipse belongs to
-            rim_h = np.minimum(cfg.cat_rim_height_rel * D_km,
-                               cfg.cat_rim_height_max_km)
-            X = X + rim_h[:, None] * X / np.linalg.norm(X, axis=1, keepdims=True)
+        X = rim_plane_points(X, D_km, cfg)
         use_cc = cfg.rim_centre_correction
         uv_det = det.uv[rows]
         sig = sigma_model(det.diameter_px[rows], sigma_px=cfg.sigma_px, sigma_rel=cfg.sigma_rel)
@@ -155,9 +170,7 @@ class Resect(Stage):
             else:
                 off[:] = 0.0
         uv = uv_det - off
-        s_xy = np.hypot(cfg.cat_sigma_km, cfg.cat_sigma_xy_rel * D_km)
-        s_h = np.hypot(cfg.cat_sigma_h_floor_km,
-                       np.minimum(cfg.cat_sigma_h_rel * D_km, cfg.cat_sigma_h_max_km))
+        s_xy, s_h = catalogue_sigmas(D_km, cfg)
         cov_px = point_covariance_px(X, K, est.R, est.t, sigma_px=sig, sigma_xy_km=s_xy,
                                      sigma_h_km=s_h)
         inl = est.inliers
