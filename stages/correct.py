@@ -130,11 +130,14 @@ class Correct(Stage):
             report["warnings"].append(
                 f"attitude unknown (prior sigma {prior.attitude_sigma_deg:g} deg > "
                 f"{cfg.max_attitude_sigma_deg:g}): no photometric angle correction")
-        inc, emi, pha = corr.view_angles((h, w), fx=cam.fx, fy=cam.fy, cx=cam.cx, cy=cam.cy,
-                                         rotation=pose.R, center_km=pose.center_km,
-                                         sun_direction=ctx.sidecar.sun_direction,
-                                         radius_km=radius)
+        inc = emi = None
         factor = None
+        if attitude_known:
+            inc, emi, pha = corr.view_angles((h, w), fx=cam.fx, fy=cam.fy, cx=cam.cx,
+                                             cy=cam.cy, rotation=pose.R,
+                                             center_km=pose.center_km,
+                                             sun_direction=ctx.sidecar.sun_direction,
+                                             radius_km=radius)
         if cfg.photometry != "none" and attitude_known:
             from pipeline import photometry
 
@@ -210,8 +213,8 @@ class Correct(Stage):
             "valid_fraction": float(valid.mean()),
             "sun_azimuth_deg": az, "sun_elevation_deg": el, "gsd_km": gsd,
             "attitude_known": bool(attitude_known),
-            "incidence_deg_centre": float(inc[h // 2, w // 2]),
-            "emission_deg_centre": float(emi[h // 2, w // 2]),
+            "incidence_deg_centre": None if inc is None else float(inc[h // 2, w // 2]),
+            "emission_deg_centre": None if emi is None else float(emi[h // 2, w // 2]),
             "photometry": cfg.photometry, "contrast": cfg.contrast, "backend": cfg.backend,
             "config": asdict(cfg),
         })
