@@ -253,7 +253,9 @@ def suite_lost(cat_xyz, cat_d, n, seed, *, index=None, min_seen: int = 0):
                             verify_px=cfg.lost_verify_px, nadir_tol_km=cfg.lost_nadir_tol_km,
                             max_error_px=cfg.max_error_px, min_inliers=cfg.min_inliers,
                             method=cfg.method, seed=k,
-                            n_det_first=int(getattr(cfg, "lost_n_det_first", 0)))
+                            n_det_first=cfg.lost_n_det_first, neighbours=cfg.lost_neighbours,
+                            max_tilt_deg=cfg.lost_max_tilt_deg,
+                            tilt_step_deg=cfg.lost_tilt_step_deg)
         dt = time.perf_counter() - t0
         # express the pairs in the 'near' rows for scoring
         if res:

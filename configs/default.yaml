@@ -65,7 +65,10 @@ identify:
   index_side_min_km: 10.0
   index_side_max_km: 70.0
   index_max_neighbours: 20
-  lost_n_det_max: 45
+  lost_n_det_max: 100                # lost: the largest detections the triads are formed of
+  lost_neighbours: 10                # ... each with pairs of its nearest neighbours on the ground (0: all triads)
+  lost_max_tilt_deg: 18.0            # when the nadir model fails: camera tilts up to this tried ...
+  lost_tilt_step_deg: 6.0            # ... in rings this far apart (0: nadir only)
   lost_ratio_tol: 0.015
   lost_size_log_tol: 0.35
   lost_max_hypotheses: 4000

@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import stats
 from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
 
 from pipeline.resection import (
     PoseEstimate,
@@ -479,13 +480,22 @@ def identify_tracking(
     return out
 
 
-def _nadir_ground(uv, K, alt_km: float) -> tuple[np.ndarray, np.ndarray]:
+def _nadir_ground(uv, K, alt_km: float, *, tilt_deg: float = 0.0,
+                  tilt_azimuth_deg: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Ground points (N, 3) and ranges (N,) of pixels for a camera at ``alt_km`` over 0N 0E
-    looking at nadir (image right = east, down = south); NaN for rays that miss the sphere."""
+    looking at nadir (image right = east, down = south), or tilted from nadir by ``tilt_deg``
+    towards ``tilt_azimuth_deg`` (degrees from image right towards image down, i.e. the
+    boresight moves that way on the ground); NaN for rays that miss the sphere."""
     r_moon = 1737.4
     xy = (np.asarray(uv, float) - K[:2, 2]) / np.diag(K)[:2]
     d_cam = np.c_[xy, np.ones(len(xy))]
     d = np.c_[-d_cam[:, 2], d_cam[:, 0], -d_cam[:, 1]]  # camera -> world (fake frame)
+    if tilt_deg:
+        # rotate about the horizontal axis perpendicular to the tilt direction (east, north)
+        a = np.radians(tilt_azimuth_deg)
+        toward = np.array([0.0, np.cos(a), -np.sin(a)])  # image (cos a, sin a) on the ground
+        axis = np.cross(np.array([1.0, 0.0, 0.0]), toward)
+        d = d @ Rotation.from_rotvec(-np.radians(tilt_deg) * axis).as_matrix().T
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     c = np.array([r_moon + alt_km, 0.0, 0.0])
     b = d @ c
@@ -496,15 +506,59 @@ def _nadir_ground(uv, K, alt_km: float) -> tuple[np.ndarray, np.ndarray]:
     return c + s[:, None] * d, s
 
 
-def _image_triads(det_uv, det_d_px, n_max: int) -> np.ndarray:
-    """All triads among the ``n_max`` largest detections, shape (T, 3) of detection rows."""
-    top = np.argsort(-np.asarray(det_d_px))[:n_max]
+def tilt_hypotheses(max_tilt_deg: float, step_deg: float) -> list[tuple[float, float]]:
+    """Camera tilts from nadir tried by the lost-in-space query, nearest to nadir first.
+
+    Rings at ``step, 2 step, ... <= max_tilt_deg``, each with azimuths about ``step`` apart
+    along the ring (6 at the first), so that any tilt up to the largest ring lies within about
+    ``step / 2`` of one of them; ``[(0, 0)]`` (nadir) first.
+
+    Returns
+    -------
+    list of (tilt_deg, azimuth_deg)
+    """
+    out = [(0.0, 0.0)]
+    if max_tilt_deg <= 0 or step_deg <= 0:
+        return out
+    for k in range(1, int(np.floor(max_tilt_deg / step_deg + 1e-9)) + 1):
+        n = max(6, int(round(2 * np.pi * k)))
+        out += [(k * step_deg, 360.0 * i / n) for i in range(n)]
+    return out
+
+
+def _image_triads(det_xy, det_d, n_max: int, *, neighbours: int = 0) -> np.ndarray:
+    """Triads of the ``n_max`` largest detections, shape (T, 3) of detection rows.
+
+    Parameters
+    ----------
+    det_xy : ndarray, shape (D, 2) or (D, 3)
+        Detection positions (image px, or ground km); NaN rows never take part.
+    det_d : ndarray, shape (D,)
+        Their diameters (any unit: only the order counts).
+    n_max : int
+        The largest detections used.
+    neighbours : int, optional
+        With ``k > 0``, each detection forms triads only with pairs of its ``k`` nearest
+        neighbours among them (at most ``n_max * k (k - 1) / 2`` triads, local like the index's,
+        whose craters pair with their nearest neighbours); 0: all ``C(n_max, 3)`` triads.
+    """
+    det_xy = np.asarray(det_xy, float)
+    d = np.where(np.all(np.isfinite(det_xy), axis=1), np.asarray(det_d, float), -np.inf)
+    top = np.argsort(-d)[:n_max]
+    top = top[np.isfinite(d[top])]
     n = len(top)
     if n < 3:
         return np.zeros((0, 3), int)
-    i, j, k = np.array([(a, b, c) for a in range(n) for b in range(a + 1, n)
-                        for c in range(b + 1, n)]).T
-    return top[np.c_[i, j, k]]
+    if neighbours <= 0 or neighbours + 1 >= n:
+        i, j, k = np.array([(a, b, c) for a in range(n) for b in range(a + 1, n)
+                            for c in range(b + 1, n)]).T
+        return top[np.c_[i, j, k]]
+    _, nb = cKDTree(det_xy[top]).query(det_xy[top], neighbours + 1)
+    a, b = np.triu_indices(neighbours, 1)
+    tri = np.c_[np.repeat(np.arange(n), len(a)), nb[:, 1:][:, a].reshape(-1),
+                nb[:, 1:][:, b].reshape(-1)]
+    tri = np.unique(np.sort(tri, axis=1), axis=0)
+    return top[tri]
 
 
 def hypothesis_support(det_uv, det_d_px, cat_xyz, cat_d_km, K, R, t, *, width: int,
@@ -564,7 +618,8 @@ def identify_lost(
     accept_fraction: float = 0.5, max_error_px: float = 4.0, min_inliers: int = 6,
     size_log_gate: float = 0.7, method: str = "pycolmap", seed: int = 0,
     nadir_tol_km: float = 15.0, rim_centre: bool = False, max_clusters: int = 1,
-    n_det_first: int = 0,
+    n_det_first: int = 0, neighbours: int = 0, max_tilt_deg: float = 0.0,
+    tilt_step_deg: float = 8.0, tilt_deg: float = 0.0, tilt_azimuth_deg: float = 0.0,
 ) -> Identification:
     """Identify detections with a poor position prior and no attitude (lost-in-space mode).
 
@@ -581,7 +636,11 @@ def identify_lost(
     position_sigma_km : float
         Its standard deviation (hundreds of km in this mode).
     n_det_max : int
-        Triads are formed among this many largest detections.
+        Triads are formed among this many largest detections (those whose rays meet the
+        sphere of the nadir model).
+    neighbours : int
+        Each of them pairs with its this many nearest neighbours on the ground (0: all
+        triads; see :func:`_image_triads`).
     ratio_tol : float
         Largest difference of each side ratio between image and catalogue triads.
     size_log_tol : float
@@ -607,6 +666,13 @@ def identify_lost(
         Vote clusters tried, densest first, while no hypothesis reaches ``accept_fraction``
         (``max_hypotheses`` counts over all of them; 3 instead of 1 fixed no more views in
         the lost suite: measured, docs/identify.md).
+    max_tilt_deg, tilt_step_deg : float
+        When the nadir model fails, the query is repeated for the tilted cameras of
+        :func:`tilt_hypotheses` (``max_tilt_deg`` 0: nadir only); the first identified wins.
+        A tilted view distorts the triads of the nadir model by a few % (about 0.004 per
+        degree of tilt in the side ratios, measured), above ``ratio_tol``.
+    tilt_deg, tilt_azimuth_deg : float
+        The camera tilt assumed by one pass (see :func:`_nadir_ground`).
 
     Returns
     -------
@@ -619,22 +685,26 @@ def identify_lost(
     det_d_px = np.asarray(det_d_px, float)
     if det_uv.ndim != 2 or det_uv.shape[1] != 2 or det_d_px.shape != (len(det_uv),):
         raise ValueError("det_uv must be (D, 2) and det_d_px (D,)")
+    kw = dict(width=width, height=height, prior_C=prior_C,
+              position_sigma_km=position_sigma_km, ratio_tol=ratio_tol,
+              size_log_tol=size_log_tol, max_hypotheses=max_hypotheses,
+              verify_px=verify_px, accept_fraction=accept_fraction,
+              max_error_px=max_error_px, min_inliers=min_inliers,
+              size_log_gate=size_log_gate, method=method, seed=seed,
+              nadir_tol_km=nadir_tol_km, rim_centre=rim_centre, max_clusters=max_clusters,
+              neighbours=neighbours)
+    passes = []  # (n_det, tilt, azimuth) of each pass; the first identified wins
     if 3 <= n_det_first < min(n_det_max, len(det_uv)):  # a cheap first pass, then the full one
-        kw = dict(width=width, height=height, prior_C=prior_C,
-                  position_sigma_km=position_sigma_km, ratio_tol=ratio_tol,
-                  size_log_tol=size_log_tol, max_hypotheses=max_hypotheses,
-                  verify_px=verify_px, accept_fraction=accept_fraction,
-                  max_error_px=max_error_px, min_inliers=min_inliers,
-                  size_log_gate=size_log_gate, method=method, seed=seed,
-                  nadir_tol_km=nadir_tol_km, rim_centre=rim_centre, max_clusters=max_clusters)
-        first = identify_lost(det_uv, det_d_px, cat_xyz, cat_d_km, K, index,
-                              n_det_max=n_det_first, **kw)
-        if first:
-            first.info["n_det_pass"] = n_det_first
-            return first
-        out = identify_lost(det_uv, det_d_px, cat_xyz, cat_d_km, K, index,
-                            n_det_max=n_det_max, **kw)
-        out.info["n_det_pass"] = n_det_max
+        passes.append((n_det_first, 0.0, 0.0))
+    passes += [(n_det_max, t, a) for t, a in tilt_hypotheses(max_tilt_deg, tilt_step_deg)]
+    if len(passes) > 1:
+        for n_det, t, a in passes:
+            out = identify_lost(det_uv, det_d_px, cat_xyz, cat_d_km, K, index, n_det_max=n_det,
+                                tilt_deg=t, tilt_azimuth_deg=a, **kw)
+            if out:
+                break
+        out.info.update(n_det_pass=n_det, tilt_deg=t, tilt_azimuth_deg=a,
+                        n_passes_tried=passes.index((n_det, t, a)) + 1)
         out.time_s = time.perf_counter() - t0
         return out
     cat_xyz = np.asarray(cat_xyz, float)
@@ -653,15 +723,16 @@ def identify_lost(
     cat_region = np.flatnonzero(cat_xyz @ up >= np.linalg.norm(cat_xyz, axis=1)
                                 * np.cos(min(reach_km / r_moon, np.pi)))
     p = index.params
-    tri_d = _image_triads(det_uv, det_d_px, n_det_max)
+    # detections on the ground of a nadir-looking camera at the prior altitude (any yaw): this
+    # removes most of the sphere's curvature effect at wide angles before comparing triads
+    g_km, rng_km = _nadir_ground(det_uv, K, alt, tilt_deg=tilt_deg,
+                                 tilt_azimuth_deg=tilt_azimuth_deg)
+    det_d_km = det_d_px * rng_km / f
+    tri_d = _image_triads(g_km, det_d_px, n_det_max, neighbours=neighbours)
     if len(tri_d) == 0 or not region.any():
         out.reason = "fewer than 3 detections" if len(tri_d) == 0 else "no index triads near prior"
         out.time_s = time.perf_counter() - t0
         return out
-    # detections on the ground of a nadir-looking camera at the prior altitude (any yaw): this
-    # removes most of the sphere's curvature effect at wide angles before comparing triads
-    g_km, rng_km = _nadir_ground(det_uv, K, alt)
-    det_d_km = det_d_px * rng_km / f
     pg = tangent_plane_many(g_km[tri_d], g_km[tri_d].mean(axis=1))
     order, ratios, orient, gap = triad_invariants(pg)
     tri_d = np.take_along_axis(tri_d, order, axis=1)

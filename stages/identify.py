@@ -71,7 +71,10 @@ class IdentifyConfig:
     index_side_min_km: float = 10.0
     index_side_max_km: float = 70.0
     index_max_neighbours: int = 20
-    lost_n_det_max: int = 45
+    lost_n_det_max: int = 100
+    lost_neighbours: int = 10          # lost: triads with pairs of each one's nearest (0: all)
+    lost_max_tilt_deg: float = 18.0    # lost: camera tilts tried when the nadir model fails
+    lost_tilt_step_deg: float = 6.0
     lost_ratio_tol: float = 0.015
     lost_size_log_tol: float = 0.35
     lost_max_hypotheses: int = 4000
@@ -119,7 +122,7 @@ class Identify(Stage):
     """Identify detected craters in the catalogue (tracking or lost-in-space)."""
 
     name = "identify"
-    version = 4  # 4: up to three pre-alignments tried (3: guided matching size-gated first)
+    version = 5  # 5: lost query of local triads, tilt hypotheses (4: three pre-alignments tried)
     needs = ("detect",)
     Config = IdentifyConfig
     uses = ("image", "meta", "catalogue")
@@ -181,7 +184,8 @@ class Identify(Stage):
                 max_error_px=cfg.max_error_px,
                 min_inliers=cfg.min_inliers, method=cfg.method, seed=cfg.seed,
                 rim_centre=cfg.rim_centre_correction,
-                n_det_first=cfg.lost_n_det_first)
+                n_det_first=cfg.lost_n_det_first, neighbours=cfg.lost_neighbours,
+                max_tilt_deg=cfg.lost_max_tilt_deg, tilt_step_deg=cfg.lost_tilt_step_deg)
             rows = np.arange(len(cat))  # lost mode indexes the whole catalogue
             xyz = cat.xyz_km
             dkm = np.asarray(cat.column("diameter_km"), float)

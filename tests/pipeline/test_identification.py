@@ -7,6 +7,8 @@ import pytest
 
 from pipeline.errors import InputError
 from pipeline.identification import (
+    _image_triads,
+    _nadir_ground,
     choose_mode,
     gate_candidates,
     guided_matching,
@@ -14,6 +16,7 @@ from pipeline.identification import (
     identify_tracking,
     prealign_similarity,
     predict_catalogue,
+    tilt_hypotheses,
 )
 from pipeline.synthetic_views import (
     intrinsics,
@@ -301,3 +304,81 @@ def test_lost_in_space_two_passes(field):
             assert frac >= 0.95 and n >= 8
         passes.append(res.info.get("n_det_pass"))
     assert set(passes) <= {12, 30} and 12 in passes
+
+
+def test_image_triads_local_neighbours():
+    """With ``neighbours`` k, each triad joins a detection with two of its k nearest among
+    the largest; NaN positions never take part (the next largest replace them); k = 0 gives
+    all triads."""
+    rng = np.random.default_rng(4)
+    xy = rng.uniform(0, 1000, (60, 2))
+    d = rng.uniform(5, 50, 60)
+    xy[np.argmax(d)] = np.nan  # the largest: a ray off the sphere
+    top = np.argsort(-d)[1:42]  # the 41 largest with a position
+    tri = _image_triads(xy, d, 41, neighbours=6)
+    assert np.isin(tri, top).all() and len(np.unique(np.sort(tri, axis=1), axis=0)) == len(tri)
+    assert len(tri) <= 41 * 15
+    from scipy.spatial import cKDTree
+
+    _, nb = cKDTree(xy[top]).query(xy[top], 7)
+    near = {top[i]: set(top[nb[i, 1:]]) for i in range(len(top))}
+    assert all(any({b, c} <= near[a] for a, b, c in (t, t[[1, 2, 0]], t[[2, 0, 1]]))
+               for t in tri)
+    assert len(_image_triads(xy, d, 41, neighbours=0)) == 41 * 40 * 39 // 6
+
+
+def test_tilt_hypotheses_cover_the_cone():
+    """Every tilt up to the largest ring lies within 0.7 step of a hypothesis, nadir first."""
+    hyp = tilt_hypotheses(18.0, 6.0)
+    assert hyp[0] == (0.0, 0.0) and max(t for t, _ in hyp) == 18.0
+    assert tilt_hypotheses(0.0, 6.0) == [(0.0, 0.0)]
+
+    def axis(t, a):
+        t, a = np.radians(t), np.radians(a)
+        return np.array([np.sin(t) * np.cos(a), np.sin(t) * np.sin(a), np.cos(t)])
+
+    H_ = np.array([axis(t, a) for t, a in hyp])
+    rng = np.random.default_rng(0)
+    for t, a in zip(rng.uniform(0, 18, 500), rng.uniform(0, 360, 500), strict=True):
+        gap = np.degrees(np.arccos(np.clip(H_ @ axis(t, a), -1, 1))).min()
+        assert gap <= 0.7 * 6.0, (t, a, gap)
+
+
+def test_nadir_ground_tilted_camera():
+    """A camera tilted by 15 deg towards the image's +v direction: the boresight meets the
+    ground south of the sub-camera point (image down = south) at about alt tan(15 deg)."""
+    K_ = intrinsics(500.0, 101, 101)
+    g0, _ = _nadir_ground([[50.5, 50.5]], K_, 100.0)
+    g, _ = _nadir_ground([[50.5, 50.5]], K_, 100.0, tilt_deg=15.0, tilt_azimuth_deg=90.0)
+    assert np.allclose(g0[0], [1737.4, 0, 0])
+    east, north = g[0, 1], g[0, 2]
+    assert abs(east) < 1e-9 and -north == pytest.approx(100 * np.tan(np.radians(15)), rel=0.02)
+    g, _ = _nadir_ground([[50.5, 50.5]], K_, 100.0, tilt_deg=15.0, tilt_azimuth_deg=0.0)
+    assert g[0, 1] == pytest.approx(100 * np.tan(np.radians(15)), rel=0.02)  # right = east
+
+
+def test_lost_in_space_tilted_views(field):
+    """Views tilted 14-16 deg: the nadir model's triads are off by more than the ratio
+    tolerance; the tilt search identifies them, correctly, and says which tilt did."""
+    xyz, d = field
+    idx = build_triad_index(xyz, d)
+    rng = np.random.default_rng(41)
+    n_nadir = n_tilt = 0
+    for k in range(5):
+        lat, lon = -20 + rng.uniform(-3, 3), 145 + rng.uniform(-3, 3)
+        a = rng.uniform(0, 2 * np.pi)
+        tilt = rng.uniform(14, 16) * np.array([np.cos(a), np.sin(a)])
+        R, C = view_pose(lat, lon, 300.0, yaw_deg=rng.uniform(0, 360), tilt_deg=tilt)
+        v = synthetic_view(xyz, d, R, C, K, width=W, height=H, rng=rng, sigma_px=0.5,
+                           n_spurious=5)
+        kw = dict(width=W, height=H, prior_C=C + rng.normal(0, 100, 3), position_sigma_km=100,
+                  seed=k, n_det_max=100, neighbours=10, ratio_tol=0.015, size_log_tol=0.35)
+        n_nadir += bool(identify_lost(v.uv, v.diameter_px, xyz, d, K, idx, **kw))
+        res = identify_lost(v.uv, v.diameter_px, xyz, d, K, idx, max_tilt_deg=18.0,
+                            tilt_step_deg=6.0, **kw)
+        if res:
+            frac, n = _correct(res, v)
+            assert frac >= 0.95 and n >= 8
+            assert res.info["tilt_deg"] >= 6.0 or res.info["n_passes_tried"] == 1
+            n_tilt += 1
+    assert n_tilt >= 4 and n_tilt > n_nadir, (n_tilt, n_nadir)
