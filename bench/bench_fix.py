@@ -8,7 +8,9 @@ Suites (all seeded; identify runs with the configured ``identify`` section):
   with 1 px noise, 85 % detected, 5 spurious; prior 5 km / 1 deg (per axis) off. Identify
   (tracking) + resect + integrity checks, with pycolmap and with the OpenCV USAC baseline.
 * ``tracking_15plus``: the same, views drawn until 200 have >= 15 catalogue craters detected
-  (``n_views_drawn`` says how many were drawn).
+  (``n_views_drawn`` says how many were drawn). ``tracking_15plus_noise``: the same views
+  (pycolmap) with the detection noise at 0.5 and 2 px instead of 1 (``NOISE_SWEEP_PX``),
+  configured as such, and 2 px configured as 1 px.
 * ``lost`` / ``lost_15plus``: the same views, prior position 100 km off (sigma 100 km),
   attitude unknown.
 * ``simulated``: images rendered by ``selenofix simulate suite highlands`` and ``maria``
@@ -75,9 +77,13 @@ K = intrinsics(F_PX, W, H)
 METHODS = ("pycolmap", "opencv-usac_magsac")
 
 
-def _views(cat_xyz, cat_d, n, rng, *, min_seen: int = 0):
-    """``n`` random views (see the module docstring); with ``min_seen``, views in which fewer
-    catalogue craters are detected are drawn again (their count is ``_views.n_drawn``)."""
+NOISE_SWEEP_PX = (0.5, 2.0)
+
+
+def _views(cat_xyz, cat_d, n, rng, *, min_seen: int = 0, noise_px: float = 1.0):
+    """``n`` random views (see the module docstring) with ``noise_px`` of detection noise per
+    axis; with ``min_seen``, views in which fewer catalogue craters are detected are drawn
+    again (their count is ``_views.n_drawn``). The draws do not depend on ``noise_px``."""
     out = []
     n_drawn = 0
     while len(out) < n:
@@ -88,7 +94,7 @@ def _views(cat_xyz, cat_d, n, rng, *, min_seen: int = 0):
         up = C / np.linalg.norm(C)
         near = np.flatnonzero(cat_xyz @ up >= R_MOON_KM * np.cos(400 / R_MOON_KM))
         v = synthetic_view(cat_xyz[near], cat_d[near], R, C, K, width=W, height=H,
-                           sigma_px=1.0, p_detect=0.85, n_spurious=5, rng=rng)
+                           sigma_px=noise_px, p_detect=0.85, n_spurious=5, rng=rng)
         n_drawn += 1
         if np.count_nonzero(v.truth >= 0) >= min_seen:
             out.append((v, near, alt))
@@ -125,8 +131,11 @@ def _breakdown(rows) -> dict:
     return out
 
 
-def _score(res, v, near, cat_xyz, alt, prior, t_s, method):
-    """One result row: status, errors, consistency."""
+def _score(res, v, near, cat_xyz, alt, prior, t_s, method, *, noise_px: float = 1.0,
+           configured_px: float | None = None):
+    """One result row: status, errors, consistency (integrity checks at the configured noise
+    ``configured_px``, default ``noise_px``; the CRLB at the true ``noise_px``)."""
+    configured_px = noise_px if configured_px is None else configured_px
     row = {"method": method, "time_s": t_s, "n_detected": int(len(v.uv)),
            "n_catalogue_detected": int(np.count_nonzero(v.truth >= 0))}
     if not res:
@@ -136,13 +145,13 @@ def _score(res, v, near, cat_xyz, alt, prior, t_s, method):
     pairs = res.pairs
     uv, X = v.uv[pairs[:, 0]], cat_xyz[near][pairs[:, 1]]
     gsd_km = alt / F_PX
-    checks = integrity_checks(est, uv, X, K, width=W, height=H, sigma_px=1.0, **prior,
+    checks = integrity_checks(est, uv, X, K, width=W, height=H, sigma_px=configured_px, **prior,
                               min_inliers=8, max_position_sigma_km=min(5.0, 2 * gsd_km))
     failed = [c.name for c in checks if not c.passed]
     err = est.center_km - v.C
     cov = est.cov[3:, 3:]
     m = float(np.sqrt(err @ np.linalg.solve(cov, err)))
-    crlb = crlb_pose(X[est.inliers], K, est.R, est.t, sigma_px=1.0)
+    crlb = crlb_pose(X[est.inliers], K, est.R, est.t, sigma_px=noise_px)
     row.update(
         status="no_fix" if failed else "fixed", reason=",".join(failed),
         n_inliers=est.n_inliers, err_m=float(np.linalg.norm(err) * 1000),
@@ -206,12 +215,19 @@ def _identify_cfg():
     return load_settings().section("identify")
 
 
-def suite_tracking(cat_xyz, cat_d, n, seed, *, methods=METHODS, min_seen: int = 0):
-    """Tracking mode (prior 5 km / 1 deg) on ``n`` views (with >= ``min_seen`` craters seen)."""
-    cfg = _identify_cfg()
+def suite_tracking(cat_xyz, cat_d, n, seed, *, methods=METHODS, min_seen: int = 0,
+                   noise_px: float = 1.0, configured_px: float | None = None):
+    """Tracking mode (prior 5 km / 1 deg) on ``n`` views (with >= ``min_seen`` craters seen)
+    whose detections have ``noise_px`` of noise; identify (its ``sigma_px`` and the inlier
+    threshold that follows from it) and the integrity checks assume ``configured_px``
+    (default: ``noise_px``, a user who configured the noise of the detections right)."""
+    import dataclasses
+
+    configured_px = noise_px if configured_px is None else configured_px
+    cfg = dataclasses.replace(_identify_cfg(), sigma_px=configured_px)
     rng = np.random.default_rng(seed)
     rows = {m: [] for m in methods}
-    views = _views(cat_xyz, cat_d, n, rng, min_seen=min_seen)
+    views = _views(cat_xyz, cat_d, n, rng, min_seen=min_seen, noise_px=noise_px)
     for k, (v, near, alt) in enumerate(views):
         Rp, Cp = perturb_pose(v.R, v.C, position_sigma_km=5.0, attitude_sigma_deg=1.0, rng=rng)
         prior = dict(prior_center_km=Cp, prior_position_sigma_km=5.0, prior_R=Rp,
@@ -224,10 +240,11 @@ def suite_tracking(cat_xyz, cat_d, n, seed, *, methods=METHODS, min_seen: int = 
                                     sigma_px=cfg.sigma_px, gate_alpha=cfg.gate_alpha,
                                     size_sigma=cfg.size_sigma,
                                     size_gate_sigma=cfg.size_gate_sigma,
-                                    max_error_px=cfg.max_error_px,
+                                    max_error_px=cfg.inlier_px,
                                     min_inliers=cfg.min_inliers, method=m, seed=k)
             rows[m].append(_score(res, v, near, cat_xyz, alt, prior,
-                                  time.perf_counter() - t0, m))
+                                  time.perf_counter() - t0, m, noise_px=noise_px,
+                                  configured_px=configured_px))
     return rows, {"n_views_drawn": _views.n_drawn}
 
 
@@ -251,7 +268,7 @@ def suite_lost(cat_xyz, cat_d, n, seed, *, index=None, min_seen: int = 0):
                             size_log_tol=cfg.lost_size_log_tol,
                             max_hypotheses=cfg.lost_max_hypotheses,
                             verify_px=cfg.lost_verify_px, nadir_tol_km=cfg.lost_nadir_tol_km,
-                            max_error_px=cfg.max_error_px, min_inliers=cfg.min_inliers,
+                            max_error_px=cfg.inlier_px, min_inliers=cfg.min_inliers,
                             method=cfg.method, seed=k,
                             n_det_first=cfg.lost_n_det_first, neighbours=cfg.lost_neighbours,
                             max_tilt_deg=cfg.lost_max_tilt_deg,
@@ -834,6 +851,13 @@ def main(argv=None) -> int:
     tr15, info15 = suite_tracking(xyz, dkm, n_track, args.seed + 10, methods=("pycolmap",),
                                   min_seen=15)
     res["tracking_15plus"] = {**_summary(tr15["pycolmap"]), **info15}
+    res["tracking_15plus_noise"] = {}
+    # the same views, other detection noise, configured right; and 2 px configured as 1 px
+    for noise, conf in [(s, None) for s in NOISE_SWEEP_PX] + [(2.0, 1.0)]:
+        trn_, info_ = suite_tracking(xyz, dkm, n_track, args.seed + 10, methods=("pycolmap",),
+                                     min_seen=15, noise_px=noise, configured_px=conf)
+        key = f"{noise:g}px" + ("" if conf is None else f"_configured_{conf:g}px")
+        res["tracking_15plus_noise"][key] = {**_summary(trn_["pycolmap"]), **info_}
     lost_rows, lost_info, index = suite_lost(xyz, dkm, n_lost, args.seed + 1)
     res["lost"] = {**_summary(lost_rows), **lost_info}
     lost15, lost15_info, _ = suite_lost(xyz, dkm, n_track if not args.quick else n_lost,

@@ -51,7 +51,7 @@ identify:
   mode: auto                         # auto | tracking | lost
   max_shift_fraction: 0.25           # auto: tracking while 3-sigma prior shift < this x width
   sigma_px: 1.0                      # detection centre noise floor per coordinate, px
-  max_error_px: 4.0                  # RANSAC / guided matching threshold, px
+  max_error_px: null                 # RANSAC / guided matching threshold, px (null: 4 x sigma_px)
   gate_alpha: 0.0001                 # tracking: chi2 p-value of the position gates
   size_sigma: 0.2                    # sigma of log(detected / predicted diameter)
   size_gate_sigma: 3.5               # size gate in those sigmas

@@ -57,7 +57,7 @@ class IdentifyConfig:
     mode: str = "auto"                 # auto | tracking | lost
     max_shift_fraction: float = 0.25   # auto: tracking while 3-sigma prior shift < this x width
     sigma_px: float = 1.0              # detection centre noise floor per coordinate, px
-    max_error_px: float = 4.0          # RANSAC / guided matching threshold, px
+    max_error_px: float | None = None  # RANSAC / guided matching threshold, px (None: 4 sigma_px)
     gate_alpha: float = 1e-4           # tracking: chi2 p-value of the position gates
     size_sigma: float = 0.2            # sigma of log(detected / predicted diameter)
     size_gate_sigma: float = 3.5       # size gate in those sigmas
@@ -75,6 +75,13 @@ class IdentifyConfig:
     lost_neighbours: int = 10          # lost: triads with pairs of each one's nearest (0: all)
     lost_max_tilt_deg: float = 18.0    # lost: camera tilts tried when the nadir model fails
     lost_tilt_step_deg: float = 6.0
+
+    @property
+    def inlier_px(self) -> float:
+        """The RANSAC / guided matching threshold, px: ``max_error_px``, or by default 4
+        ``sigma_px`` (measured: a fixed 4 px truncates 2 px noise, whose covariances come out
+        too small, docs/identify.md)."""
+        return float(self.max_error_px) if self.max_error_px is not None else 4.0 * self.sigma_px
     lost_ratio_tol: float = 0.015
     lost_size_log_tol: float = 0.35
     lost_max_hypotheses: int = 4000
@@ -122,7 +129,7 @@ class Identify(Stage):
     """Identify detected craters in the catalogue (tracking or lost-in-space)."""
 
     name = "identify"
-    version = 5  # 5: lost query of local triads, tilt hypotheses (4: three pre-alignments tried)
+    version = 6  # 6: inlier threshold 4 sigma_px by default; 5: lost query of local triads, tilts
     needs = ("detect",)
     Config = IdentifyConfig
     uses = ("image", "meta", "catalogue")
@@ -153,7 +160,7 @@ class Identify(Stage):
         xyz = cat.xyz_km[rows]
         dkm = np.asarray(cat.column("diameter_km"), float)[rows]
         summary = {"mode": mode, "n_detected": len(det), "n_catalogue_near": int(len(rows)),
-                   "config": asdict(cfg)}
+                   "inlier_px": cfg.inlier_px, "config": asdict(cfg)}
         if len(det) < cfg.min_inliers:
             res = None
             reason = f"only {len(det)} craters detected (< {cfg.min_inliers})"
@@ -163,7 +170,7 @@ class Identify(Stage):
                 prior_C=C0, position_sigma_km=prior.position_sigma_km,
                 attitude_sigma_deg=prior.attitude_sigma_deg, sigma_px=cfg.sigma_px,
                 gate_alpha=cfg.gate_alpha, size_sigma=cfg.size_sigma,
-                size_gate_sigma=cfg.size_gate_sigma, max_error_px=cfg.max_error_px,
+                size_gate_sigma=cfg.size_gate_sigma, max_error_px=cfg.inlier_px,
                 min_inliers=cfg.min_inliers, method=cfg.method, seed=cfg.seed,
                 rim_centre=cfg.rim_centre_correction)
             reason = res.reason
@@ -181,7 +188,7 @@ class Identify(Stage):
                 n_det_max=cfg.lost_n_det_max, ratio_tol=cfg.lost_ratio_tol,
                 size_log_tol=cfg.lost_size_log_tol, max_hypotheses=cfg.lost_max_hypotheses,
                 verify_px=cfg.lost_verify_px, nadir_tol_km=cfg.lost_nadir_tol_km,
-                max_error_px=cfg.max_error_px,
+                max_error_px=cfg.inlier_px,
                 min_inliers=cfg.min_inliers, method=cfg.method, seed=cfg.seed,
                 rim_centre=cfg.rim_centre_correction,
                 n_det_first=cfg.lost_n_det_first, neighbours=cfg.lost_neighbours,

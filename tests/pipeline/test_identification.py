@@ -382,3 +382,26 @@ def test_lost_in_space_tilted_views(field):
             assert res.info["tilt_deg"] >= 6.0 or res.info["n_passes_tried"] == 1
             n_tilt += 1
     assert n_tilt >= 4 and n_tilt > n_nadir, (n_tilt, n_nadir)
+
+
+def test_inlier_threshold_must_follow_the_noise(field):
+    """2 px noise: a 4 px threshold (2 sigma) truncates the residuals, so the estimated noise
+    and the covariance come out too small (NEES far above 3); at 4 sigma (8 px) they do not."""
+    xyz, d = field
+    nees = {4.0: [], 8.0: []}
+    for thr in nees:
+        rng = np.random.default_rng(21)
+        for k in range(40):
+            v = _view(field, rng, sigma_px=2.0, n_spurious=5)
+            Rp, Cp = perturb_pose(v.R, v.C, position_sigma_km=5, attitude_sigma_deg=1, rng=rng)
+            res = identify_tracking(v.uv, v.diameter_px, xyz, d, K, width=W, height=H,
+                                    prior_R=Rp, prior_C=Cp, position_sigma_km=5,
+                                    attitude_sigma_deg=1, sigma_px=2.0, max_error_px=thr,
+                                    seed=k)
+            if res:
+                e = res.pose.center_km - v.C
+                nees[thr].append(e @ np.linalg.solve(res.pose.cov[3:, 3:], e))
+    med = {t: float(np.median(n)) for t, n in nees.items()}
+    assert len(nees[8.0]) >= 36 and len(nees[4.0]) >= 36
+    # (the median of a chi2 of 3 dof is 2.37)
+    assert med[8.0] < 3.6 and med[4.0] > 4.5 and med[4.0] > 1.4 * med[8.0], med

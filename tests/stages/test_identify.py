@@ -68,3 +68,12 @@ def test_bad_mode_is_a_config_error(tmp_path):
     with pytest.raises(ConfigError):
         Identify().run(ctx)
     assert np.isfinite(1.0)
+
+
+def test_inlier_threshold_defaults_to_four_sigma():
+    """``max_error_px`` unset: 4 x ``sigma_px``; set: itself."""
+    from stages.identify import IdentifyConfig
+
+    assert IdentifyConfig().inlier_px == 4.0
+    assert IdentifyConfig(sigma_px=2.0).inlier_px == 8.0
+    assert IdentifyConfig(sigma_px=2.0, max_error_px=5.0).inlier_px == 5.0
