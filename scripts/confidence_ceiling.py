@@ -20,7 +20,7 @@ catalogue craters at precision 0.90 and 0.85:
     python scripts/confidence_ceiling.py --train 7 11 --test 5 [--sklearn-path DIR]
 
 docs/detect.md quotes its result (test seed 5, at precision 0.90: 0.646 / 0.638 / 0.659;
-forest 0.653, with the appearance features 0.642, the appearance features alone 0.581).
+forest 0.645, with the appearance features 0.641, the appearance features alone 0.580).
 Takes about 8 min per seed on 2 cores (renders are cached under bench/results/tmp/detect).
 """
 
