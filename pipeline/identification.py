@@ -698,13 +698,20 @@ def identify_lost(
         passes.append((n_det_first, 0.0, 0.0))
     passes += [(n_det_max, t, a) for t, a in tilt_hypotheses(max_tilt_deg, tilt_step_deg)]
     if len(passes) > 1:
+        nadir = None  # what the full nadir pass found: the reason given when every pass fails
+        n_tried = 0
         for n_det, t, a in passes:
+            n_tried += 1
             out = identify_lost(det_uv, det_d_px, cat_xyz, cat_d_km, K, index, n_det_max=n_det,
                                 tilt_deg=t, tilt_azimuth_deg=a, **kw)
+            out.info.update(n_det_pass=n_det, tilt_deg=t, tilt_azimuth_deg=a)
             if out:
                 break
-        out.info.update(n_det_pass=n_det, tilt_deg=t, tilt_azimuth_deg=a,
-                        n_passes_tried=passes.index((n_det, t, a)) + 1)
+            if nadir is None and n_det == n_det_max:
+                nadir = out
+        else:
+            out = nadir
+        out.info["n_passes_tried"] = n_tried
         out.time_s = time.perf_counter() - t0
         return out
     cat_xyz = np.asarray(cat_xyz, float)

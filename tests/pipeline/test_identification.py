@@ -405,3 +405,19 @@ def test_inlier_threshold_must_follow_the_noise(field):
     assert len(nees[8.0]) >= 36 and len(nees[4.0]) >= 36
     # (the median of a chi2 of 3 dof is 2.37)
     assert med[8.0] < 3.6 and med[4.0] > 4.5 and med[4.0] > 1.4 * med[8.0], med
+
+
+def test_lost_tilt_search_failing_reports_the_nadir_pass(field):
+    """Nothing to find (detections far from any catalogue crater): every pass of the tilt
+    search fails, and the result is the nadir pass's, with the number of passes tried."""
+    xyz, d = field
+    idx = build_triad_index(xyz, d)
+    rng = np.random.default_rng(5)
+    v = _view(field, rng, sigma_px=1.0, n_spurious=0)
+    uv = rng.uniform(0, W, (60, 2))
+    res = identify_lost(uv, rng.uniform(10, 60, 60), xyz, d, K, idx, width=W, height=H,
+                        prior_C=v.C, position_sigma_km=100, n_det_max=60, neighbours=8,
+                        max_tilt_deg=12.0, tilt_step_deg=6.0)
+    assert not res and res.reason
+    assert res.info["tilt_deg"] == 0.0 and res.info["n_passes_tried"] == len(
+        tilt_hypotheses(12.0, 6.0))
