@@ -408,16 +408,20 @@ def test_inlier_threshold_must_follow_the_noise(field):
 
 
 def test_lost_tilt_search_failing_reports_the_nadir_pass(field):
-    """Nothing to find (detections far from any catalogue crater): every pass of the tilt
-    search fails, and the result is the nadir pass's, with the number of passes tried."""
+    """Random detections (no crater pattern): with the stage's settings no pass of the tilt
+    search identifies anything, and the result is the nadir pass's, with the number of
+    passes tried. (With the function's looser defaults, 6 inliers and ratio tolerance 0.02,
+    the 39 passes identified 19 of 20 such views: docs/identify.md.)"""
     xyz, d = field
     idx = build_triad_index(xyz, d)
-    rng = np.random.default_rng(5)
-    v = _view(field, rng, sigma_px=1.0, n_spurious=0)
-    uv = rng.uniform(0, W, (60, 2))
-    res = identify_lost(uv, rng.uniform(10, 60, 60), xyz, d, K, idx, width=W, height=H,
-                        prior_C=v.C, position_sigma_km=100, n_det_max=60, neighbours=8,
-                        max_tilt_deg=12.0, tilt_step_deg=6.0)
-    assert not res and res.reason
-    assert res.info["tilt_deg"] == 0.0 and res.info["n_passes_tried"] == len(
-        tilt_hypotheses(12.0, 6.0))
+    for s in range(3):
+        rng = np.random.default_rng(1000 + s)
+        v = _view(field, rng, sigma_px=1.0, n_spurious=0)
+        uv = rng.uniform(0, W, (100, 2))
+        res = identify_lost(uv, np.exp(rng.uniform(np.log(8), np.log(80), 100)), xyz, d, K,
+                            idx, width=W, height=H, prior_C=v.C, position_sigma_km=100,
+                            n_det_max=100, neighbours=10, ratio_tol=0.015, size_log_tol=0.35,
+                            min_inliers=8, max_tilt_deg=12.0, tilt_step_deg=6.0)
+        assert not res and res.reason
+        assert res.info["tilt_deg"] == 0.0
+        assert res.info["n_passes_tried"] == len(tilt_hypotheses(12.0, 6.0))
