@@ -175,6 +175,12 @@ class Identify(Stage):
                 rim_centre=cfg.rim_centre_correction)
             reason = res.reason
         else:
+            if cfg.lost_max_tilt_deg > 0 and cfg.min_inliers < 8:
+                from pipeline.errors import ConfigError
+
+                raise ConfigError(None, f"identify.min_inliers is {cfg.min_inliers}: lost-in-space "
+                                  "with the tilt search (lost_max_tilt_deg > 0) needs at least 8 "
+                                  "(with 6 it identified random detections: docs/identify.md)")
             index = get_index(cfg, cat, ctx.resources["catalogue"], ctx.out.parents[2], ctx.log)
             if len(index.ids) and len(index.ids) == len(ids) and not np.array_equal(
                     index.ids.astype(object), ids):

@@ -77,3 +77,19 @@ def test_inlier_threshold_defaults_to_four_sigma():
     assert IdentifyConfig().inlier_px == 4.0
     assert IdentifyConfig(sigma_px=2.0).inlier_px == 8.0
     assert IdentifyConfig(sigma_px=2.0, max_error_px=5.0).inlier_px == 5.0
+
+
+def test_tilt_search_refuses_too_few_inliers(tmp_path):
+    """Lost-in-space with the tilt search and ``min_inliers`` < 8: a configuration error
+    naming the key (random detections were identified with 6)."""
+    from pipeline.errors import ConfigError
+
+    make_scene(tmp_path, seed=2, position_sigma_km=100.0, attitude_sigma_deg=180.0,
+               prior_offset_km=[80.0, -60.0, 40.0])
+    ctx = context(tmp_path, Identify, "identify", debug_picture=False, min_inliers=6)
+    with pytest.raises(ConfigError, match="min_inliers"):
+        Identify().run(ctx)
+    ctx = context(tmp_path, Identify, "identify", debug_picture=False, min_inliers=6,
+                  lost_max_tilt_deg=0.0)
+    out = Identify().run(ctx)  # nadir only: allowed, and runs
+    assert out is None or out.status == "no_fix"
