@@ -75,13 +75,6 @@ class IdentifyConfig:
     lost_neighbours: int = 10          # lost: triads with pairs of each one's nearest (0: all)
     lost_max_tilt_deg: float = 18.0    # lost: camera tilts tried when the nadir model fails
     lost_tilt_step_deg: float = 6.0
-
-    @property
-    def inlier_px(self) -> float:
-        """The RANSAC / guided matching threshold, px: ``max_error_px``, or by default 4
-        ``sigma_px`` (measured: a fixed 4 px truncates 2 px noise, whose covariances come out
-        too small, docs/identify.md)."""
-        return float(self.max_error_px) if self.max_error_px is not None else 4.0 * self.sigma_px
     lost_ratio_tol: float = 0.015
     lost_size_log_tol: float = 0.35
     lost_max_hypotheses: int = 4000
@@ -90,6 +83,13 @@ class IdentifyConfig:
     lost_n_det_first: int = 0          # lost: a first pass with this many largest (0: none)
     rim_centre_correction: bool = True # guided matching with the rim-ellipse centre offset
     debug_picture: bool = True
+
+    @property
+    def inlier_px(self) -> float:
+        """The RANSAC / guided matching threshold, px: ``max_error_px``, or by default 4
+        ``sigma_px`` (measured: a fixed 4 px truncates 2 px noise, whose covariances come out
+        too small, docs/identify.md)."""
+        return float(self.max_error_px) if self.max_error_px is not None else 4.0 * self.sigma_px
 
 
 def index_params(cfg: IdentifyConfig) -> IndexParams:
