@@ -26,6 +26,7 @@ from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 from pipeline.camera import Pose, project_world
+from pipeline.regression_diagnostics import tangent_basis
 
 __all__ = ["StripFrame", "StripFit", "fit_strip", "enu_axes"]
 
@@ -107,7 +108,7 @@ def enu_axes(X) -> np.ndarray:
     Parameters
     ----------
     X : array_like, shape (M, 3)
-        Points, ME km (not at the poles).
+        Points, ME km (east and north: :func:`pipeline.regression_diagnostics.tangent_basis`).
 
     Returns
     -------
@@ -117,10 +118,7 @@ def enu_axes(X) -> np.ndarray:
     if X.ndim != 2 or X.shape[1] != 3:
         raise ValueError(f"X must have shape (M, 3), got {X.shape}")
     up = X / np.linalg.norm(X, axis=1, keepdims=True)
-    east = np.cross([0.0, 0.0, 1.0], up)
-    east /= np.linalg.norm(east, axis=1, keepdims=True)
-    north = np.cross(up, east)
-    return np.stack([east, north, up], axis=1)
+    return np.concatenate([tangent_basis(X), up[:, None, :]], axis=1)
 
 
 def _check(frames, X, sigma_xy_km, sigma_h_km, baselines):
