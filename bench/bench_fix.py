@@ -240,7 +240,7 @@ def suite_tracking(cat_xyz, cat_d, n, seed, *, methods=METHODS, min_seen: int = 
                                     sigma_px=cfg.sigma_px, gate_alpha=cfg.gate_alpha,
                                     size_sigma=cfg.size_sigma,
                                     size_gate_sigma=cfg.size_gate_sigma,
-                                    max_error_px=cfg.inlier_px,
+                                    max_error_px=cfg.inlier_px, error_rel=cfg.gate_rel,
                                     min_inliers=cfg.min_inliers, method=m, seed=k)
             rows[m].append(_score(res, v, near, cat_xyz, alt, prior,
                                   time.perf_counter() - t0, m, noise_px=noise_px,
@@ -272,7 +272,7 @@ def suite_lost(cat_xyz, cat_d, n, seed, *, index=None, min_seen: int = 0):
                             method=cfg.method, seed=k,
                             n_det_first=cfg.lost_n_det_first, neighbours=cfg.lost_neighbours,
                             max_tilt_deg=cfg.lost_max_tilt_deg,
-                            tilt_step_deg=cfg.lost_tilt_step_deg)
+                            tilt_step_deg=cfg.lost_tilt_step_deg, error_rel=cfg.gate_rel)
         dt = time.perf_counter() - t0
         # express the pairs in the 'near' rows for scoring
         if res:
@@ -519,7 +519,8 @@ def apollo_summary(rows) -> dict:
 # the default with the simulator layer configs/simulator.yaml (the catalogue is exact there)
 V2_MODEL = {"bias_sigma_px": 8.0, "height_sigma_km": 1.0, "sigma_px": 1.0, "sigma_rel": 0.0,
             "cat_sigma_xy_rel": 0.01, "cat_rim_height_rel": 0.0, "cat_sigma_h_rel": 0.05,
-            "cat_sigma_h_max_km": 1.5, "rim_centre_correction": False, "snoop_alpha": 0.0}
+            "cat_sigma_h_max_km": 1.5, "rim_centre_correction": False, "snoop_alpha": 0.0,
+            "readmit_alpha": 0.0}
 
 
 def _simulator_layer() -> dict:

@@ -52,6 +52,7 @@ identify:
   max_shift_fraction: 0.25           # auto: tracking while 3-sigma prior shift < this x width
   sigma_px: 1.0                      # detection centre noise floor per coordinate, px
   max_error_px: null                 # RANSAC / guided matching threshold, px (null: 4 x sigma_px)
+  match_sigma_rel: 0.03              # a match's centre noise grows by this x its diameter (catalogue + detection): the guided-matching gate grows with it (0: one threshold)
   gate_alpha: 0.0001                 # tracking: chi2 p-value of the position gates
   size_sigma: 0.2                    # sigma of log(detected / predicted diameter)
   size_gate_sigma: 3.5               # size gate in those sigmas
@@ -105,6 +106,7 @@ resect:
   cat_rim_height_max_km: 1.5         # ... at most this, km
   rim_centre_correction: true        # remove the offset of the projected rim-ellipse centre
   snoop_alpha: 0.001                 # data snooping: drop the worst inlier below this p-value (0: off)
+  readmit_alpha: 0.001               # matches outside the RANSAC threshold passing the chi2 test at this p-value join the inliers (0: off)
 
 heights:
   radius_r: 0.05               # selection radius / cube half-side, units of R (0.05 R = 87 km)

@@ -274,11 +274,13 @@ def prealign_similarity(det_uv, pred_uv, cand, *, tol_px: float = 20.0,
 
 
 def guided_matching(det_uv, det_d_px, cat_xyz, cat_d_km, K, R, C, *, width: int, height: int,
-                    max_error_px: float, size_log_gate: float,
+                    max_error_px: float, size_log_gate: float, error_rel: float = 0.0,
                     rim_centre: bool = False) -> np.ndarray:
     """One-to-one matches at a known pose, within a pixel and a size gate.
 
-    Every (detection, predicted catalogue crater) pair closer than ``max_error_px`` whose
+    Every (detection, predicted catalogue crater) pair closer than
+    ``hypot(max_error_px, error_rel * D)`` (``D`` the crater's predicted diameter, px: a gate
+    that grows with the catalogue's centre error, a fraction of the diameter) whose
     diameters agree within ``size_log_gate`` (in log) is a candidate; pairs are taken in order
     of increasing distance, each detection and each crater at most once. (Version 2 took
     mutual nearest neighbours first and applied the size gate after, so a small detection
@@ -302,13 +304,15 @@ def guided_matching(det_uv, det_d_px, cat_xyz, cat_d_km, K, R, C, *, width: int,
         return np.zeros((0, 2), int)
     if rim_centre:
         uv = uv + rim_centre_offset_px(cat_xyz[idx], cat_d_km[idx], K, R, -np.asarray(R) @ C)
-    near = cKDTree(det_uv).sparse_distance_matrix(cKDTree(uv), max_error_px,
+    gate = np.hypot(max_error_px, error_rel * d_px)
+    near = cKDTree(det_uv).sparse_distance_matrix(cKDTree(uv), float(gate.max()),
                                                   output_type="ndarray")
     if len(near) == 0:
         return np.zeros((0, 2), int)
     i, j, dist = near["i"], near["j"], near["v"]
     log_d = np.log(np.maximum(np.asarray(det_d_px, float).reshape(-1), 1e-6))
-    ok = np.abs(log_d[i] - np.log(np.maximum(d_px[j], 1e-6))) <= size_log_gate
+    ok = (np.abs(log_d[i] - np.log(np.maximum(d_px[j], 1e-6))) <= size_log_gate) \
+        & (dist <= gate[j])
     i, j, dist = i[ok], j[ok], dist[ok]
     used_i, used_j, out = set(), set(), []
     for k in np.lexsort((j, i, dist)):  # nearest first (ties: by index, deterministic)
@@ -322,13 +326,14 @@ def guided_matching(det_uv, det_d_px, cat_xyz, cat_d_km, K, R, C, *, width: int,
 
 def _refine_with_guided(det_uv, det_d_px, cat_xyz, cat_d_km, K, est: PoseEstimate, *,
                         width, height, max_error_px, size_log_gate, min_inliers, seed,
-                        method, n_rounds=2, rim_centre=False):
+                        method, n_rounds=2, rim_centre=False, error_rel=0.0):
     """Alternate guided matching and resection from a first pose."""
     pairs = np.zeros((0, 2), int)
     for _ in range(n_rounds):
         new = guided_matching(det_uv, det_d_px, cat_xyz, cat_d_km, K, est.R, est.center_km,
                               width=width, height=height, max_error_px=max_error_px,
-                              size_log_gate=size_log_gate, rim_centre=rim_centre)
+                              size_log_gate=size_log_gate, error_rel=error_rel,
+                              rim_centre=rim_centre)
         if len(new) < min_inliers:
             break
         uv_new = det_uv[new[:, 0]]
@@ -352,7 +357,7 @@ def identify_tracking(
     position_sigma_km: float, attitude_sigma_deg: float, sigma_px: float = 1.0,
     gate_alpha: float = 1e-4, size_sigma: float = 0.2, size_gate_sigma: float = 3.5,
     max_error_px: float = 4.0, min_inliers: int = 6, method: str = "pycolmap", seed: int = 0,
-    prealign_tol_px: float = 20.0, rim_centre: bool = False,
+    prealign_tol_px: float = 20.0, rim_centre: bool = False, error_rel: float = 0.0,
 ) -> Identification:
     """Identify detections from a good prior pose (tracking mode).
 
@@ -378,6 +383,9 @@ def identify_tracking(
         uncertainty ``position_sigma / range``.
     max_error_px : float
         RANSAC and guided-matching threshold, pixels.
+    error_rel : float
+        The guided matching's gate grows with the predicted crater diameter ``D`` (px):
+        ``hypot(max_error_px, error_rel * D)`` (:func:`guided_matching`; 0: one threshold).
     min_inliers : int
     method : str
         Resection method (see :func:`pipeline.resection.estimate_pose`).
@@ -462,7 +470,8 @@ def identify_tracking(
     pairs, est = _refine_with_guided(
         det_uv, det_d_px, cat_xyz, cat_d_km, K, est, width=width, height=height,
         max_error_px=max_error_px, size_log_gate=size_gate_sigma * size_sig,
-        min_inliers=min_inliers, seed=seed, method=method, rim_centre=rim_centre)
+        min_inliers=min_inliers, seed=seed, method=method, rim_centre=rim_centre,
+        error_rel=error_rel)
     if len(pairs) == 0:
         # (a detection may pair with two catalogue rows of one crater, an unmerged
         # cross-source duplicate: RANSAC counts both, the one-to-one matching one)
@@ -620,6 +629,7 @@ def identify_lost(
     nadir_tol_km: float = 15.0, rim_centre: bool = False, max_clusters: int = 1,
     n_det_first: int = 0, neighbours: int = 0, max_tilt_deg: float = 0.0,
     tilt_step_deg: float = 8.0, tilt_deg: float = 0.0, tilt_azimuth_deg: float = 0.0,
+    error_rel: float = 0.0,
 ) -> Identification:
     """Identify detections with a poor position prior and no attitude (lost-in-space mode).
 
@@ -651,7 +661,7 @@ def identify_lost(
         A detection supports a hypothesis when a projected catalogue crater is this close.
     accept_fraction : float
         Verification stops at a hypothesis supported by this fraction of the detections.
-    max_error_px, min_inliers, size_log_gate, method
+    max_error_px, min_inliers, size_log_gate, method, error_rel
         Final RANSAC / guided matching, as in :func:`identify_tracking`.
     seed : int
     nadir_tol_km : float
@@ -692,7 +702,7 @@ def identify_lost(
               max_error_px=max_error_px, min_inliers=min_inliers,
               size_log_gate=size_log_gate, method=method, seed=seed,
               nadir_tol_km=nadir_tol_km, rim_centre=rim_centre, max_clusters=max_clusters,
-              neighbours=neighbours)
+              neighbours=neighbours, error_rel=error_rel)
     passes = []  # (n_det, tilt, azimuth) of each pass; the first identified wins
     if 3 <= n_det_first < min(n_det_max, len(det_uv)):  # a cheap first pass, then the full one
         passes.append((n_det_first, 0.0, 0.0))
@@ -861,7 +871,8 @@ def identify_lost(
     pairs, est = _refine_with_guided(
         det_uv, det_d_px, cat_xyz, cat_d_km, K, est0, width=width, height=height,
         max_error_px=max(max_error_px, verify_px), size_log_gate=size_log_gate,
-        min_inliers=min_inliers, seed=seed, method=method, n_rounds=3, rim_centre=rim_centre)
+        min_inliers=min_inliers, seed=seed, method=method, n_rounds=3, rim_centre=rim_centre,
+        error_rel=error_rel)
     if est is est0 or len(pairs) == 0:
         out.reason = "guided matching after the triad hypothesis failed"
         out.time_s = time.perf_counter() - t0
@@ -870,7 +881,7 @@ def identify_lost(
         p2, e2 = _refine_with_guided(
             det_uv, det_d_px, cat_xyz, cat_d_km, K, est, width=width, height=height,
             max_error_px=max_error_px, size_log_gate=size_log_gate, min_inliers=min_inliers,
-            seed=seed, method=method, n_rounds=2, rim_centre=rim_centre)
+            seed=seed, method=method, n_rounds=2, rim_centre=rim_centre, error_rel=error_rel)
         if e2 is not est and len(p2):
             pairs, est = p2, e2
     out.pairs, out.inlier, out.pose = pairs, est.inliers.copy(), est

@@ -215,6 +215,8 @@ def write_image_report(image_dir: str | Path) -> Path:
                                  ("n_detected", "n_candidates", "n_inliers")), "1-sigma": ""},
             {"quantity": "reprojection RMS (px)", "value": fmt("reprojection_rms_px", ".3f"),
              "1-sigma": ""},
+            {"quantity": "reprojection RMS (noise-model sigmas)",
+             "value": fmt("reprojection_rms_normalised", ".2f"), "1-sigma": ""},
         ]
         parts.append(_table(rows))
     else:

@@ -58,6 +58,9 @@ class IdentifyConfig:
     max_shift_fraction: float = 0.25   # auto: tracking while 3-sigma prior shift < this x width
     sigma_px: float = 1.0              # detection centre noise floor per coordinate, px
     max_error_px: float | None = None  # RANSAC / guided matching threshold, px (None: 4 sigma_px)
+    match_sigma_rel: float = 0.03      # a match's centre noise grows by this x its diameter
+    #                                    (catalogue + detection; guided matching's gate grows
+    #                                    with it: docs/identify.md)
     gate_alpha: float = 1e-4           # tracking: chi2 p-value of the position gates
     size_sigma: float = 0.2            # sigma of log(detected / predicted diameter)
     size_gate_sigma: float = 3.5       # size gate in those sigmas
@@ -90,6 +93,13 @@ class IdentifyConfig:
         ``sigma_px`` (measured: a fixed 4 px truncates 2 px noise, whose covariances come out
         too small, docs/identify.md)."""
         return float(self.max_error_px) if self.max_error_px is not None else 4.0 * self.sigma_px
+
+    @property
+    def gate_rel(self) -> float:
+        """Growth of the guided matching's gate with the predicted diameter ``D`` (px): the
+        gate is ``hypot(inlier_px, gate_rel * D)``, the same number of sigmas for every match
+        under the noise ``hypot(sigma_px, match_sigma_rel * D)``."""
+        return self.inlier_px / self.sigma_px * self.match_sigma_rel
 
 
 def index_params(cfg: IdentifyConfig) -> IndexParams:
@@ -129,13 +139,19 @@ class Identify(Stage):
     """Identify detected craters in the catalogue (tracking or lost-in-space)."""
 
     name = "identify"
-    version = 6  # 6: inlier threshold 4 sigma_px by default; 5: lost query of local triads, tilts
+    version = 7  # 7: guided matching's gate grows with D; 6: inlier threshold 4 sigma_px by
+    #              default; 5: lost query of local triads, tilts
     needs = ("detect",)
     Config = IdentifyConfig
     uses = ("image", "meta", "catalogue")
 
     def run(self, ctx: StageContext) -> Outcome | None:
         cfg: IdentifyConfig = ctx.config
+        if not cfg.sigma_px > 0 or cfg.match_sigma_rel < 0:
+            from pipeline.errors import ConfigError
+
+            raise ConfigError(None, f"identify.sigma_px must be > 0 and identify.match_sigma_rel "
+                              f">= 0, got {cfg.sigma_px} and {cfg.match_sigma_rel}")
         camera = camera_of(ctx)
         K = ideal_intrinsics(camera)
         W, H = int(camera.width), int(camera.height)
@@ -160,7 +176,7 @@ class Identify(Stage):
         xyz = cat.xyz_km[rows]
         dkm = np.asarray(cat.column("diameter_km"), float)[rows]
         summary = {"mode": mode, "n_detected": len(det), "n_catalogue_near": int(len(rows)),
-                   "inlier_px": cfg.inlier_px, "config": asdict(cfg)}
+                   "inlier_px": cfg.inlier_px, "gate_rel": cfg.gate_rel, "config": asdict(cfg)}
         if len(det) < cfg.min_inliers:
             res = None
             reason = f"only {len(det)} craters detected (< {cfg.min_inliers})"
@@ -172,7 +188,7 @@ class Identify(Stage):
                 gate_alpha=cfg.gate_alpha, size_sigma=cfg.size_sigma,
                 size_gate_sigma=cfg.size_gate_sigma, max_error_px=cfg.inlier_px,
                 min_inliers=cfg.min_inliers, method=cfg.method, seed=cfg.seed,
-                rim_centre=cfg.rim_centre_correction)
+                rim_centre=cfg.rim_centre_correction, error_rel=cfg.gate_rel)
             reason = res.reason
         else:
             if cfg.lost_max_tilt_deg > 0 and cfg.min_inliers < 8:
@@ -198,7 +214,8 @@ class Identify(Stage):
                 min_inliers=cfg.min_inliers, method=cfg.method, seed=cfg.seed,
                 rim_centre=cfg.rim_centre_correction,
                 n_det_first=cfg.lost_n_det_first, neighbours=cfg.lost_neighbours,
-                max_tilt_deg=cfg.lost_max_tilt_deg, tilt_step_deg=cfg.lost_tilt_step_deg)
+                max_tilt_deg=cfg.lost_max_tilt_deg, tilt_step_deg=cfg.lost_tilt_step_deg,
+                error_rel=cfg.gate_rel)
             rows = np.arange(len(cat))  # lost mode indexes the whole catalogue
             xyz = cat.xyz_km
             dkm = np.asarray(cat.column("diameter_km"), float)

@@ -100,6 +100,8 @@ class ResectConfig:
     cat_rim_height_max_km: float = 1.5  # ... at most this, km
     rim_centre_correction: bool = True  # remove the rim-ellipse centre offset (projection)
     snoop_alpha: float = 1e-3         # data snooping: drop the worst inlier below this p-value
+    readmit_alpha: float = 1e-3       # matches outside RANSAC's threshold whose residual passes
+    #                                   the chi2 test at this p-value join the inliers (0: off)
     weighted: bool = True             # weighted ML refinement under that noise model
     bias_sigma_px: float = 0.0        # prior sigma of a common image-plane bias (nuisance), px;
     #                                   0: none (see docs/resect.md, "Systematic errors")
@@ -125,7 +127,7 @@ class Resect(Stage):
     """Robust resection, covariance, CRLB and integrity: the fix."""
 
     name = "resect"
-    version = 3
+    version = 4  # 4: re-admission of matches by the noise model's chi2 test
     needs = ("detect", "identify")
     Config = ResectConfig
     uses = ("meta", "catalogue")
@@ -184,6 +186,8 @@ class Resect(Stage):
         # admits 5-sigma points when the noise is 0.6 px); at most a tenth of the inliers
         snoop = cfg.snoop_alpha if cfg.weighted else 0.0
         n_snooped, max_snoop = 0, max(1, n_in // 10)
+        readmit = cfg.readmit_alpha if cfg.weighted else 0.0
+        n_readmitted = n_readmit_rounds = 0
         up_unit = X / np.linalg.norm(X, axis=1, keepdims=True)
         while True:
             n_in = int(inl.sum())
@@ -212,11 +216,22 @@ class Resect(Stage):
                                   uv[inl], X[inl], K, R1, t1) ** 2, axis=1)))))
                 cov_px = point_covariance_px(X, K, est.R, est.t, sigma_px=sig, sigma_xy_km=s_xy,
                                              sigma_h_km=s_h)
+            r = reprojection_residuals(uv, X + height_km * up_unit, K, est.R, est.t) - bias
+            m2_all = np.einsum("ni,nij,nj->n", r, np.linalg.inv(cov_px), r)
+            # re-admission: identify's matches outside RANSAC's one threshold (the larger
+            # craters, whose catalogue error is a fraction of D) that pass the chi2 test of the
+            # noise model at this pose join the inliers; before any snooping, 3 rounds at most
+            if readmit > 0 and n_snooped == 0 and n_readmit_rounds < 3:
+                new = ~inl & (m2_all <= stats.chi2.isf(readmit, 2))
+                if new.any():
+                    inl = inl | new
+                    est = replace(est, inliers=inl)
+                    n_readmitted += int(new.sum())
+                    n_readmit_rounds += 1
+                    continue
             if snoop <= 0 or n_in - 1 < cfg.min_inliers or n_snooped >= max_snoop:
                 break
-            r = reprojection_residuals(uv[inl], (X + height_km * up_unit)[inl], K, est.R,
-                                       est.t) - bias
-            m2 = np.einsum("ni,nij,nj->n", r, np.linalg.inv(cov_px[inl]), r)
+            m2 = m2_all[inl]
             worst = int(np.argmax(m2))
             if m2[worst] <= stats.chi2.isf(snoop, 2):
                 break
@@ -257,6 +272,9 @@ class Resect(Stage):
         fix.update({
             "n_inliers": est.n_inliers,
             "reprojection_rms_px": float(est.rms_px),
+            # the same in the noise model's sigmas (1: as modelled; the larger craters'
+            # residuals are pixels, since their catalogue error is a fraction of D)
+            "reprojection_rms_normalised": float(np.sqrt(np.mean(m2_all[inl]) / 2)),
             "noise_sigma_px_estimated": float(est.sigma_px),
             "integrity": {c.name: c.to_dict() for c in checks},
             "crlb_position_km": _m(crlb[3:, 3:]),
@@ -274,6 +292,7 @@ class Resect(Stage):
         })
         fix["rim_centre_correction"] = use_cc
         fix["n_snooped"] = n_snooped
+        fix["n_readmitted"] = n_readmitted
         fix["rim_centre_offset_max_px"] = float(np.max(np.linalg.norm(off[inl], axis=1)))
         _write_residuals(ctx.out / "residuals.csv", camera, rows[inl], cat_ids[inl],
                          det.uv_raw[rows[inl]], X[inl], est.R, est.t, off[inl])

@@ -124,6 +124,25 @@ def test_guided_matching_gates_size_before_pairing(field):
     assert two.tolist() == [[0, int(idx[big[0]])]]
 
 
+def test_guided_matching_gate_grows_with_the_diameter(field):
+    """Detections 6 px off their predictions: with a gate of ``hypot(4, 0.12 D)`` the large
+    craters (D > 60 px, gate > 8 px) are matched and the smaller ones (D < 33 px, gate < 5.7
+    px) are not; with one 4 px threshold neither is."""
+    xyz, d = field
+    R, C = view_pose(-20, 145, 100)
+    idx, uv, dpx = predict_catalogue(xyz, d, K, R, C, width=W, height=H)
+    big, small = np.flatnonzero(dpx > 60), np.flatnonzero(dpx < 33)
+    assert len(big) >= 4 and len(small) >= 8
+    sel = np.r_[big, small]
+    ang = np.random.default_rng(2).uniform(0, 2 * np.pi, len(sel))
+    duv = uv[sel] + 6.0 * np.c_[np.cos(ang), np.sin(ang)]
+    kw = dict(width=W, height=H, max_error_px=4.0, size_log_gate=0.5)
+    grown = guided_matching(duv, dpx[sel], xyz, d, K, R, C, error_rel=0.12, **kw)
+    assert sorted(grown[:, 0].tolist()) == list(range(len(big)))
+    assert np.array_equal(np.sort(grown[:, 1]), np.sort(idx[big]))
+    assert len(guided_matching(duv, dpx[sel], xyz, d, K, R, C, **kw)) == 0
+
+
 def test_prealign_returns_distinct_similarities_best_first():
     """Two planted similarities among random candidates: both come back, the one more
     candidates agree with first; a near copy of a returned one is not returned again."""

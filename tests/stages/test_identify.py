@@ -93,3 +93,16 @@ def test_tilt_search_refuses_too_few_inliers(tmp_path):
                   lost_max_tilt_deg=0.0)
     out = Identify().run(ctx)  # nadir only: allowed, and runs
     assert out is None or out.status == "no_fix"
+
+
+def test_noise_settings_must_be_valid(tmp_path):
+    """``sigma_px`` <= 0 (the gates divide by it) or a negative ``match_sigma_rel``: a
+    configuration error naming the key, before anything is written."""
+    from pipeline.errors import ConfigError
+
+    make_scene(tmp_path, seed=2)
+    for bad in ({"sigma_px": 0.0}, {"match_sigma_rel": -0.01}):
+        ctx = context(tmp_path, Identify, "identify", debug_picture=False, **bad)
+        with pytest.raises(ConfigError, match=next(iter(bad))):
+            Identify().run(ctx)
+        assert not (ctx.out / "identify.json").exists()

@@ -128,9 +128,12 @@ def test_real_apollo_frame_end_to_end(tmp_path, repo_root):
 
     with open(res, newline="") as fh:
         d = np.array([[float(r["du_px"]), float(r["dv_px"])] for r in csv.DictReader(fh)])
-    # identification and resection work on the real frame: many craters at ~1.3 px
+    # identification and resection work on the real frame: many craters, most at ~1.3 px
+    # (the large ones pixels off: their catalogue error is a fraction of D), all consistent
+    # with the noise model
     assert fix["n_inliers"] >= 12 and len(d) == fix["n_inliers"]
-    assert np.sqrt(np.mean(np.sum(d**2, axis=1))) < 2.5
+    assert np.median(np.linalg.norm(d, axis=1)) < 2.5
+    assert 0.3 < fix["reprojection_rms_normalised"] < 1.5
     if fix["status"] == "no_fix":
         assert fix["reason"].startswith("integrity: position_sigma"), fix["reason"]
         assert "position_km" not in fix

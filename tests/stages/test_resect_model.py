@@ -112,3 +112,38 @@ def test_data_snooping_drops_a_gross_inlier(tmp_path):
     assert on["n_snooped"] >= 1 and on["status"] == "fixed"
     assert off["n_snooped"] == 0
     assert off["status"] == "no_fix" and "residuals_chi2" in off["reason"]
+
+
+def test_readmission_takes_back_the_large_craters(tmp_path):
+    """The large craters' detections moved by 0.1 D (catalogue-like errors of 2 sigma under a
+    0.05 D model, 5-10 px: beyond RANSAC's 4 px): re-admission by the noise model's chi2
+    test gives them back to the fix, which stays within its covariance; without it they stay
+    out. (The position-sigma cap is lifted: under this coarse model the sigma is above it.)"""
+    sc = make_scene(tmp_path, seed=4, k1=0.0)
+    _rewrite_as_ellipse_centres(tmp_path, sc)
+    path = tmp_path / "detect" / "craters.csv"
+    with open(path, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    rng = np.random.default_rng(1)
+    moved = 0
+    for i in np.flatnonzero(sc["truth"] >= 0):
+        D = float(rows[i]["diameter_px"])
+        if 0.1 * D > 5.0:
+            a = rng.uniform(0, 2 * np.pi)
+            rows[i]["u_px"] = f"{float(rows[i]['u_px']) + 0.1 * D * np.cos(a):.4f}"
+            rows[i]["v_px"] = f"{float(rows[i]['v_px']) + 0.1 * D * np.sin(a):.4f}"
+            moved += 1
+    assert moved >= 4
+    with open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    _identify(tmp_path)
+    model = {**EXACT, "cat_sigma_xy_rel": 0.05, "max_position_sigma_gsd": 1000.0}
+    on = _run(tmp_path, sc, "readmit", **model)
+    off = _run(tmp_path, sc, "noreadmit", **model, readmit_alpha=0.0)
+    assert on["status"] == "fixed", on.get("reason")
+    assert on["n_readmitted"] >= moved - 1 and off["n_readmitted"] == 0
+    assert on["n_inliers"] >= off["n_inliers"] + moved - 1
+    e = np.array(on["position_km"]) - sc["C"]
+    assert e @ np.linalg.solve(np.array(on["position_cov_km2"]), e) < 16.3
