@@ -42,6 +42,30 @@ def _figure_png(fig) -> str:
     return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode()
 
 
+def _residual_figure(residuals: list[dict[str, str]], craters: list[dict[str, str]]) -> str | None:
+    """The fix's inliers: residual in px and in the noise model's sigmas against the crater's
+    detected diameter (``residuals.csv`` of resect version 4; None for older ones)."""
+    import matplotlib.pyplot as plt
+
+    if "normalised" not in residuals[0]:
+        return None
+    d = np.array([float(craters[int(r["detection"])]["diameter_px"]) for r in residuals])
+    px = np.array([np.hypot(float(r["du_px"]), float(r["dv_px"])) for r in residuals])
+    nrm = np.array([float(r["normalised"]) for r in residuals])
+    sig = np.array([float(r["sigma_px"]) for r in residuals])
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.2))
+    a1.scatter(d, px, s=14, c="k", label="inlier")
+    a1.scatter(d, 3.72 * sig, s=30, c="r", marker="_",
+               label="its 3.7 sigma (the admission test)")
+    a1.set(xlabel="crater diameter (px)", ylabel="|residual| (px)", xscale="log")
+    a1.legend(fontsize=7)
+    a2.scatter(d, nrm, s=14, c="k")
+    a2.axhline(3.72, color="r", ls="--", lw=0.8)
+    a2.set(xlabel="crater diameter (px)", ylabel="residual / its sigma", xscale="log")
+    fig.tight_layout()
+    return _figure_png(fig)
+
+
 def _read_csv(path: Path) -> list[dict[str, str]]:
     if not path.is_file():
         return []
@@ -142,7 +166,9 @@ def write_image_report(image_dir: str | Path) -> Path:
     finite = img[np.isfinite(img)]
     lo, hi = (np.percentile(finite, [1, 99]) if finite.size else (0, 1))
     ax.imshow(img, cmap="gray", vmin=lo, vmax=hi, extent=(0, img.shape[1], img.shape[0], 0))
-    inlier = {int(m["detection"]) for m in matches if m.get("inlier") in ("1", "True", "true")}
+    # inliers: the fix's (resect re-admits matches outside identify's RANSAC threshold)
+    inlier = ({int(r["detection"]) for r in residuals} if residuals else
+              {int(m["detection"]) for m in matches if m.get("inlier") in ("1", "True", "true")})
     matched = {int(m["detection"]) for m in matches}
     from matplotlib.patches import Ellipse
 
@@ -162,6 +188,7 @@ def write_image_report(image_dir: str | Path) -> Path:
                  f"{len(inlier)} inliers (green); residuals red, exaggerated", fontsize=8)
     ax.set_axis_off()
     image_png = _figure_png(fig)
+    resid_png = _residual_figure(residuals, craters) if residuals else None
 
     # footprint on the Moon
     poly = image_footprint(image_dir)
@@ -188,6 +215,9 @@ def write_image_report(image_dir: str | Path) -> Path:
     parts.append(f'<div class="row"><div><h2>Image</h2><img alt="image" src="{image_png}">'
                  f'</div><div><h2>Footprint</h2><img alt="footprint" src="{map_png}"></div>'
                  "</div>")
+    if resid_png:
+        parts.append(f'<h2>Residuals against the noise model</h2><img alt="residuals" '
+                     f'src="{resid_png}">')
 
     # the fix
     parts.append("<h2>Fix</h2>")

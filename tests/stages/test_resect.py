@@ -127,7 +127,14 @@ def test_real_apollo_frame_end_to_end(tmp_path, repo_root):
     import csv
 
     with open(res, newline="") as fh:
-        d = np.array([[float(r["du_px"]), float(r["dv_px"])] for r in csv.DictReader(fh)])
+        rows = list(csv.DictReader(fh))
+    d = np.array([[float(r["du_px"]), float(r["dv_px"])] for r in rows])
+    # each inlier within the admission test of its own noise, which grows with the crater
+    nrm = np.array([float(r["normalised"]) for r in rows])
+    assert np.all(nrm <= np.sqrt(13.82)) and np.all(np.array([float(r["sigma_px"])
+                                                              for r in rows]) > 0)
+    report = (tmp_path / "AS15-M-0297" / "report.html").read_text()
+    assert "Residuals against the noise model" in report
     # identification and resection work on the real frame: many craters, most at ~1.3 px
     # (the large ones pixels off: their catalogue error is a fraction of D), all consistent
     # with the noise model
