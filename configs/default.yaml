@@ -83,6 +83,8 @@ resect:
   method: pycolmap                   # pycolmap | opencv-usac_magsac | opencv-ransac
   sigma_px: 0.55                     # detection centre noise floor per coordinate, px (measured: resect.md)
   sigma_rel: 0.011                   # ... plus this fraction of the detected diameter
+  sigma_border_rel: 0.17             # ... times 1 + this x max(0, sigma_border_radii - m)^2 near the border (m: distance in detected radii; measured: resect.md)
+  sigma_border_radii: 3.0
   cat_sigma_xy_rel: 0.03             # catalogue centre error along the surface, x diameter (real catalogues)
   cat_sigma_h_rel: 0.035             # catalogue centre height error (floor/rim), x diameter
   cat_sigma_h_max_km: 1.1            # ... at most this, km (crater depths saturate)

@@ -101,7 +101,9 @@ def strip_frame(run: Path, meta: Path, cat, where: dict, cfg):
     proj = np.array([[float(r["u_proj_px"]), float(r["v_proj_px"])] for r in rows])
     offset = proj - project_world(camera, Pose.from_center(R, C), X)[0]
     sig = sigma_model(d_px[[int(r["detection"]) for r in rows]], sigma_px=cfg.sigma_px,
-                      sigma_rel=cfg.sigma_rel)
+                      sigma_rel=cfg.sigma_rel, uv_px=uv, width=camera.width,
+                      height=camera.height, border_rel=cfg.sigma_border_rel,
+                      border_radii=cfg.sigma_border_radii)
     return StripFrame(camera, R, C, uv, np.zeros(len(rows), int), sig, offset), rows_cat
 
 

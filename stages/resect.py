@@ -88,6 +88,8 @@ class ResectConfig:
     method: str = "pycolmap"          # pycolmap | opencv-usac_magsac | opencv-ransac
     sigma_px: float = 0.55            # detection centre noise floor per coordinate, px
     sigma_rel: float = 0.011          # ... plus this fraction of the detected diameter
+    sigma_border_rel: float = 0.17    # ... times 1 + this x max(0, radii - m)^2, m the centre's
+    sigma_border_radii: float = 3.0   # distance from the image border in detected radii
     cat_sigma_xy_rel: float = 0.03    # catalogue centre error along the surface, x diameter
     #                                   (real catalogues, three-cornered hat: resect.md)
     cat_sigma_h_rel: float = 0.035    # catalogue centre height error (floor/rim), x diameter
@@ -127,7 +129,7 @@ class Resect(Stage):
     """Robust resection, covariance, CRLB and integrity: the fix."""
 
     name = "resect"
-    version = 4  # 4: re-admission of matches by the noise model's chi2 test
+    version = 5  # 5: detection noise grows near the image border; 4: re-admission
     needs = ("detect", "identify")
     Config = ResectConfig
     uses = ("meta", "catalogue")
@@ -156,7 +158,9 @@ class Resect(Stage):
         X = rim_plane_points(X, D_km, cfg)
         use_cc = cfg.rim_centre_correction
         uv_det = det.uv[rows]
-        sig = sigma_model(det.diameter_px[rows], sigma_px=cfg.sigma_px, sigma_rel=cfg.sigma_rel)
+        sig = sigma_model(det.diameter_px[rows], sigma_px=cfg.sigma_px, sigma_rel=cfg.sigma_rel,
+                          uv_px=det.uv_raw[rows], width=W, height=H,
+                          border_rel=cfg.sigma_border_rel, border_radii=cfg.sigma_border_radii)
         ransac = {"method": cfg.method, "width": W, "height": H, "max_error_px": cfg.max_error_px,
                   "min_inliers": cfg.min_inliers, "seed": cfg.seed}
         est = estimate_pose(uv_det, X, K, **ransac)

@@ -8,6 +8,7 @@ import json
 import shutil
 
 import numpy as np
+import pytest
 
 from pipeline.resection import project_points, rim_centre_offset_px
 from stages.identify import Identify
@@ -147,3 +148,20 @@ def test_readmission_takes_back_the_large_craters(tmp_path):
     assert on["n_inliers"] >= off["n_inliers"] + moved - 1
     e = np.array(on["position_km"]) - sc["C"]
     assert e @ np.linalg.solve(np.array(on["position_cov_km2"]), e) < 16.3
+
+
+def test_detection_noise_grows_near_the_border():
+    """The border term of the detection noise model, known values: 1 away from the border
+    (3 radii and more), 1 + 0.17 x 1.5^2 at 1.5 radii, 1 + 0.17 x 3^2 on it; off by default."""
+    from stages._fix_inputs import sigma_model
+
+    d = np.full(4, 20.0)                                 # 10 px radius
+    uv = np.array([[500.0, 500.0], [30.0, 500.0], [500.0, 1000.0 - 15.0], [0.0, 0.0]])
+    base = np.hypot(0.55, 0.011 * 20.0)
+    s = sigma_model(d, sigma_px=0.55, sigma_rel=0.011, uv_px=uv, width=1000, height=1000,
+                    border_rel=0.17, border_radii=3.0)
+    np.testing.assert_allclose(s / base, [1.0, 1.0, 1 + 0.17 * 1.5**2, 1 + 0.17 * 9], rtol=1e-12)
+    np.testing.assert_allclose(sigma_model(d, sigma_px=0.55, sigma_rel=0.011), base)
+    with pytest.raises(ValueError, match="uv_px"):
+        sigma_model(d, sigma_px=0.55, sigma_rel=0.011, uv_px=uv[:2], width=1000, height=1000,
+                    border_rel=0.17, border_radii=3.0)
