@@ -42,25 +42,31 @@ def _figure_png(fig) -> str:
     return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode()
 
 
-def _residual_figure(residuals: list[dict[str, str]], craters: list[dict[str, str]]) -> str | None:
+def _residual_figure(residuals: list[dict[str, str]], craters: list[dict[str, str]],
+                     resect_config: dict) -> str | None:
     """The fix's inliers: residual in px and in the noise model's sigmas against the crater's
-    detected diameter (``residuals.csv`` of resect version 4; None for older ones)."""
+    detected diameter, with the chi2 (2 dof) test resect admits and drops inliers by
+    (``readmit_alpha``, else ``snoop_alpha``, of ``resect_config``) drawn in the same units
+    (``residuals.csv`` of resect version 4 and later; None for older ones)."""
     import matplotlib.pyplot as plt
+    from scipy import stats
 
     if "normalised" not in residuals[0]:
         return None
+    alpha = resect_config.get("readmit_alpha") or resect_config.get("snoop_alpha") or 1e-3
+    k = float(np.sqrt(stats.chi2.isf(alpha, 2)))
     d = np.array([float(craters[int(r["detection"])]["diameter_px"]) for r in residuals])
     px = np.array([np.hypot(float(r["du_px"]), float(r["dv_px"])) for r in residuals])
     nrm = np.array([float(r["normalised"]) for r in residuals])
     sig = np.array([float(r["sigma_px"]) for r in residuals])
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.2))
     a1.scatter(d, px, s=14, c="k", label="inlier")
-    a1.scatter(d, 3.72 * sig, s=30, c="r", marker="_",
-               label="its 3.7 sigma (the admission test)")
+    a1.scatter(d, k * sig, s=30, c="r", marker="_",
+               label=f"its {k:.1f} sigma (the admission test, p = {alpha:g})")
     a1.set(xlabel="crater diameter (px)", ylabel="|residual| (px)", xscale="log")
     a1.legend(fontsize=7)
     a2.scatter(d, nrm, s=14, c="k")
-    a2.axhline(3.72, color="r", ls="--", lw=0.8)
+    a2.axhline(k, color="r", ls="--", lw=0.8)
     a2.set(xlabel="crater diameter (px)", ylabel="residual / its sigma", xscale="log")
     fig.tight_layout()
     return _figure_png(fig)
@@ -188,7 +194,8 @@ def write_image_report(image_dir: str | Path) -> Path:
                  f"{len(inlier)} inliers (green); residuals red, exaggerated", fontsize=8)
     ax.set_axis_off()
     image_png = _figure_png(fig)
-    resid_png = _residual_figure(residuals, craters) if residuals else None
+    resid_png = (_residual_figure(residuals, craters, fix.get("config") or {})
+                 if residuals else None)
 
     # footprint on the Moon
     poly = image_footprint(image_dir)
