@@ -57,6 +57,22 @@ def test_the_sun_model_matters(scene):
     assert s_w["recall"] < 0.5 * s_r["recall"]
 
 
+@pytest.mark.parametrize(("diameter_px", "depth_ratio", "sun_az"),
+                         [(380.0, 0.18, 30.0), (380.0, 0.08, 200.0), (300.0, 0.08, 30.0)])
+def test_a_crater_of_three_quarters_of_the_frame(diameter_px, depth_ratio, sun_az):
+    """The issue's range "to a large fraction of the image": one crater of 0.6-0.75 of a
+    512 px frame, fresh or degraded, on a rough plain under a 20 deg Sun (the default
+    largest diameter is 0.8 of the smaller side)."""
+    cr = np.array([[262.0, 251.0, diameter_px]])
+    img = crater_scene((512, 512), cr, sun_azimuth_deg=sun_az, sun_elevation_deg=20.0,
+                       roughness=1.0, noise=0.02, seed=1, depth_ratio=depth_ratio)
+    det = detect_craters(img, sun_azimuth_deg=sun_az, sun_elevation_deg=20.0)
+    j = int(np.argmax(det.diameter_px))
+    assert det.confidence[j] >= 0.9
+    assert math.hypot(det.u_px[j] - 262.0, det.v_px[j] - 251.0) <= 0.01 * diameter_px
+    assert abs(det.diameter_px[j] / diameter_px - 1.0) <= 0.02
+
+
 def test_a_megapixel_scene():
     """A 1 Mpx scene of 60 craters (the speed target, < 1 s on one core, is measured by
     bench/bench_detect.py, s/Mpx, not asserted by a timed test)."""
