@@ -109,6 +109,8 @@ resect:
   rim_centre_correction: true        # remove the offset of the projected rim-ellipse centre
   snoop_alpha: 0.001                 # data snooping: drop the worst inlier below this p-value (0: off)
   readmit_alpha: 0.001               # matches outside the RANSAC threshold passing the chi2 test at this p-value join the inliers (0: off)
+  reassociate: true                  # at the refined pose, detections identify left unmatched pair with unmatched catalogue craters, admitted by the same test
+  reassociate_size_log: 0.7          # ... when their diameters agree within this (log)
 
 heights:
   radius_r: 0.05               # selection radius / cube half-side, units of R (0.05 R = 87 km)

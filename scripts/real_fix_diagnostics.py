@@ -193,7 +193,9 @@ def main(argv=None) -> int:
                 cut = tmp / "loo" / iid / f"{k}"
                 shutil.copytree(ident, cut)
                 (cut / "matches.csv").write_text("\n".join(lines[:k] + lines[k + 1:]) + "\n")
-                f = resect_direct(run, png, meta, cut / "resect", identify_dir=cut, **UNCAPPED)
+                # (re-association off: it would pair the dropped crater again at the pose)
+                f = resect_direct(run, png, meta, cut / "resect", identify_dir=cut, **UNCAPPED,
+                                  reassociate=False)
                 row = {"dropped": lines[k].split(",")[1],
                        "was_inlier": lines[k].split(",")[2] == "1",
                        "status": f.get("status")}

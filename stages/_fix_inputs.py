@@ -4,6 +4,7 @@ pixels, the catalogue near the prior's footprint, the detection noise model, CSV
 from __future__ import annotations
 
 import csv
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -112,11 +113,47 @@ def catalogue_near(cat, center_km: np.ndarray, *, reach_km: float,
     return np.flatnonzero(ok)
 
 
-def footprint_reach_km(center_km, K, width: int, height: int, *, extra_km: float) -> float:
-    """Ground distance from nadir to the image corners (nadir view) plus a margin, km."""
-    alt = max(float(np.linalg.norm(center_km)) - R_MOON_KM, 1.0)
-    half = np.arctan(np.hypot(width, height) / 2.0 / K[0, 0])
-    return alt * np.tan(min(half, np.radians(80.0))) * 1.5 + extra_km
+def footprint_reach_km(center_km, K, width: int, height: int, *, extra_km: float,
+                       cam_from_world=None, tilt_deg: float = 0.0) -> float:
+    """Ground distance from the sub-camera point to the image's farthest edge, plus margins, km.
+
+    Parameters
+    ----------
+    center_km : (3,) camera centre, ME km; K : (3, 3); width, height : int
+    extra_km : float
+        Added to the distance (the position prior's uncertainty).
+    cam_from_world : (3, 3), optional
+        The camera's attitude (the prior's in tracking mode). The corners and edge midpoints
+        are cast onto the sphere at that attitude: a view tilted off nadir reaches farther on
+        its far side than a nadir one (a ray that misses the sphere counts as reaching the
+        horizon). Without it, a nadir view tilted by up to ``tilt_deg`` in any direction.
+    tilt_deg : float, optional
+
+    Returns
+    -------
+    float
+        1.5 x that distance (the attitude's and the relief's margin) + ``extra_km``.
+    """
+    C = np.asarray(center_km, float)
+    rc = float(np.linalg.norm(C))
+    alt = max(rc - R_MOON_KM, 1.0)
+    horizon = R_MOON_KM * math.acos(min(R_MOON_KM / max(rc, R_MOON_KM + 1.0), 1.0))
+    if cam_from_world is None:
+        half = np.arctan(np.hypot(width, height) / 2.0 / K[0, 0]) + np.radians(tilt_deg)
+        return min(alt * np.tan(min(half, np.radians(80.0))), horizon) * 1.5 + extra_km
+    u = np.array([0.0, width / 2.0, width, width, width, width / 2.0, 0.0, 0.0])
+    v = np.array([0.0, 0.0, 0.0, height / 2.0, height, height, height, height / 2.0])
+    d = (np.asarray(cam_from_world, float).T @ np.linalg.solve(
+        K, np.vstack([u, v, np.ones_like(u)]))).T
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    b = d @ C
+    disc = b * b - (rc * rc - R_MOON_KM**2)
+    hit = (disc >= 0) & (-b - np.sqrt(np.maximum(disc, 0.0)) > 0)
+    t = -b - np.sqrt(np.maximum(disc, 0.0))
+    X = C + t[:, None] * d
+    ang = np.arccos(np.clip(X @ C / (np.linalg.norm(X, axis=1) * rc), -1.0, 1.0))
+    dist = np.where(hit, R_MOON_KM * ang, horizon)
+    return float(np.max(dist)) * 1.5 + extra_km
 
 
 def write_matches(path: Path, det: np.ndarray, ids: np.ndarray, inlier: np.ndarray,

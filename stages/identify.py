@@ -139,7 +139,8 @@ class Identify(Stage):
     """Identify detected craters in the catalogue (tracking or lost-in-space)."""
 
     name = "identify"
-    version = 7  # 7: guided matching's gate grows with D; 6: inlier threshold 4 sigma_px by
+    version = 8  # 8: the tracking footprint at the prior's attitude (tilted views); 7: guided
+    #              matching's gate grows with D; 6: inlier threshold 4 sigma_px by
     #              default; 5: lost query of local triads, tilts
     needs = ("detect",)
     Config = IdentifyConfig
@@ -171,7 +172,13 @@ class Identify(Stage):
             raise ConfigError(None, f"identify.mode must be auto, tracking or lost, got {mode!r}")
         cat = load_catalogue(ctx.resources["catalogue"])
         ids = cat.column("id")
-        reach = footprint_reach_km(C0, K, W, H, extra_km=4 * prior.position_sigma_km)
+        # (tracking: the footprint at the prior's attitude, whose far side reaches beyond a
+        # nadir view's when the camera is tilted; lost: a nadir view tilted as the query's
+        # tilt search allows)
+        reach = footprint_reach_km(
+            C0, K, W, H, extra_km=4 * prior.position_sigma_km,
+            cam_from_world=R0 if mode == "tracking" else None,
+            tilt_deg=cfg.lost_max_tilt_deg if mode == "lost" else 0.0)
         rows = catalogue_near(cat, C0, reach_km=reach, min_diameter_km=cfg.min_diameter_km)
         xyz = cat.xyz_km[rows]
         dkm = np.asarray(cat.column("diameter_km"), float)[rows]

@@ -75,6 +75,42 @@ def catalogue_sigmas(D_km, cfg: ResectConfig) -> tuple[np.ndarray, np.ndarray]:
     return s_xy, s_h
 
 
+def reassociation_candidates(det_uv, det_d_px, cat_xyz, cat_d_km, K, est, cfg: ResectConfig,
+                             *, width: int, height: int, matched_det, matched_cat,
+                             rim_centre: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Pairs of a detection and a catalogue crater, neither of them matched yet, at a pose.
+
+    :func:`pipeline.identification.guided_matching` at the pose ``est`` (one-to-one, nearest
+    first) with identify's gate, ``hypot(max_error_px, 4 cat_sigma_xy_rel D)``, and a size
+    gate of ``reassociate_size_log``; the pairs whose detection or crater is already matched
+    are left out. The caller admits them by the noise model's chi2 test.
+
+    Parameters
+    ----------
+    det_uv : (D, 2) ideal px; det_d_px : (D,)
+    cat_xyz : (N, 3) km (catalogue centres); cat_d_km : (N,)
+    K : (3, 3); est : PoseEstimate
+    matched_det, matched_cat : int arrays
+        Detection rows and catalogue rows already matched.
+
+    Returns
+    -------
+    det_rows, cat_rows : ndarray (P,) int
+    """
+    from pipeline.identification import guided_matching
+
+    C = -np.asarray(est.R).T @ np.asarray(est.t)
+    pairs = guided_matching(det_uv, det_d_px, rim_plane_points(cat_xyz, cat_d_km, cfg),
+                            cat_d_km, K, est.R, C, width=width, height=height,
+                            max_error_px=cfg.max_error_px,
+                            size_log_gate=cfg.reassociate_size_log,
+                            error_rel=4.0 * cfg.cat_sigma_xy_rel, rim_centre=rim_centre)
+    if len(pairs) == 0:
+        return np.zeros(0, int), np.zeros(0, int)
+    new = ~np.isin(pairs[:, 0], matched_det) & ~np.isin(pairs[:, 1], matched_cat)
+    return pairs[new, 0], pairs[new, 1]
+
+
 def _describe(check) -> str:
     """One readable phrase for a failed integrity check (its name, value and threshold)."""
     text = _CHECK_TEXT.get(check.name, check.name + " {v:.4g} vs {t:.4g}")
@@ -104,6 +140,10 @@ class ResectConfig:
     snoop_alpha: float = 1e-3         # data snooping: drop the worst inlier below this p-value
     readmit_alpha: float = 1e-3       # matches outside RANSAC's threshold whose residual passes
     #                                   the chi2 test at this p-value join the inliers (0: off)
+    reassociate: bool = True          # at the refined pose, detections that identify left
+    #                                   unmatched are paired with unmatched catalogue craters
+    #                                   and admitted by the same test (needs readmit_alpha > 0)
+    reassociate_size_log: float = 0.7  # ... when their diameters agree within this (log)
     weighted: bool = True             # weighted ML refinement under that noise model
     bias_sigma_px: float = 0.0        # prior sigma of a common image-plane bias (nuisance), px;
     #                                   0: none (see docs/resect.md, "Systematic errors")
@@ -129,7 +169,8 @@ class Resect(Stage):
     """Robust resection, covariance, CRLB and integrity: the fix."""
 
     name = "resect"
-    version = 5  # 5: detection noise grows near the image border; 4: re-admission
+    version = 6  # 6: re-association at the refined pose; 5: detection noise grows near the
+    #              image border; 4: re-admission
     needs = ("detect", "identify")
     Config = ResectConfig
     uses = ("meta", "catalogue")
@@ -153,8 +194,10 @@ class Resect(Stage):
         if missing:
             return self._no_fix(ctx, fix, f"{len(missing)} matched ids not in the catalogue "
                                           f"(e.g. {missing[0]!r})")
-        X = cat.xyz_km[[where[c] for c in cat_ids]]
-        D_km = np.asarray(cat.column("diameter_km"), float)[[where[c] for c in cat_ids]]
+        cat_rows = np.array([where[c] for c in cat_ids], dtype=int)
+        cat_D_all = np.asarray(cat.column("diameter_km"), float)
+        X = cat.xyz_km[cat_rows]
+        D_km = cat_D_all[cat_rows]
         X = rim_plane_points(X, D_km, cfg)
         use_cc = cfg.rim_centre_correction
         uv_det = det.uv[rows]
@@ -192,6 +235,8 @@ class Resect(Stage):
         n_snooped, max_snoop = 0, max(1, n_in // 10)
         readmit = cfg.readmit_alpha if cfg.weighted else 0.0
         n_readmitted = n_readmit_rounds = 0
+        reassoc = cfg.reassociate and readmit > 0
+        n_reassociated = n_reassoc_rounds = 0
         up_unit = X / np.linalg.norm(X, axis=1, keepdims=True)
         while True:
             n_in = int(inl.sum())
@@ -233,6 +278,47 @@ class Resect(Stage):
                     n_readmitted += int(new.sum())
                     n_readmit_rounds += 1
                     continue
+            # re-association: identify matched at its own (unweighted RANSAC) pose, so what
+            # it left out depends on its prior; at this pose the detections it did not match
+            # are paired with the catalogue craters it did not match, and the same chi2 test
+            # admits them; before any snooping, 2 rounds at most
+            if reassoc and n_snooped == 0 and n_reassoc_rounds < 2:
+                n_reassoc_rounds += 1
+                d_new, c_new = reassociation_candidates(
+                    det.uv, det.diameter_px, cat.xyz_km, cat_D_all, K, est, cfg, width=W,
+                    height=H, matched_det=rows, matched_cat=cat_rows, rim_centre=use_cc)
+                if len(d_new):
+                    Xn = rim_plane_points(cat.xyz_km[c_new], cat_D_all[c_new], cfg)
+                    Dn = cat_D_all[c_new]
+                    sn = sigma_model(det.diameter_px[d_new], sigma_px=cfg.sigma_px,
+                                     sigma_rel=cfg.sigma_rel, uv_px=det.uv_raw[d_new],
+                                     width=W, height=H, border_rel=cfg.sigma_border_rel,
+                                     border_radii=cfg.sigma_border_radii)
+                    sxy_n, sh_n = catalogue_sigmas(Dn, cfg)
+                    cov_n = point_covariance_px(Xn, K, est.R, est.t, sigma_px=sn,
+                                                sigma_xy_km=sxy_n, sigma_h_km=sh_n)
+                    off_n = (rim_centre_offset_px(Xn, Dn, K, est.R, est.t) if use_cc
+                             else np.zeros((len(d_new), 2)))
+                    up_n = Xn / np.linalg.norm(Xn, axis=1, keepdims=True)
+                    rn = reprojection_residuals(det.uv[d_new] - off_n, Xn + height_km * up_n,
+                                                K, est.R, est.t) - bias
+                    m2n = np.einsum("ni,nij,nj->n", rn, np.linalg.inv(cov_n), rn)
+                    ok = m2n <= stats.chi2.isf(readmit, 2)
+                    if ok.any():
+                        def grow(a, b, ok=ok):
+                            return np.concatenate([a, b[ok]])
+
+                        ids_n = np.asarray(cat.column("id"), dtype=object)[c_new]
+                        rows, cat_rows, cat_ids = grow(rows, d_new), grow(cat_rows, c_new), \
+                            grow(cat_ids, ids_n)
+                        X, D_km, uv_det = grow(X, Xn), grow(D_km, Dn), grow(uv_det, det.uv[d_new])
+                        off, uv = grow(off, off_n), grow(uv, det.uv[d_new] - off_n)
+                        sig, s_xy, s_h = grow(sig, sn), grow(s_xy, sxy_n), grow(s_h, sh_n)
+                        cov_px, up_unit = grow(cov_px, cov_n), grow(up_unit, up_n)
+                        inl = grow(inl, np.ones(len(ok), bool))
+                        est = replace(est, inliers=inl)
+                        n_reassociated += int(ok.sum())
+                        continue
             if snoop <= 0 or n_in - 1 < cfg.min_inliers or n_snooped >= max_snoop:
                 break
             m2 = m2_all[inl]
@@ -297,6 +383,7 @@ class Resect(Stage):
         fix["rim_centre_correction"] = use_cc
         fix["n_snooped"] = n_snooped
         fix["n_readmitted"] = n_readmitted
+        fix["n_reassociated"] = n_reassociated
         fix["rim_centre_offset_max_px"] = float(np.max(np.linalg.norm(off[inl], axis=1)))
         _write_residuals(ctx.out / "residuals.csv", camera, rows[inl], cat_ids[inl],
                          det.uv_raw[rows[inl]], X[inl], est.R, est.t, off[inl],

@@ -106,3 +106,37 @@ def test_noise_settings_must_be_valid(tmp_path):
         with pytest.raises(ConfigError, match=next(iter(bad))):
             Identify().run(ctx)
         assert not (ctx.out / "identify.json").exists()
+
+
+def test_tracking_footprint_follows_the_tilt():
+    """The catalogue search reach of tracking mode: for a nadir view it is the nadir formula;
+    tilted 30 deg, the far edge's ground point (cast at that attitude) lies within it, beyond
+    the nadir reach (version 7 took the nadir reach and lost the far side of tilted frames)."""
+    from scipy.spatial.transform import Rotation
+
+    from pipeline.selenography import R_MOON_KM
+    from stages._fix_inputs import footprint_reach_km
+
+    C = np.array([R_MOON_KM + 100.0, 0.0, 0.0])
+    K = np.array([[1000.0, 0, 500], [0, 1000.0, 500], [0, 0, 1]])
+    nadir = np.array([[0.0, 1, 0], [0, 0, -1], [-1, 0, 0]])  # rows: camera x, y, z in ME
+    half = np.arctan(np.hypot(1000, 1000) / 2 / 1000.0)
+    flat = 100.0 * np.tan(half) * 1.5 + 5.0
+    assert footprint_reach_km(C, K, 1000, 1000, extra_km=5.0) == pytest.approx(flat)
+    # (on the sphere the corner rays land a little farther than on the flat formula)
+    assert footprint_reach_km(C, K, 1000, 1000, extra_km=5.0,
+                              cam_from_world=nadir) == pytest.approx(flat, rel=0.03)
+    tilted = Rotation.from_euler("x", 30, degrees=True).as_matrix() @ nadir
+    reach = footprint_reach_km(C, K, 1000, 1000, extra_km=5.0, cam_from_world=tilted)
+    far = []
+    for u, v in [(0, 0), (1000, 0), (0, 1000), (1000, 1000)]:
+        d = tilted.T @ np.linalg.solve(K, [u, v, 1.0])
+        d /= np.linalg.norm(d)
+        b = d @ C
+        t = -b - np.sqrt(b * b - (C @ C - R_MOON_KM**2))
+        X = C + t * d
+        far.append(R_MOON_KM * np.arccos(X @ C / (np.linalg.norm(X) * np.linalg.norm(C))))
+    assert max(far) > flat
+    assert reach == pytest.approx(1.5 * max(far) + 5.0, rel=0.05)
+    # lost mode: the nadir view tilted as far as the query's tilt search
+    assert footprint_reach_km(C, K, 1000, 1000, extra_km=5.0, tilt_deg=18.0) > flat

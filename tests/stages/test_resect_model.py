@@ -82,22 +82,28 @@ def _oblique(monkeypatch):
 def test_rim_centre_correction_removes_the_perspective_bias(tmp_path, monkeypatch):
     """Detections at the rim-ellipse centres (0.3 px noise), 25 deg off nadir: the stage,
     which corrects for the offset, fixes within its covariance; with the correction off the
-    same data give a pose several of its sigmas off, or lose the large craters."""
+    same data give a pose outside its 95 % ellipsoid and several times farther (in its sigmas),
+    or lose the large craters."""
     _oblique(monkeypatch)
     sc = make_scene(tmp_path, seed=4, k1=0.0)
     max_off = _rewrite_as_ellipse_centres(tmp_path, sc)
     assert max_off > 1.5  # the scene has craters whose ellipse centre is pixels away
     _identify(tmp_path)
     on = _run(tmp_path, sc, "on", **EXACT)
-    off = _run(tmp_path, sc, "off", **EXACT, rim_centre_correction=False, snoop_alpha=0.0)
+    # (the correction alone: no snooping, no re-association, which would take back at the
+    # biased pose some of the large craters that the uncorrected RANSAC leaves out)
+    off = _run(tmp_path, sc, "off", **EXACT, rim_centre_correction=False, snoop_alpha=0.0,
+               reassociate=False)
     assert on["status"] == "fixed" and on["rim_centre_correction"]
     e = np.array(on["position_km"]) - sc["C"]
-    assert e @ np.linalg.solve(np.array(on["position_cov_km2"]), e) < 16.3
+    m2_on = e @ np.linalg.solve(np.array(on["position_cov_km2"]), e)
+    assert m2_on < 16.3
     assert on["rim_centre_offset_max_px"] > 1.5
     if off["status"] == "fixed":
         e2 = np.array(off["position_km"]) - sc["C"]
         m2 = e2 @ np.linalg.solve(np.array(off["position_cov_km2"]), e2)
-        assert m2 > 16.3 or off["n_inliers"] < on["n_inliers"]
+        assert (m2 > 7.81 and m2 > 4 * m2_on) or off["n_inliers"] < on["n_inliers"]
+        assert off["reprojection_rms_normalised"] > on["reprojection_rms_normalised"]
     else:  # the uncorrected offsets are seen as residuals far beyond the 0.3 px noise
         assert "residuals_chi2" in off["reason"], off["reason"]
 
@@ -165,3 +171,34 @@ def test_detection_noise_grows_near_the_border():
     with pytest.raises(ValueError, match="uv_px"):
         sigma_model(d, sigma_px=0.55, sigma_rel=0.011, uv_px=uv[:2], width=1000, height=1000,
                     border_rel=0.17, border_radii=3.0)
+
+
+def test_reassociation_takes_back_what_identify_left_out(tmp_path):
+    """Six true matches removed from identify's matches.csv (as a worse prior can leave them
+    out): at the refined pose resect pairs those detections with their catalogue craters again
+    and admits them by the chi2 test, so the fix has the full set; with ``reassociate`` off it
+    has six fewer. Both stay within their covariance."""
+    sc = make_scene(tmp_path, seed=4, k1=0.0)
+    _rewrite_as_ellipse_centres(tmp_path, sc)
+    _identify(tmp_path)
+    path = tmp_path / "identify" / "matches.csv"
+    with open(path, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    full = _run(tmp_path, sc, "full", **EXACT)
+    kept = [r for r in rows if r["inlier"] != "1"] + [r for r in rows if r["inlier"] == "1"][6:]
+    assert len(kept) == len(rows) - 6
+    with open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(kept)
+    on = _run(tmp_path, sc, "reassociate", **EXACT)
+    off = _run(tmp_path, sc, "noreassociate", **EXACT, reassociate=False)
+    assert full["status"] == on["status"] == off["status"] == "fixed"
+    assert full["n_reassociated"] == 0
+    assert on["n_reassociated"] >= 6
+    assert on["n_inliers"] == full["n_inliers"]
+    assert off["n_inliers"] == full["n_inliers"] - 6 and off["n_reassociated"] == 0
+    for fix in (on, off):
+        e = np.array(fix["position_km"]) - sc["C"]
+        assert e @ np.linalg.solve(np.array(fix["position_cov_km2"]), e) < 16.3
+    np.testing.assert_allclose(on["position_km"], full["position_km"], atol=1e-6)
