@@ -59,6 +59,12 @@ FIX_VARIANTS = {"default": [],
                                      "resect.max_position_sigma_gsd=1000"]}
 
 
+def sample_pose(iid: str, kind: str) -> Pose:
+    """A sample frame's reference pose: ``kind`` ``truth`` (SPICE) or ``wac_reference``."""
+    t = json.loads((REPO / "sample_images" / f"{iid}.{kind}.json").read_text())
+    return Pose.from_center(np.array(t["cam_from_world_rotation"]), np.array(t["position_km"]))
+
+
 def crater_fix(iid: str, out: Path, extra: list[str]) -> dict:
     """The pipeline's fix of a sample frame (its sidecar's prior)."""
     from pipeline.cli import main as cli_main

@@ -37,8 +37,10 @@ sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "bench"))
 
 from bench_detect import project_craters  # noqa: E402
+from bench_fix import _latest  # noqa: E402
+from bench_real_reference import sample_pose as pose_of  # noqa: E402
 
-from pipeline.camera import Pose, camera_from_sidecar, rays_world  # noqa: E402
+from pipeline.camera import camera_from_sidecar, intersect_sphere, rays_world  # noqa: E402
 from pipeline.catalogue import load_catalogue  # noqa: E402
 from pipeline.crater_detection import match_craters  # noqa: E402
 from pipeline.selenography import R_MOON_KM, xyz_to_latlon  # noqa: E402
@@ -77,11 +79,6 @@ def summary(rows: np.ndarray) -> dict:
             "north_mean_se_km": float(n.std() / se)}
 
 
-def pose_of(iid: str, kind: str) -> Pose:
-    t = json.loads((REPO / "sample_images" / f"{iid}.{kind}.json").read_text())
-    return Pose.from_center(np.array(t["cam_from_world_rotation"]), np.array(t["position_km"]))
-
-
 def frames_region(pad_deg: float = 3.0) -> tuple[float, float, float, float]:
     """(lat_lo, lat_hi, lon_lo, lon_hi) of the sample frames' footprints, grown."""
     lat, lon = [], []
@@ -89,10 +86,8 @@ def frames_region(pad_deg: float = 3.0) -> tuple[float, float, float, float]:
         side = json.loads((REPO / "sample_images" / f"{iid}.json").read_text())
         cam = camera_from_sidecar(side["camera"])
         uv = np.array([[0.0, 0.0], [cam.width, 0.0], [0.0, cam.height], [cam.width, cam.height]])
-        o, d = rays_world(cam, pose_of(iid, "wac_reference"), uv)
-        b = np.einsum("ij,ij->i", o, d)
-        t = -b - np.sqrt(b * b - (np.einsum("ij,ij->i", o, o) - R_MOON_KM**2))
-        la, lo, _ = xyz_to_latlon(o + t[:, None] * d)
+        la, lo, _ = xyz_to_latlon(intersect_sphere(*rays_world(cam, pose_of(iid, "wac_reference"),
+                                                              uv)))
         lat += list(la)
         lon += list(lo)
     return min(lat) - pad_deg, max(lat) + pad_deg, min(lon) - pad_deg, max(lon) + pad_deg
@@ -109,12 +104,7 @@ def detection_offsets(cat, tmp: Path) -> dict:
     for iid in FRAMES:
         cli_main(["run", str(REPO / "sample_images" / f"{iid}.png"), "--out", str(tmp),
                   "--to", "detect", "--no-report", "--quiet"])
-        base = tmp / iid
-        cor = base / "01_correct" / "latest"
-        det = base / "02_detect" / "latest"
-        if not det.is_dir():
-            cor = base / "01_correct" / cor.read_text().strip()
-            det = base / "02_detect" / det.read_text().strip()
+        cor, det = _latest(tmp / iid / "01_correct"), _latest(tmp / iid / "02_detect")
         az = np.radians(json.loads((cor / "mapping.json").read_text())["sun_azimuth_deg"])
         with open(det / "craters.csv") as fh:
             dr = list(csv.DictReader(fh))
@@ -175,10 +165,7 @@ def shifted_fixes(cat_path: Path, east_km: float, north_km: float, region, tmp: 
             cli_main(["run", str(REPO / "sample_images" / f"{iid}.png"), "--out",
                       str(tmp / variant), "--to", "resect", "--no-report", "--quiet", "--set",
                       "resect.max_position_sigma_gsd=1000", *extra])
-            d = tmp / variant / iid / "04_resect"
-            latest = d / "latest"
-            f = json.loads(((latest if latest.is_dir() else d / latest.read_text().strip())
-                            / "fix.json").read_text())
+            f = json.loads((_latest(tmp / variant / iid / "04_resect") / "fix.json").read_text())
             ref = pose_of(iid, "wac_reference")
             up = ref.center_km / np.linalg.norm(ref.center_km)
             al = base - (base @ up) * up

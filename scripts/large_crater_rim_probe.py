@@ -29,6 +29,7 @@ sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "bench"))
 
 from bench_detect import real_truth  # noqa: E402
+from bench_fix import _latest  # noqa: E402
 
 import pipeline.crater_detection as cd  # noqa: E402
 from pipeline.imageio import read_image  # noqa: E402
@@ -43,9 +44,7 @@ def corrected(iid: str, out: Path) -> Path:
 
     cli_main(["run", str(REPO / "sample_images" / f"{iid}.png"), "--out", str(out), "--to",
               "correct", "--no-report", "--quiet"])
-    base = out / iid / "01_correct"
-    latest = base / "latest"
-    return latest if latest.is_dir() else base / latest.read_text().strip()
+    return _latest(out / iid / "01_correct")
 
 
 def probe(iid: str, tmp: Path, *, min_diameter_px: float) -> list[dict]:

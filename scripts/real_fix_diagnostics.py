@@ -84,8 +84,8 @@ def strip_frame(run: Path, meta: Path, cat, where: dict, cfg):
     from pipeline.camera import Pose, camera_from_sidecar, project_world
     from pipeline.sidecar import load_sidecar
     from pipeline.strip import StripFrame
-    from stages._fix_inputs import read_craters, sigma_model
-    from stages.resect import rim_plane_points
+    from stages._fix_inputs import read_craters
+    from stages.resect import detection_sigmas, rim_plane_points
 
     camera = camera_from_sidecar(load_sidecar(meta).camera, path=meta)
     fix = json.loads((_latest(run / "04_resect") / "fix.json").read_text())
@@ -100,10 +100,8 @@ def strip_frame(run: Path, meta: Path, cat, where: dict, cfg):
     uv = np.array([[float(r["u_px"]), float(r["v_px"])] for r in rows])
     proj = np.array([[float(r["u_proj_px"]), float(r["v_proj_px"])] for r in rows])
     offset = proj - project_world(camera, Pose.from_center(R, C), X)[0]
-    sig = sigma_model(d_px[[int(r["detection"]) for r in rows]], sigma_px=cfg.sigma_px,
-                      sigma_rel=cfg.sigma_rel, uv_px=uv, width=camera.width,
-                      height=camera.height, border_rel=cfg.sigma_border_rel,
-                      border_radii=cfg.sigma_border_radii)
+    sig = detection_sigmas(d_px[[int(r["detection"]) for r in rows]], uv, cfg,
+                           width=camera.width, height=camera.height)
     return StripFrame(camera, R, C, uv, np.zeros(len(rows), int), sig, offset), rows_cat
 
 

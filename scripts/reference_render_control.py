@@ -27,18 +27,14 @@ sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "bench"))
 
 from bench_real_reference import BANDS, MARGIN_PX, N_PX, compare  # noqa: E402
+from bench_real_reference import sample_pose as pose_of  # noqa: E402
 
 from pipeline import simulate as sim  # noqa: E402
 from pipeline.apollo_metric import AlphaCube  # noqa: E402
-from pipeline.camera import Pose, camera_from_sidecar  # noqa: E402
+from pipeline.camera import camera_from_sidecar  # noqa: E402
 from pipeline.dem import open_dem  # noqa: E402
 from pipeline.mosaic_registration import pose_from_mosaic, render_mosaic_drape  # noqa: E402
 from pipeline.selenography import xyz_to_latlon  # noqa: E402
-
-
-def pose_of(iid: str, kind: str) -> Pose:
-    t = json.loads((REPO / "sample_images" / f"{iid}.{kind}.json").read_text())
-    return Pose.from_center(np.array(t["cam_from_world_rotation"]), np.array(t["position_km"]))
 
 
 def control(iid: str, albedo: str, dem) -> list[dict]:

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.camera import camera_from_sidecar
+from pipeline.camera import camera_from_sidecar, intersect_sphere
 from pipeline.errors import InputError, StageError
 from pipeline.selenography import R_MOON_KM
 
@@ -145,14 +145,9 @@ def footprint_reach_km(center_km, K, width: int, height: int, *, extra_km: float
     v = np.array([0.0, 0.0, 0.0, height / 2.0, height, height, height, height / 2.0])
     d = (np.asarray(cam_from_world, float).T @ np.linalg.solve(
         K, np.vstack([u, v, np.ones_like(u)]))).T
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    b = d @ C
-    disc = b * b - (rc * rc - R_MOON_KM**2)
-    hit = (disc >= 0) & (-b - np.sqrt(np.maximum(disc, 0.0)) > 0)
-    t = -b - np.sqrt(np.maximum(disc, 0.0))
-    X = C + t[:, None] * d
+    X = intersect_sphere(np.broadcast_to(C, d.shape), d)  # NaN where a ray misses
     ang = np.arccos(np.clip(X @ C / (np.linalg.norm(X, axis=1) * rc), -1.0, 1.0))
-    dist = np.where(hit, R_MOON_KM * ang, horizon)
+    dist = np.where(np.isfinite(ang), R_MOON_KM * ang, horizon)
     return float(np.max(dist)) * 1.5 + extra_km
 
 

@@ -75,6 +75,16 @@ def catalogue_sigmas(D_km, cfg: ResectConfig) -> tuple[np.ndarray, np.ndarray]:
     return s_xy, s_h
 
 
+def detection_sigmas(diameter_px, uv_raw, cfg: ResectConfig, *, width: float,
+                     height: float) -> np.ndarray:
+    """The detection noise model of the config, per coordinate, px, shape (N,):
+    :func:`stages._fix_inputs.sigma_model` with its ``sigma_*`` settings and the border
+    term (``uv_raw``: detected centres, raw pixels, shape (N, 2))."""
+    return sigma_model(diameter_px, sigma_px=cfg.sigma_px, sigma_rel=cfg.sigma_rel,
+                       uv_px=uv_raw, width=width, height=height,
+                       border_rel=cfg.sigma_border_rel, border_radii=cfg.sigma_border_radii)
+
+
 def reassociation_candidates(det_uv, det_d_px, cat_xyz, cat_d_km, K, est, cfg: ResectConfig,
                              *, width: int, height: int, matched_det, matched_cat,
                              rim_centre: bool) -> tuple[np.ndarray, np.ndarray]:
@@ -201,9 +211,7 @@ class Resect(Stage):
         X = rim_plane_points(X, D_km, cfg)
         use_cc = cfg.rim_centre_correction
         uv_det = det.uv[rows]
-        sig = sigma_model(det.diameter_px[rows], sigma_px=cfg.sigma_px, sigma_rel=cfg.sigma_rel,
-                          uv_px=det.uv_raw[rows], width=W, height=H,
-                          border_rel=cfg.sigma_border_rel, border_radii=cfg.sigma_border_radii)
+        sig = detection_sigmas(det.diameter_px[rows], det.uv_raw[rows], cfg, width=W, height=H)
         ransac = {"method": cfg.method, "width": W, "height": H, "max_error_px": cfg.max_error_px,
                   "min_inliers": cfg.min_inliers, "seed": cfg.seed}
         est = estimate_pose(uv_det, X, K, **ransac)
@@ -290,10 +298,8 @@ class Resect(Stage):
                 if len(d_new):
                     Xn = rim_plane_points(cat.xyz_km[c_new], cat_D_all[c_new], cfg)
                     Dn = cat_D_all[c_new]
-                    sn = sigma_model(det.diameter_px[d_new], sigma_px=cfg.sigma_px,
-                                     sigma_rel=cfg.sigma_rel, uv_px=det.uv_raw[d_new],
-                                     width=W, height=H, border_rel=cfg.sigma_border_rel,
-                                     border_radii=cfg.sigma_border_radii)
+                    sn = detection_sigmas(det.diameter_px[d_new], det.uv_raw[d_new], cfg,
+                                          width=W, height=H)
                     sxy_n, sh_n = catalogue_sigmas(Dn, cfg)
                     cov_n = point_covariance_px(Xn, K, est.R, est.t, sigma_px=sn,
                                                 sigma_xy_km=sxy_n, sigma_h_km=sh_n)
