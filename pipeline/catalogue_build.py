@@ -12,10 +12,18 @@ longitude conventions. This module
    diameter and their diameters differ by less than a factor ``max_diameter_ratio``; matches
    are merged greedily, best first, into groups holding at most one entry per source and
    whose members all match each other (complete linkage, so no chaining);
-3. keeps one row per group (:func:`build_catalogue`) with the position and diameter of the
-   highest-priority member (:data:`POSITION_PRIORITY`), the IAU name where an IAU entry is a
-   member, the depth where a Wang et al. entry is, every member's source, id, position and
-   offset (``members``), the LOLA height of the centre, its ME and seed coordinates and octant.
+3. corrects the regional position error of a source (:data:`REGIONAL_CORRECTION`: the
+   LROC 5-20 km catalogue, against the IAU gazetteer, Salamuniccar and Wang et al.): the
+   offsets of its shared craters from the reference members give a smooth field
+   (:func:`pipeline.regional_offsets.fit_offset_field`, kernel regression with the length
+   scale chosen by cross-validation), and every entry of that source is moved by the field
+   at its centre (columns ``shift_east_km``, ``shift_north_km``; the members keep the
+   source's own positions);
+4. keeps one row per group (:func:`build_catalogue`) with the (corrected) position and the
+   diameter of the highest-priority member (:data:`POSITION_PRIORITY`), the IAU name where an
+   IAU entry is a member, the depth where a Wang et al. entry is, every member's source, id,
+   position and offset (``members``), the LOLA height of the centre, its ME and seed
+   coordinates and octant.
 
 The thresholds (k = 0.25, ratio 1.5) come from the distributions measured on the real
 sources: see ``docs/catalogue.md``.
@@ -41,6 +49,7 @@ from scipy.spatial import cKDTree
 from pipeline import __version__
 from pipeline.catalogue import METADATA_KEY, SCHEMA
 from pipeline.errors import InputError
+from pipeline.regional_offsets import east_north_km, fit_offset_field, shift_latlon
 from pipeline.selenography import (
     R_MOON_KM,
     SEED_UNIT_RADIUS_KM,
@@ -57,12 +66,14 @@ __all__ = [
     "SOURCE_SPECS",
     "DEFAULT_SOURCES",
     "POSITION_PRIORITY",
+    "REGIONAL_CORRECTION",
     "MATCH_K",
     "MATCH_MAX_DIAMETER_RATIO",
     "read_source",
     "find_sources",
     "cross_match",
     "build_catalogue",
+    "source_offset_field",
     "write_catalogue",
     "sha256_file",
 ]
@@ -152,6 +163,15 @@ POSITION_PRIORITY: tuple[str, ...] = (
 #: same gazetteer rounded to 0.01 deg (median offset 0.1 km), so it adds no information and
 #: would only double-count IAU entries in ``n_sources``.
 DEFAULT_SOURCES: tuple[str, ...] = ("wang2022", "head2010", "lroc", "salamuniccar", "iau2015")
+
+#: Sources whose regional position error is corrected -> the reference sources the error is
+#: measured against. LROC 5-20 km lies 0.3 km west of both the IAU gazetteer and
+#: Salamuniccar over 120-180 E (and 0.2 km west of Wang et al. at 100-120 E, 30-60 N), while
+#: those agree with each other there; elsewhere it agrees with IAU to 0.03 km
+#: (``docs/catalogue.md``). Head et al. 2010 (D >= 20 km) shares no crater with it.
+REGIONAL_CORRECTION: dict[str, tuple[str, ...]] = {
+    "lroc": ("iau2015", "salamuniccar", "wang2022"),
+}
 
 
 def sha256_file(path: str | Path) -> str:
@@ -409,6 +429,7 @@ def build_catalogue(
     k: float = MATCH_K,
     max_diameter_ratio: float = MATCH_MAX_DIAMETER_RATIO,
     priority: Sequence[str] = POSITION_PRIORITY,
+    regional_correction: Mapping[str, Sequence[str]] | None = REGIONAL_CORRECTION,
     seed_unit_radius_km: float = SEED_UNIT_RADIUS_KM,
     command: str = "",
 ) -> pa.Table:
@@ -425,6 +446,10 @@ def build_catalogue(
         Match thresholds, see :func:`cross_match`.
     priority : sequence of str, optional
         Source order for the kept position and diameter, best first.
+    regional_correction : mapping or None, optional
+        Source -> reference sources: the regional error of each such source is estimated
+        against those of its references that are given (:func:`source_offset_field`) and
+        removed from its positions. None or {}: no correction.
     seed_unit_radius_km : float, optional
         Unit of the seed coordinates xi, eta, zeta (default 1738.1 km).
     command : str, optional
@@ -462,6 +487,26 @@ def build_catalogue(
            ("source_id", "lat_deg", "lon_deg", "diameter_km", "depth_km", "name")}
     labels = cross_match(cat["lat_deg"], cat["lon_deg"], cat["diameter_km"], src.astype(str),
                          k=k, max_diameter_ratio=max_diameter_ratio)
+    # regional corrections: positions of the entries (the members keep the verbatim ones)
+    lat_e, lon_e = cat["lat_deg"].copy(), cat["lon_deg"].copy()
+    shift = np.zeros((labels.size, 2))
+    corrections = {}
+    for target, refs in (regional_correction or {}).items():
+        refs = [r for r in refs if r in kinds and r != target]
+        if target not in kinds or not refs:
+            continue
+        fld, info = source_offset_field(cat, src, labels, target, refs)
+        m = src == target
+        shift[m] = fld(cat["lat_deg"][m], cat["lon_deg"][m])[0]
+        if fld.prior_sd_km > 0:
+            lat_e[m], lon_e[m] = shift_latlon(cat["lat_deg"][m], cat["lon_deg"][m], shift[m])
+        info["applied"] = {"n_entries": int(m.sum()), **{
+            f"{axis}_km": {"median": float(np.median(shift[m, a])),
+                           "p05": float(np.percentile(shift[m, a], 5)),
+                           "p95": float(np.percentile(shift[m, a], 95)),
+                           "max_abs": float(np.max(np.abs(shift[m, a])))}
+            for a, axis in enumerate(("east", "north"))}}
+        corrections[target] = info
     rank = np.array([list(priority).index(s) for s in src])
     # sort entries by (group, priority): the first entry of each group is its representative
     order = np.lexsort((rank, labels))
@@ -470,10 +515,12 @@ def build_catalogue(
     rep = order[starts]
     n_members = np.diff(np.r_[starts, lab_sorted.size])
 
-    lat, lon, dia = cat["lat_deg"][rep], cat["lon_deg"][rep], cat["diameter_km"][rep]
+    lat, lon, dia = lat_e[rep], lon_e[rep], cat["diameter_km"][rep]
     u_all = latlon_to_xyz(cat["lat_deg"], cat["lon_deg"], radius_km=1.0)
-    # labels are 0..G-1 and ``starts`` follow them: rep[g] represents group g
-    offset_km = R_MOON_KM * _angle_rad(u_all, u_all[rep[labels]])
+    u_rep = latlon_to_xyz(lat, lon, radius_km=1.0)
+    # labels are 0..G-1 and ``starts`` follow them: rep[g] represents group g; the offset
+    # is the member's own position from the row's (corrected) one
+    offset_km = R_MOON_KM * _angle_rad(u_all, u_rep[labels])
     # per group: IAU name, Wang depth, largest member offset
     name = np.full(rep.size, "", dtype=object)
     depth = np.full(rep.size, np.nan)
@@ -530,6 +577,8 @@ def build_catalogue(
         "n_sources": pa.array(n_members[row].astype(np.int8)),
         "name": pa.array(name[row].astype(str)),
         "spread_km": pa.array(spread[row].astype(np.float32)),
+        "shift_east_km": pa.array(shift[rep[row], 0].astype(np.float32)),
+        "shift_north_km": pa.array(shift[rep[row], 1].astype(np.float32)),
         "members": members.take(pa.array(row)),
     })
     if len(set(ids)) != ids.size:  # cannot happen: one representative per group
@@ -554,16 +603,88 @@ def build_catalogue(
                           "diameter, max(D)/min(D) <= max_diameter_ratio; greedy best-first "
                           "merge, one entry per source, complete linkage"},
         "position_rule": "position and diameter of the highest-priority member; priority "
-                         + " > ".join(priority),
+                         + " > ".join(priority) + "; positions of the corrected sources moved "
+                         "by their regional offset field (shift_east_km, shift_north_km)",
+        "regional_correction": corrections,
         "counts": {"entries_in": counts_in, "representatives": counts_rep,
                    "rows": int(rep.size), "entries_total": int(labels.size),
                    "duplicates_merged": int(labels.size - rep.size),
                    "groups_by_n_sources": {str(i + 1): int(c) for i, c in enumerate(hist)}},
     }
-    # the sources' own values (lat, lon, diameter) are kept verbatim in float64; derived
+    # the sources' own values (lat, lon, diameter) are kept verbatim in float64 (but for the
+    # regional correction's shift, recorded in its own columns); derived
     # quantities are float32 (rounding <= 0.12 m at 1737 km, far below any crater's
     # position uncertainty), which keeps the shipped file small
     return table.replace_schema_metadata({METADATA_KEY: json.dumps(meta, sort_keys=True)})
+
+
+def source_offset_field(cat: Mapping[str, np.ndarray], src: np.ndarray, labels: np.ndarray,
+                        target: str, refs: Sequence[str]):
+    """Fit the regional offset field of one source against reference sources.
+
+    Every group holding an entry of ``target`` and one of a reference gives an observation:
+    the reference position minus the target's (km east, north), with the standard deviation
+    ``c_s * D`` (D the pair's mean diameter; ``c_s``, per reference source, 1.4826 times the
+    median absolute deviation of the offsets over D, both axes together).
+
+    Parameters
+    ----------
+    cat : mapping
+        The entries' ``lat_deg``, ``lon_deg``, ``diameter_km`` (N,).
+    src : ndarray of str, shape (N,)
+        Each entry's source.
+    labels : ndarray of int, shape (N,)
+        Group labels from :func:`cross_match` (at most one entry per source in a group).
+    target : str
+        The source to correct.
+    refs : sequence of str
+        The reference sources.
+
+    Returns
+    -------
+    field : pipeline.regional_offsets.OffsetField
+        The fitted field, at target positions.
+    info : dict
+        Provenance: references, ``sigma_rel`` per reference, observation and outlier counts,
+        the chosen length scale and prior SD, and the cross-validation score without and with
+        the field.
+    """
+    m = src == target
+    target_of = np.full(int(labels.max()) + 1, -1)
+    target_of[labels[m]] = np.flatnonzero(m)
+    lat, lon, y, sig, sigma_rel = [], [], [], [], {}
+    for r in refs:
+        e = np.flatnonzero(src == r)
+        t = target_of[labels[e]]
+        e, t = e[t >= 0], t[t >= 0]
+        if e.size == 0:
+            continue
+        off = east_north_km(cat["lat_deg"][t], cat["lon_deg"][t], cat["lat_deg"][e],
+                            cat["lon_deg"][e])
+        dmean = 0.5 * (cat["diameter_km"][t] + cat["diameter_km"][e])
+        rel = off / dmean[:, None]
+        c = float(1.4826 * np.median(np.abs(rel - np.median(rel, axis=0))))
+        if not c > 0:
+            continue
+        sigma_rel[r] = c
+        lat.append(cat["lat_deg"][t])
+        lon.append(cat["lon_deg"][t])
+        y.append(off)
+        sig.append(c * dmean)
+    if not y:
+        fld = fit_offset_field(np.zeros(0), np.zeros(0), np.zeros((0, 2)), np.zeros(0))
+    else:
+        fld = fit_offset_field(np.concatenate(lat), np.concatenate(lon), np.concatenate(y),
+                               np.concatenate(sig))
+    none = [c["loo_chi2"] for c in fld.cv if c["prior_sd_km"] == 0.0]
+    best = [c["loo_chi2"] for c in fld.cv if c["length_scale_deg"] == fld.length_scale_deg
+            and c["prior_sd_km"] == fld.prior_sd_km]
+    info = {"references": list(sigma_rel), "sigma_rel": sigma_rel, "n_obs": fld.n_obs,
+            "n_clipped": fld.n_clipped, "length_scale_deg": fld.length_scale_deg,
+            "prior_sd_km": fld.prior_sd_km,
+            "loo_chi2_no_field": none[0] if none else None,
+            "loo_chi2_field": best[0] if best else None}
+    return fld, info
 
 
 def write_catalogue(table: pa.Table, path: str | Path) -> Path:

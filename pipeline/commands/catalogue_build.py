@@ -27,6 +27,11 @@ def register(add) -> None:
                    help="match if centre distance < K * mean diameter (default: %(default)s)")
     p.add_argument("--max-diameter-ratio", type=float, default=cb.MATCH_MAX_DIAMETER_RATIO,
                    help="match if larger/smaller diameter <= this (default: %(default)s)")
+    p.add_argument("--no-regional-correction", action="store_true",
+                   help="keep every source's positions as they are (default: correct the "
+                   "regional error of " + ", ".join(
+                       f"{t} against {'/'.join(r)}" for t, r in cb.REGIONAL_CORRECTION.items())
+                   + ")")
     p.set_defaults(func=main)
 
 
@@ -42,11 +47,15 @@ def main(args) -> int:
     command = shlex.join([
         "selenofix", "catalogue", "build", "--sources", str(args.sources), "--dem",
         str(args.dem), "--out", str(args.out), "--use", ",".join(kinds), "--k", str(args.k),
-        "--max-diameter-ratio", str(args.max_diameter_ratio)])
-    table = cb.build_catalogue(sources, dem, k=args.k,
-                               max_diameter_ratio=args.max_diameter_ratio, command=command)
+        "--max-diameter-ratio", str(args.max_diameter_ratio)]
+        + (["--no-regional-correction"] if args.no_regional_correction else []))
+    table = cb.build_catalogue(
+        sources, dem, k=args.k, max_diameter_ratio=args.max_diameter_ratio,
+        regional_correction=None if args.no_regional_correction else cb.REGIONAL_CORRECTION,
+        command=command)
     out = cb.write_catalogue(table, args.out)
     meta = json.loads(table.schema.metadata[cb.METADATA_KEY.encode()])
-    summary = {"out": str(out), "bytes": Path(out).stat().st_size, **meta["counts"]}
+    summary = {"out": str(out), "bytes": Path(out).stat().st_size, **meta["counts"],
+               "regional_correction": meta["regional_correction"]}
     print(json.dumps(summary, indent=1))
     return 0
