@@ -498,7 +498,7 @@ def build_catalogue(
         fld, info = source_offset_field(cat, src, labels, target, refs)
         m = src == target
         shift[m] = fld(cat["lat_deg"][m], cat["lon_deg"][m])[0]
-        if fld.prior_sd_km > 0:
+        if not fld.is_zero:
             lat_e[m], lon_e[m] = shift_latlon(cat["lat_deg"][m], cat["lon_deg"][m], shift[m])
         info["applied"] = {"n_entries": int(m.sum()), **{
             f"{axis}_km": {"median": float(np.median(shift[m, a])),
@@ -646,8 +646,8 @@ def source_offset_field(cat: Mapping[str, np.ndarray], src: np.ndarray, labels: 
         The fitted field, at target positions.
     info : dict
         Provenance: references, ``sigma_rel`` per reference, observation and outlier counts,
-        the chosen length scale and prior SD, and the cross-validation score without and with
-        the field.
+        and per axis the chosen mean, length scale and prior SD with the leave-one-out score
+        without any field and with the chosen one (1 for observations at their sigma).
     """
     m = src == target
     target_of = np.full(int(labels.max()) + 1, -1)
@@ -676,14 +676,20 @@ def source_offset_field(cat: Mapping[str, np.ndarray], src: np.ndarray, labels: 
     else:
         fld = fit_offset_field(np.concatenate(lat), np.concatenate(lon), np.concatenate(y),
                                np.concatenate(sig))
-    none = [c["loo_chi2"] for c in fld.cv if c["prior_sd_km"] == 0.0]
-    best = [c["loo_chi2"] for c in fld.cv if c["length_scale_deg"] == fld.length_scale_deg
-            and c["prior_sd_km"] == fld.prior_sd_km]
+    chosen = {}
+    for a, axis in enumerate(("east", "north")):
+        rows = [c for c in fld.cv if c["axis"] == axis]
+        plain = [c["loo_score"] for c in rows if c["prior_sd_km"] == 0.0 and not c["mean"]]
+        pick = [c["loo_score"] for c in rows if c["mean"] == (fld.mean_km[a] != 0.0)
+                and c["prior_sd_km"] == fld.prior_sd_km[a]
+                and (fld.prior_sd_km[a] == 0.0 or c["length_scale_deg"]
+                     == fld.length_scale_deg[a])]
+        chosen[axis] = {"mean_km": fld.mean_km[a], "length_scale_deg": fld.length_scale_deg[a],
+                        "prior_sd_km": fld.prior_sd_km[a],
+                        "loo_score_no_field": plain[0] if plain else None,
+                        "loo_score": pick[0] if pick else None}
     info = {"references": list(sigma_rel), "sigma_rel": sigma_rel, "n_obs": fld.n_obs,
-            "n_clipped": fld.n_clipped, "length_scale_deg": fld.length_scale_deg,
-            "prior_sd_km": fld.prior_sd_km,
-            "loo_chi2_no_field": none[0] if none else None,
-            "loo_chi2_field": best[0] if best else None}
+            "n_clipped": fld.n_clipped, "model": chosen}
     return fld, info
 
 

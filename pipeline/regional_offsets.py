@@ -5,22 +5,26 @@ A source catalogue's centres can be off by a few hundred metres over a region (t
 120-180 E and nowhere else: ``docs/catalogue.md``). Given the craters that this catalogue
 shares with reference catalogues, and the offset of each reference position from this
 catalogue's (km east and north along the surface), :func:`fit_offset_field` estimates the
-smooth field of that offset:
+field of that offset, each axis on its own:
 
-* each shared crater is an observation ``y_i`` (2,) km with standard deviation
-  ``sigma_i`` (its two catalogues' position noise);
-* at a point x the field is the Nadaraya-Watson mean with a Gaussian kernel in the central
-  angle, shrunk towards zero by a prior standard deviation ``tau`` of the field::
+* each shared crater is an observation ``y_i`` km with standard deviation ``sigma_i`` (its
+  two catalogues' position noise), weight ``w_i = 1 / sigma_i**2``;
+* the field is an optional global mean ``m`` (the weighted mean of the observations) plus
+  the Nadaraya-Watson mean of what is left, with a Gaussian kernel in the central angle,
+  shrunk towards zero by a prior standard deviation ``tau``::
 
-      f(x) = sum_i K_i w_i y_i / (sum_i K_i w_i + 1 / tau**2),
-      K_i = exp(-theta_i**2 / (2 l**2)),  w_i = 1 / sigma_i**2,
+      f(x) = m + sum_i K_i w_i (y_i - m) / (sum_i K_i w_i + 1 / tau**2),
+      K_i = exp(-theta_i**2 / (2 l**2)),
 
-  with the approximate standard error ``(sum_i K_i w_i + 1 / tau**2) ** -0.5`` per axis;
-* the length scale ``l`` and ``tau`` are chosen by leave-one-out cross-validation (the
-  weighted squared error of each observation predicted without itself), among them
-  ``tau = 0``: no field, chosen when no smoothing predicts better than zero;
+  with the approximate standard error ``(sum_i K_i w_i + 1 / tau**2) ** -0.5``;
+* the mean (with or without), the length scale ``l`` and ``tau`` (``tau = 0``: no regional
+  part) are chosen by leave-one-out cross-validation: the weighted squared error of each
+  observation predicted without itself. The mean, and the regional part, are kept only when
+  they lower that loss by more than one standard error of the paired difference, so with no
+  structure in the offsets the choice is "no field";
 * observations whose leave-one-out residual fails the chi-square test at ``clip_alpha``
-  (two degrees of freedom) are dropped and the choice is made again (mismatched craters).
+  (two degrees of freedom, both axes) are dropped and the choice is made again (mismatched
+  craters).
 
 :func:`east_north_km` gives the offsets in the local east/north frame and
 :func:`shift_latlon` applies a field to positions.
@@ -105,45 +109,36 @@ def shift_latlon(lat_deg, lon_deg, east_north, *, radius_km: float = R_MOON_KM):
     return lat2, (lon2 + 180.0) % 360.0 - 180.0
 
 
-def _sums(tree_q, u_obs, wy, w, length_rad):
-    """Kernel sums at the query tree's points: (S (M, 2), W (M,)) of K w y and K w."""
-    tree_o = cKDTree(u_obs)
-    chord = 2.0 * np.sin(min(_CUTOFF * length_rad, np.pi) / 2.0)
-    sdm = tree_q.sparse_distance_matrix(tree_o, chord, output_type="coo_matrix")
-    theta = 2.0 * np.arcsin(np.clip(sdm.data / 2.0, 0.0, 1.0))
-    k = np.exp(-0.5 * (theta / length_rad) ** 2)
-    m = tree_q.n
-    s = np.zeros((m, 2))
-    wsum = np.zeros(m)
-    np.add.at(wsum, sdm.row, k * w[sdm.col])
-    for a in range(2):
-        np.add.at(s[:, a], sdm.row, k * wy[sdm.col, a])
-    return s, wsum
-
-
 @dataclass(frozen=True)
 class OffsetField:
     """A fitted regional offset field (see the module docstring); call it at positions.
 
     Attributes
     ----------
-    length_scale_deg, prior_sd_km : float
-        The chosen kernel length scale and prior standard deviation (0: no field).
+    mean_km, length_scale_deg, prior_sd_km : tuple of float, (east, north)
+        Per axis: the global mean (0 when left out), the kernel length scale and the prior
+        standard deviation of the regional part (0: none).
     n_obs, n_clipped : int
         Observations given, and dropped as outliers.
     cv : list of dict
-        Per (length scale, prior SD): the leave-one-out score (mean chi-square per
-        observation, 2 expected without a field to find).
+        Per axis, mean (with or without), length scale and prior SD: the leave-one-out score
+        (mean weighted squared error per observation; 1 for a perfect model).
     """
 
-    length_scale_deg: float
-    prior_sd_km: float
+    mean_km: tuple
+    length_scale_deg: tuple
+    prior_sd_km: tuple
     n_obs: int
     n_clipped: int
     cv: list = field(repr=False)
     _u: np.ndarray = field(repr=False)
-    _wy: np.ndarray = field(repr=False)
+    _r: np.ndarray = field(repr=False)
     _w: np.ndarray = field(repr=False)
+
+    @property
+    def is_zero(self) -> bool:
+        """True when the field is zero everywhere (no mean, no regional part)."""
+        return all(m == 0.0 for m in self.mean_km) and all(t == 0.0 for t in self.prior_sd_km)
 
     def __call__(self, lat_deg, lon_deg) -> tuple[np.ndarray, np.ndarray]:
         """The field at positions.
@@ -156,35 +151,89 @@ class OffsetField:
         Returns
         -------
         offset_km : ndarray, shape (M, 2)
-            East and north offset, km (zeros when no field was chosen).
-        se_km : ndarray, shape (M,)
-            Approximate standard error per axis, km (the prior SD far from any observation;
-            0 when no field was chosen).
+            East and north offset, km.
+        se_km : ndarray, shape (M, 2)
+            Approximate standard error of the regional part, km (its prior SD far from any
+            observation; 0 on an axis without one).
         """
         lat, lon = np.asarray(lat_deg, dtype=float), np.asarray(lon_deg, dtype=float)
         if lat.ndim != 1 or lon.shape != lat.shape:
             raise ValueError("lat_deg and lon_deg must be 1-D of one length")
-        if self.prior_sd_km == 0.0 or lat.size == 0:
-            return np.zeros((lat.size, 2)), np.zeros(lat.size)
-        tree_q = cKDTree(latlon_to_xyz(lat, lon, radius_km=1.0))
-        s, wsum = _sums(tree_q, self._u, self._wy, self._w, np.radians(self.length_scale_deg))
-        den = wsum + 1.0 / self.prior_sd_km ** 2
-        return s / den[:, None], 1.0 / np.sqrt(den)
+        off = np.tile(np.asarray(self.mean_km, dtype=float), (lat.size, 1))
+        se = np.zeros((lat.size, 2))
+        if lat.size == 0:
+            return off, se
+        tree_q = tree_o = None
+        for a in range(2):
+            if self.prior_sd_km[a] == 0.0:
+                continue
+            if tree_q is None:
+                tree_q = cKDTree(latlon_to_xyz(lat, lon, radius_km=1.0))
+                tree_o = cKDTree(self._u)
+            kern = _kernel(tree_q, tree_o, np.radians(self.length_scale_deg[a]))
+            s, wsum = _sums(kern, lat.size, self._w * self._r[:, a], self._w)
+            den = wsum + 1.0 / self.prior_sd_km[a] ** 2
+            off[:, a] += s / den
+            se[:, a] = 1.0 / np.sqrt(den)
+        return off, se
 
 
-def _loo(u, y, w, length_rad, taus):
-    """Leave-one-out chi-square per observation, (len(taus), N)."""
-    tree = cKDTree(u)
-    s, wsum = _sums(tree, u, w[:, None] * y, w, length_rad)
-    s_o, w_o = s - w[:, None] * y, wsum - w  # the observation itself has K = 1
-    out = []
-    for tau in taus:
-        if tau == 0.0:
-            pred = np.zeros_like(y)
-        else:
-            pred = s_o / (w_o + 1.0 / tau ** 2)[:, None]
-        out.append(w * np.sum((y - pred) ** 2, axis=1))
-    return np.array(out)
+def _kernel(tree_q, tree_o, length_rad):
+    """Sparse kernel between two trees' points: (row, col, K) within the cutoff."""
+    chord = 2.0 * np.sin(min(_CUTOFF * length_rad, np.pi) / 2.0)
+    sdm = tree_q.sparse_distance_matrix(tree_o, chord, output_type="coo_matrix")
+    theta = 2.0 * np.arcsin(np.clip(sdm.data / 2.0, 0.0, 1.0))
+    return sdm.row, sdm.col, np.exp(-0.5 * (theta / length_rad) ** 2)
+
+
+def _sums(kern, m, wy, w):
+    """Kernel sums at the m query points: (sum K w y, sum K w), each (m,)."""
+    row, col, k = kern
+    return (np.bincount(row, weights=k * wy[col], minlength=m),
+            np.bincount(row, weights=k * w[col], minlength=m))
+
+
+def _choose_axis(kernels, y, w, taus):
+    """Cross-validated model of one axis: (chosen dict with its LOO predictions, cv rows).
+
+    ``kernels``: length scale (deg) -> sparse kernel of the observations with themselves.
+    The global mean is kept when it lowers the leave-one-out loss by more than one standard
+    error of the paired difference, and the regional part (the best length scale and prior
+    SD) likewise against the best model without one: no structure is read into noise."""
+    n = y.size
+    big_w = w.sum()
+    mean = float(np.sum(w * y) / big_w)
+    # the mean without observation i (0 where i is the only one)
+    rest = big_w - w
+    mean_loo = np.where(rest > 0, (mean * big_w - w * y) / np.where(rest > 0, rest, 1.0), 0.0)
+    rows, models = [], []
+    for use_mean in (False, True):
+        m_full = mean if use_mean else 0.0
+        m_loo = mean_loo if use_mean else np.zeros(n)
+        r = y - m_full
+        for ell, kern in kernels.items():
+            s, wsum = _sums(kern, n, w * r, w)
+            s_o, w_o = s - w * r, wsum - w  # the observation itself has K = 1
+            for tau in taus:
+                if tau == 0.0 and ell != next(iter(kernels)):
+                    continue  # without a regional part the length scale does not matter
+                pred = m_loo + (0.0 if tau == 0.0 else s_o / (w_o + 1.0 / tau ** 2))
+                loss = w * (y - pred) ** 2
+                rows.append({"mean": use_mean, "length_scale_deg": float(ell),
+                             "prior_sd_km": float(tau), "loo_score": float(loss.mean())})
+                models.append({**rows[-1], "mean_km": m_full, "pred": pred, "loss": loss})
+
+    def better(a, b):
+        """a predicts better than b by more than one standard error."""
+        d = b["loss"] - a["loss"]
+        return d.mean() > (d.std() / np.sqrt(n) if n > 1 else np.inf)
+
+    plain = [m for m in models if m["prior_sd_km"] == 0.0]
+    simple = plain[1] if len(plain) > 1 and better(plain[1], plain[0]) else plain[0]
+    regional = [m for m in models if m["prior_sd_km"] > 0.0]
+    best = min(regional, key=lambda m: m["loo_score"]) if regional else None
+    chosen = best if best is not None and better(best, simple) else simple
+    return chosen, rows
 
 
 def fit_offset_field(lat_deg, lon_deg, offset_km, sigma_km, *,
@@ -203,7 +252,7 @@ def fit_offset_field(lat_deg, lon_deg, offset_km, sigma_km, *,
         Standard deviation of each offset per axis, km (> 0).
     length_scales_deg, prior_sds_km : sequence of float, optional
         The candidates of the cross-validation (see the module docstring); ``prior_sds_km``
-        should hold 0 (no field).
+        should hold 0 (no regional part).
     clip_alpha : float, optional
         Significance of the chi-square test (2 dof) that drops an observation.
 
@@ -226,26 +275,32 @@ def fit_offset_field(lat_deg, lon_deg, offset_km, sigma_km, *,
     taus = [float(t) for t in prior_sds_km]
     keep = np.ones(n, dtype=bool)
     limit = chi2.isf(clip_alpha, 2)
+    best = None
     for it in range(3):  # choose; drop that choice's outliers; choose again (at most twice)
-        best, cv = None, []
-        if keep.any():
-            for ell in length_scales_deg:
-                scores = _loo(u[keep], y[keep], w[keep], np.radians(ell), taus).mean(axis=1)
-                for tau, sc in zip(taus, scores, strict=True):
-                    cv.append({"length_scale_deg": float(ell), "prior_sd_km": tau,
-                               "loo_chi2": float(sc)})
-                    if best is None or sc < best[0] - 1e-12:
-                        best = (sc, float(ell), tau)
-        if best is None or it == 2:
+        if not keep.any():
+            best = None
             break
-        _, ell, tau = best
-        r = np.full(n, np.inf)
-        r[keep] = _loo(u[keep], y[keep], w[keep], np.radians(ell), [tau])[0]
-        new_keep = keep & (r <= limit)
+        tree = cKDTree(u[keep])
+        kernels = {float(ell): _kernel(tree, tree, np.radians(ell)) for ell in length_scales_deg}
+        best = [_choose_axis(kernels, y[keep, a], w[keep], taus) for a in range(2)]
+        if it == 2:
+            break
+        resid = np.full(n, np.inf)
+        resid[keep] = w[keep] * sum((y[keep, a] - best[a][0]["pred"]) ** 2 for a in range(2))
+        new_keep = keep & (resid <= limit)
         if np.array_equal(new_keep, keep):
             break
         keep = new_keep
-    ell, tau = (float(length_scales_deg[0]), 0.0) if best is None else best[1:]
-    return OffsetField(length_scale_deg=ell, prior_sd_km=tau, n_obs=n,
+    if best is None:
+        zero = (0.0, 0.0)
+        return OffsetField(mean_km=zero, length_scale_deg=(float(length_scales_deg[0]),) * 2,
+                           prior_sd_km=zero, n_obs=n, n_clipped=int(n - keep.sum()), cv=[],
+                           _u=np.zeros((0, 3)), _r=np.zeros((0, 2)), _w=np.zeros(0))
+    b = [best[a][0] for a in range(2)]
+    mean = np.array([b[a]["mean_km"] for a in range(2)])
+    cv = [{"axis": ("east", "north")[a], **row} for a in range(2) for row in best[a][1]]
+    return OffsetField(mean_km=tuple(float(m) for m in mean),
+                       length_scale_deg=tuple(b[a]["length_scale_deg"] for a in range(2)),
+                       prior_sd_km=tuple(b[a]["prior_sd_km"] for a in range(2)), n_obs=n,
                        n_clipped=int(n - keep.sum()), cv=cv, _u=u[keep],
-                       _wy=(w[:, None] * y)[keep], _w=w[keep])
+                       _r=y[keep] - mean, _w=w[keep])
