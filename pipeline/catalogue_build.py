@@ -625,7 +625,8 @@ def source_offset_field(cat: Mapping[str, np.ndarray], src: np.ndarray, labels: 
     Every group holding an entry of ``target`` and one of a reference gives an observation:
     the reference position minus the target's (km east, north), with the standard deviation
     ``c_s * D`` (D the pair's mean diameter; ``c_s``, per reference source, 1.4826 times the
-    median absolute deviation of the offsets over D, both axes together).
+    median absolute deviation of the offsets over D, both axes together). The observations of
+    one target entry share its error and are left out together by the cross-validation.
 
     Parameters
     ----------
@@ -652,7 +653,7 @@ def source_offset_field(cat: Mapping[str, np.ndarray], src: np.ndarray, labels: 
     m = src == target
     target_of = np.full(int(labels.max()) + 1, -1)
     target_of[labels[m]] = np.flatnonzero(m)
-    lat, lon, y, sig, sigma_rel = [], [], [], [], {}
+    lat, lon, y, sig, grp, sigma_rel = [], [], [], [], [], {}
     for r in refs:
         e = np.flatnonzero(src == r)
         t = target_of[labels[e]]
@@ -671,11 +672,12 @@ def source_offset_field(cat: Mapping[str, np.ndarray], src: np.ndarray, labels: 
         lon.append(cat["lon_deg"][t])
         y.append(off)
         sig.append(c * dmean)
+        grp.append(t)  # one target crater against several references: one group
     if not y:
         fld = fit_offset_field(np.zeros(0), np.zeros(0), np.zeros((0, 2)), np.zeros(0))
     else:
         fld = fit_offset_field(np.concatenate(lat), np.concatenate(lon), np.concatenate(y),
-                               np.concatenate(sig))
+                               np.concatenate(sig), groups=np.concatenate(grp))
     chosen = {}
     for a, axis in enumerate(("east", "north")):
         rows = [c for c in fld.cv if c["axis"] == axis]

@@ -19,9 +19,10 @@ field of that offset, each axis on its own:
   with the approximate standard error ``(sum_i K_i w_i + 1 / tau**2) ** -0.5``;
 * the mean (with or without), the length scale ``l`` and ``tau`` (``tau = 0``: no regional
   part) are chosen by leave-one-out cross-validation: the weighted squared error of each
-  observation predicted without itself. The mean, and the regional part, are kept only when
-  they lower that loss by more than one standard error of the paired difference, so with no
-  structure in the offsets the choice is "no field";
+  observation predicted without itself (and without the observations of its group: one
+  crater seen by several reference sources shares this catalogue's error). The mean, and
+  the regional part, are kept only when they lower that loss by more than one standard error
+  of the paired difference, so with no structure in the offsets the choice is "no field";
 * observations whose leave-one-out residual fails the chi-square test at ``clip_alpha``
   (two degrees of freedom, both axes) are dropped and the choice is made again (mismatched
   craters).
@@ -193,19 +194,23 @@ def _sums(kern, m, wy, w):
             np.bincount(row, weights=k * w[col], minlength=m))
 
 
-def _choose_axis(kernels, y, w, taus):
+def _choose_axis(kernels, y, w, taus, groups):
     """Cross-validated model of one axis: (chosen dict with its LOO predictions, cv rows).
 
-    ``kernels``: length scale (deg) -> sparse kernel of the observations with themselves.
+    ``kernels``: length scale (deg) -> sparse kernel of the observations with themselves;
+    ``groups`` (N,) int: observations of one group (one crater, at one position) are left out
+    together.
     The global mean is kept when it lowers the leave-one-out loss by more than one standard
     error of the paired difference, and the regional part (the best length scale and prior
     SD) likewise against the best model without one: no structure is read into noise."""
     n = y.size
     big_w = w.sum()
     mean = float(np.sum(w * y) / big_w)
-    # the mean without observation i (0 where i is the only one)
-    rest = big_w - w
-    mean_loo = np.where(rest > 0, (mean * big_w - w * y) / np.where(rest > 0, rest, 1.0), 0.0)
+    g_w = np.bincount(groups, weights=w)[groups]  # the group's own weight and sum
+    g_wy = np.bincount(groups, weights=w * y)[groups]
+    # the mean without observation i's group (0 where it is the only one)
+    rest = big_w - g_w
+    mean_loo = np.where(rest > 0, (mean * big_w - g_wy) / np.where(rest > 0, rest, 1.0), 0.0)
     rows, models = [], []
     for use_mean in (False, True):
         m_full = mean if use_mean else 0.0
@@ -213,7 +218,8 @@ def _choose_axis(kernels, y, w, taus):
         r = y - m_full
         for ell, kern in kernels.items():
             s, wsum = _sums(kern, n, w * r, w)
-            s_o, w_o = s - w * r, wsum - w  # the observation itself has K = 1
+            # without the group (at the same position, K = 1)
+            s_o, w_o = s - (g_wy - g_w * m_full), wsum - g_w
             for tau in taus:
                 if tau == 0.0 and ell != next(iter(kernels)):
                     continue  # without a regional part the length scale does not matter
@@ -236,7 +242,7 @@ def _choose_axis(kernels, y, w, taus):
     return chosen, rows
 
 
-def fit_offset_field(lat_deg, lon_deg, offset_km, sigma_km, *,
+def fit_offset_field(lat_deg, lon_deg, offset_km, sigma_km, *, groups=None,
                      length_scales_deg=LENGTH_SCALES_DEG, prior_sds_km=PRIOR_SDS_KM,
                      clip_alpha: float = 1e-3) -> OffsetField:
     """Fit the regional offset field of a catalogue from its shared craters.
@@ -250,6 +256,10 @@ def fit_offset_field(lat_deg, lon_deg, offset_km, sigma_km, *,
         (:func:`east_north_km`).
     sigma_km : array_like, shape (N,)
         Standard deviation of each offset per axis, km (> 0).
+    groups : array_like of int, shape (N,), optional
+        Observations that share this catalogue's error (one crater against several reference
+        sources, at one position) carry one label and are left out together by the
+        cross-validation. Default: each its own.
     length_scales_deg, prior_sds_km : sequence of float, optional
         The candidates of the cross-validation (see the module docstring); ``prior_sds_km``
         should hold 0 (no regional part).
@@ -270,6 +280,10 @@ def fit_offset_field(lat_deg, lon_deg, offset_km, sigma_km, *,
         raise ValueError("offset_km must be finite and sigma_km finite and positive")
     if not (len(length_scales_deg) and len(prior_sds_km) and 0 < clip_alpha < 1):
         raise ValueError("need length scales, prior SDs and 0 < clip_alpha < 1")
+    grp = np.arange(n) if groups is None else np.asarray(groups)
+    if grp.shape != (n,):
+        raise ValueError(f"groups must be (N,), got {grp.shape}")
+    grp = np.unique(grp, return_inverse=True)[1].astype(np.int64)
     u = latlon_to_xyz(lat, lon, radius_km=1.0)
     w = 1.0 / sig ** 2
     taus = [float(t) for t in prior_sds_km]
@@ -282,7 +296,8 @@ def fit_offset_field(lat_deg, lon_deg, offset_km, sigma_km, *,
             break
         tree = cKDTree(u[keep])
         kernels = {float(ell): _kernel(tree, tree, np.radians(ell)) for ell in length_scales_deg}
-        best = [_choose_axis(kernels, y[keep, a], w[keep], taus) for a in range(2)]
+        g = np.unique(grp[keep], return_inverse=True)[1]
+        best = [_choose_axis(kernels, y[keep, a], w[keep], taus, g) for a in range(2)]
         if it == 2:
             break
         resid = np.full(n, np.inf)

@@ -1,23 +1,34 @@
-"""Regional offsets between the catalogue's sources, and the LROC offset under the Apollo frames.
+"""Regional offsets between the catalogue's sources; the LROC correction and its checks.
 
 For every crater of ``data/catalogue/unified.parquet`` that merges an LROC 5-20 km member
 with a member of another source (IAU 2015, Salamuniccar, Head 2010, Wang 2022), the other
-member's position minus the LROC member's, east and north along the surface (km), is
-summarised:
+member's position minus the LROC member's (the members keep the source files' own
+positions, before the catalogue's regional correction), east and north along the surface
+(km), is summarised:
 
 * over the whole catalogue and by 30 deg band of longitude (median, and the mean with its
   standard error);
 * inside the region of the four Apollo 15 sample frames (their WAC-reference footprints,
   grown by 3 deg).
 
-Then, for the same frames, the detections of stage ``detect`` are matched to the catalogue
-craters projected with the WAC-reference pose (``sample_images/*.wac_reference.json``) and
-the offsets (detected minus projected, px) are split by the source of the crater's position:
-along and across the direction towards the Sun in the image. Last, the four fixes (sidecar
-priors, sigma cap lifted) are rerun with the catalogue rows whose position comes from LROC,
-inside that region, moved by the IAU 2015 minus LROC offset measured there. Writes
-``bench/results/catalogue_regional_offsets.json``; docs/real-frames.md, "The shared offset".
-About 1 min.
+Then three checks of the correction that ``catalogue build`` applies to the LROC positions
+(``pipeline.regional_offsets``):
+
+1. *held-out sources*: the field fitted from one set of reference sources (IAU alone;
+   Salamuniccar and Wang) and applied to the LROC members, against the other set: the
+   offsets by band and their weighted RMS, before and after;
+2. *detections*: the detections of stage ``detect`` on the four frames, matched to the
+   catalogue craters projected with the WAC-reference pose
+   (``sample_images/*.wac_reference.json``), the offsets (detected minus projected, px)
+   split by the source of the crater's position, along and across the direction towards the
+   Sun, with the shipped (corrected) catalogue and with the LROC rows put back at the LROC
+   file's positions;
+3. *fixes*: the four frames' fixes (sidecar priors, sigma cap lifted) with both catalogues,
+   against the WAC reference, in the orbit's axes.
+
+Writes ``bench/results/catalogue_regional_offsets.json`` and the figure
+``docs/img/lroc_regional_correction.png``; docs/catalogue.md and
+docs/real-frames.md, "The shared offset". About 2 min.
 
     python scripts/catalogue_regional_offsets.py [--out FILE]
 """
@@ -131,40 +142,48 @@ def detection_offsets(cat, tmp: Path) -> dict:
     return out
 
 
-def shifted_fixes(cat_path: Path, east_km: float, north_km: float, region, tmp: Path) -> dict:
-    """The four frames' fixes (sidecar priors, sigma cap lifted) with the catalogue rows whose
-    position comes from LROC, inside ``region``, moved by (east, north) km; against the WAC
-    reference, in the orbit's axes (along-track: the SPICE baseline 0297 -> 0298)."""
+def uncorrected_catalogue(cat_path: Path, out: Path) -> tuple[Path, int]:
+    """Write the catalogue with the rows whose position comes from LROC put back at the LROC
+    file's own position (their LROC member); return the file and the number of rows moved."""
     import pyarrow as pa
     import pyarrow.parquet as pq
-    from scipy.spatial.transform import Rotation
 
-    from pipeline.cli import main as cli_main
     from pipeline.selenography import latlon_to_xyz
 
     t = pq.read_table(cat_path)
     src = np.array(t.column("source").to_pylist(), dtype=object)
     lat = t.column("lat_deg").to_numpy().copy()
     lon = t.column("lon_deg").to_numpy().copy()
-    la0, la1, lo0, lo1 = region
-    m = (src == "lroc") & (lat >= la0) & (lat <= la1) & (lon >= lo0) & (lon <= lo1)
-    lat[m] += np.degrees(north_km / R_MOON_KM)
-    lon[m] += np.degrees(east_km / (R_MOON_KM * np.cos(np.radians(lat[m]))))
+    members = t.column("members").to_pylist()
+    idx = np.flatnonzero(src == "lroc")
+    for i in idx:
+        m = next(m for m in members[i] if m["source"] == "lroc")
+        lat[i], lon[i] = m["lat_deg"], m["lon_deg"]
     X = latlon_to_xyz(lat, lon, t.column("h_km").to_numpy().astype(float))
     cols = {n: t.column(n) for n in t.column_names}
-    cols.update(lat_deg=pa.array(lat), lon_deg=pa.array(lon),
+    zero = pa.array(np.zeros(len(lat), np.float32))
+    cols.update(lat_deg=pa.array(lat), lon_deg=pa.array(lon), shift_east_km=zero,
+                shift_north_km=zero,
                 **{n: pa.array(X[:, k].astype(np.float32))
                    for k, n in enumerate(("x_km", "y_km", "z_km"))})
-    path = tmp / "shifted.parquet"
-    pq.write_table(pa.table(cols, schema=t.schema), path)
+    pq.write_table(pa.table(cols, schema=t.schema), out)
+    return out, int(idx.size)
+
+
+def fixes(catalogues: dict[str, Path], tmp: Path) -> dict:
+    """The four frames' fixes (sidecar priors, sigma cap lifted) with each catalogue, against
+    the WAC reference, in the orbit's axes (along-track: the SPICE baseline 0297 -> 0298)."""
+    from scipy.spatial.transform import Rotation
+
+    from pipeline.cli import main as cli_main
+
     base = pose_of("AS15-M-0298", "truth").center_km - pose_of("AS15-M-0297", "truth").center_km
-    out = {"n_rows_moved": int(m.sum()), "east_km": east_km, "north_km": north_km, "frames": {}}
-    for variant, extra in {"catalogue": [], "lroc_moved": ["--set", f"catalogue.path={path}"]
-                           }.items():
+    out = {}
+    for variant, path in catalogues.items():
         for iid in FRAMES:
             cli_main(["run", str(REPO / "sample_images" / f"{iid}.png"), "--out",
                       str(tmp / variant), "--to", "resect", "--no-report", "--quiet", "--set",
-                      "resect.max_position_sigma_gsd=1000", *extra])
+                      "resect.max_position_sigma_gsd=1000", "--set", f"catalogue.path={path}"])
             f = json.loads((_latest(tmp / variant / iid / "04_resect") / "fix.json").read_text())
             ref = pose_of(iid, "wac_reference")
             up = ref.center_km / np.linalg.norm(ref.center_km)
@@ -173,7 +192,7 @@ def shifted_fixes(cat_path: Path, east_km: float, north_km: float, region, tmp: 
             dC = np.array(f["position_km"]) - ref.center_km
             cov = np.array(f["position_cov_km2"])
             att = Rotation.from_matrix(np.array(f["cam_from_world_rotation"]) @ ref.R.T)
-            out["frames"].setdefault(iid, {})[variant] = {
+            out.setdefault(iid, {})[variant] = {
                 "n_inliers": f["n_inliers"], "km": float(np.linalg.norm(dC)),
                 "deg": float(np.degrees(np.linalg.norm(att.as_rotvec()))),
                 "mahalanobis": float(np.sqrt(dC @ np.linalg.solve(cov, dC))),
@@ -182,10 +201,124 @@ def shifted_fixes(cat_path: Path, east_km: float, north_km: float, region, tmp: 
     return out
 
 
+def held_out_sources(cat) -> dict:
+    """The LROC field fitted from some reference sources, checked against the others."""
+    from pipeline import catalogue_build as cb
+    from pipeline.regional_offsets import east_north_km
+
+    ent = {"lat_deg": [], "lon_deg": [], "diameter_km": []}
+    src, labels = [], []
+    for g, members in enumerate(cat.column("members")):
+        if not any(m["source"] == "lroc" for m in members):
+            continue
+        for m in members:
+            for k in ent:
+                ent[k].append(m[k])
+            src.append(m["source"])
+            labels.append(g)
+    ent = {k: np.array(v, dtype=float) for k, v in ent.items()}
+    src, labels = np.array(src), np.unique(np.array(labels), return_inverse=True)[1]
+    t_of = np.full(labels.max() + 1, -1)
+    t_of[labels[src == "lroc"]] = np.flatnonzero(src == "lroc")
+    out = {}
+    for fit_refs, test_refs in ((("iau2015",), ("salamuniccar", "wang2022")),
+                                (("salamuniccar", "wang2022"), ("iau2015",))):
+        fld, info = cb.source_offset_field(ent, src, labels, "lroc", list(fit_refs))
+        res = {"fit": list(fit_refs), "model": info["model"], "test": {}}
+        for r in test_refs:
+            e = np.flatnonzero(src == r)
+            t = t_of[labels[e]]
+            e, t = e[t >= 0], t[t >= 0]
+            y = east_north_km(ent["lat_deg"][t], ent["lon_deg"][t], ent["lat_deg"][e],
+                              ent["lon_deg"][e])
+            f, _ = fld(ent["lat_deg"][t], ent["lon_deg"][t])
+            dmean = 0.5 * (ent["diameter_km"][t] + ent["diameter_km"][e])
+            rel = y / dmean[:, None]
+            sig = 1.4826 * np.median(np.abs(rel - np.median(rel, axis=0))) * dmean
+            good = np.sum((y / sig[:, None]) ** 2, axis=1) < 13.8  # chi2(2) at 1e-3
+            lon = ent["lon_deg"][t]
+            bands = {}
+            for b in range(-180, 180, 30):
+                m = good & (lon >= b) & (lon < b + 30)
+                if m.sum() >= 10:
+                    bands[f"{b}..{b + 30}"] = {
+                        "n": int(m.sum()),
+                        "east_median_before_km": float(np.median(y[m, 0])),
+                        "east_median_after_km": float(np.median(y[m, 0] - f[m, 0])),
+                        "north_median_before_km": float(np.median(y[m, 1])),
+                        "north_median_after_km": float(np.median(y[m, 1] - f[m, 1]))}
+            w = 1.0 / sig[good] ** 2
+            res["test"][r] = {
+                "n": int(good.sum()),
+                "weighted_rms_before_km": float(np.sqrt(np.sum(w[:, None] * y[good] ** 2)
+                                                        / (2 * w.sum()))),
+                "weighted_rms_after_km": float(np.sqrt(
+                    np.sum(w[:, None] * (y[good] - f[good]) ** 2) / (2 * w.sum()))),
+                "by_longitude": bands}
+        out["fit_" + "+".join(fit_refs)] = res
+    return out
+
+
+def plot_correction(cat, region, path: Path) -> Path:
+    """Figure: the LROC shift east over the Moon, and IAU minus LROC by band before/after."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from pipeline.regional_offsets import east_north_km
+
+    src = cat.column("source")
+    m = src == "lroc"
+    lat, lon = cat.column("lat_deg"), cat.column("lon_deg")
+    shift = cat.column("shift_east_km")
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(12, 4.2), gridspec_kw={"width_ratios": [1.6, 1]})
+    sc = a1.scatter(lon[m], lat[m], c=shift[m], s=1.5, cmap="RdBu_r", vmin=-0.4, vmax=0.4,
+                    rasterized=True)
+    la0, la1, lo0, lo1 = region
+    a1.add_patch(plt.Rectangle((lo0, la0), lo1 - lo0, la1 - la0, fill=False, color="k", lw=1))
+    a1.annotate("Apollo 15 frames", (lo0, la1 + 1), fontsize=7, ha="right")
+    a1.set_xlim(-180, 180)
+    a1.set_ylim(-62, 62)
+    a1.set_xlabel("longitude, deg E")
+    a1.set_ylabel("latitude, deg")
+    a1.set_title("shift applied to each LROC 5-20 km crater, east (km)", fontsize=9)
+    fig.colorbar(sc, ax=a1, shrink=0.85)
+    before, after = [], []
+    for i in np.flatnonzero(m):
+        by = {mm["source"]: mm for mm in cat.table.column("members")[int(i)].as_py()}
+        if "iau2015" not in by:
+            continue
+        iau, raw = by["iau2015"], by["lroc"]
+        args = (np.array([iau["lat_deg"]]), np.array([iau["lon_deg"]]))
+        before.append((lon[i], *east_north_km(np.array([raw["lat_deg"]]),
+                                               np.array([raw["lon_deg"]]), *args)[0]))
+        after.append((lon[i], *east_north_km(lat[i:i + 1], lon[i:i + 1], *args)[0]))
+    centres = np.arange(-175, 180, 10)
+    for rows, name, mk in ((np.array(before), "LROC file", "o-"),
+                           (np.array(after), "corrected", "s-")):
+        med = [np.median(rows[(rows[:, 0] >= c - 5) & (rows[:, 0] < c + 5), 1])
+               if np.sum((rows[:, 0] >= c - 5) & (rows[:, 0] < c + 5)) >= 8 else np.nan
+               for c in centres]
+        a2.plot(centres, med, mk, ms=3, label=name)
+    a2.axhline(0, color="0.5", lw=0.8)
+    a2.set_xlabel("longitude, deg E (10 deg bands, >= 8 craters)")
+    a2.set_ylabel("IAU 2015 minus LROC, east (km, median)")
+    a2.set_title(f"against the IAU gazetteer ({len(before)} shared craters)", fontsize=9)
+    a2.legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path,
                     default=REPO / "bench/results/catalogue_regional_offsets.json")
+    ap.add_argument("--figure", type=Path,
+                    default=REPO / "docs/img/lroc_regional_correction.png")
     a = ap.parse_args(argv)
     cat = load_catalogue()
     offs = member_offsets(cat)
@@ -200,13 +333,27 @@ def main(argv=None) -> int:
                   & (rows[:, 1] <= lo1))
         res["sources"][s] = {"all": summary(rows), "by_longitude": bands,
                              "frames_region": summary(rows[inside])}
+    res["correction"] = cat.metadata.get("regional_correction", {})
+    shift = np.column_stack([cat.column("shift_east_km"), cat.column("shift_north_km")])
+    rows = cat.column("source") == "lroc"
+    la, lo = cat.column("lat_deg"), cat.column("lon_deg")
+    inside = rows & (la >= la0) & (la <= la1) & (lo >= lo0) & (lo <= lo1)
+    res["correction_in_frames_region"] = {
+        "n_rows": int(inside.sum()), "east_mean_km": float(shift[inside, 0].mean()),
+        "north_mean_km": float(shift[inside, 1].mean())}
+    res["held_out_sources"] = held_out_sources(cat)
     with tempfile.TemporaryDirectory(prefix="cat_offsets_") as tmp:
-        res["detections_vs_wac_reference"] = detection_offsets(cat, Path(tmp))
-        iau = res["sources"]["iau2015"]["frames_region"]
-        res["fixes_with_lroc_moved"] = shifted_fixes(
-            REPO / "data/catalogue/unified.parquet", iau["east_mean_km"], iau["north_mean_km"],
-            (la0, la1, lo0, lo1), Path(tmp))
+        tmp = Path(tmp)
+        raw_path, n_moved = uncorrected_catalogue(REPO / "data/catalogue/unified.parquet",
+                                                  tmp / "uncorrected.parquet")
+        res["detections_vs_wac_reference"] = {
+            "corrected": detection_offsets(cat, tmp / "det"),
+            "uncorrected": detection_offsets(load_catalogue(raw_path), tmp / "det")}
+        res["fixes"] = {"n_lroc_rows_uncorrected": n_moved, "frames": fixes(
+            {"uncorrected": raw_path, "corrected": REPO / "data/catalogue/unified.parquet"},
+            tmp)}
     a.out.write_text(json.dumps(res, indent=1) + "\n")
+    plot_correction(cat, (la0, la1, lo0, lo1), a.figure)
     print(f"frames' region: lat {la0:.1f}..{la1:.1f}, lon {lo0:.1f}..{lo1:.1f}")
     for s, r in res["sources"].items():
         f, g = r["frames_region"], r["all"]
@@ -223,15 +370,25 @@ def main(argv=None) -> int:
             if v["n"] >= 20:
                 print(f"   lon {band:>10s}: n {v['n']:5d}, east {v['east_median_km']:+.3f} km, "
                       f"north {v['north_median_km']:+.3f} km")
-    for s, v in res["detections_vs_wac_reference"].items():
-        print(f"detections on the frames, position from {s}: n {v['n']}, along the Sun "
-              f"{v['along_sun_mean_px']:+.2f} +- {v['along_sun_mean_se_px']:.2f} px (mean), "
-              f"across {v['across_median_px']:+.2f} px (median)")
-    sh = res["fixes_with_lroc_moved"]
-    print(f"fixes with the {sh['n_rows_moved']} LROC rows of the region moved by "
-          f"{sh['east_km']:+.2f} km east, {sh['north_km']:+.2f} km north (IAU - LROC there):")
-    for iid, v in sh["frames"].items():
-        a, b = v["catalogue"], v["lroc_moved"]
+    c = res["correction_in_frames_region"]
+    print(f"correction of the {c['n_rows']} LROC rows of the frames' region: "
+          f"{c['east_mean_km']:+.2f} km east, {c['north_mean_km']:+.2f} km north (mean)")
+    for name, h in res["held_out_sources"].items():
+        for r, v in h["test"].items():
+            print(f"{name} -> {r}: n {v['n']}, weighted RMS {v['weighted_rms_before_km']:.3f} "
+                  f"-> {v['weighted_rms_after_km']:.3f} km")
+            for band, b in v["by_longitude"].items():
+                print(f"   lon {band:>10s}: n {b['n']:4d}, east {b['east_median_before_km']:+.3f}"
+                      f" -> {b['east_median_after_km']:+.3f}, north "
+                      f"{b['north_median_before_km']:+.3f} -> {b['north_median_after_km']:+.3f}")
+    for variant, d in res["detections_vs_wac_reference"].items():
+        for s, v in d.items():
+            print(f"detections ({variant}), position from {s}: n {v['n']}, along the Sun "
+                  f"{v['along_sun_mean_px']:+.2f} +- {v['along_sun_mean_se_px']:.2f} px (mean), "
+                  f"across {v['across_median_px']:+.2f} px (median)")
+    print("fixes (sidecar priors, cap lifted) from the WAC reference, uncorrected -> corrected:")
+    for iid, v in res["fixes"]["frames"].items():
+        a, b = v["uncorrected"], v["corrected"]
         print(f"  {iid}: {a['km']:.2f} km, {a['deg']:.3f} deg (m {a['mahalanobis']:.1f}, along "
               f"{a['along_cross_radial_km'][0]:+.2f}) -> {b['km']:.2f} km, {b['deg']:.3f} deg "
               f"(m {b['mahalanobis']:.1f}, along {b['along_cross_radial_km'][0]:+.2f}, across "

@@ -17,6 +17,7 @@ from pipeline.catalogue import DEFAULT_CATALOGUE, load_catalogue
 from pipeline.cli import main as cli_main
 from pipeline.dem import open_dem
 from pipeline.errors import InputError
+from pipeline.regional_offsets import east_north_km, shift_latlon
 
 REPO = Path(__file__).resolve().parents[2]
 DEM = REPO / "data" / "dem" / "LDEM_4.LBL"
@@ -215,3 +216,53 @@ def test_rebuild_from_shared_sources_matches_shipped_file(shared_data):
     meta = json.loads(shipped.schema.metadata[cb.METADATA_KEY.encode()])
     assert {s["source"]: s["sha256"] for s in meta["sources"]} == {
         k: cb.sha256_file(p) for k, p in sources.items()}
+
+
+def test_regional_correction_removes_a_source_offset_over_a_region():
+    # 2000 craters seen by LROC and IAU; LROC lies 0.4 km west over 120-180 E: the field is
+    # estimated from the shared craters and removed from every LROC entry, in the region only
+    rng = np.random.default_rng(7)
+    n = 2000
+    lat = np.degrees(np.arcsin(rng.uniform(-0.8, 0.8, n)))
+    lon = rng.uniform(-180.0, 180.0, n)
+    d = rng.uniform(6.0, 18.0, n)
+    west = np.where((lon > 120.0) & (lon < 180.0), -0.4, 0.0)
+    e_iau, e_lroc = (rng.normal(size=(n, 2)) * 0.1 for _ in range(2))
+    lat_i, lon_i = shift_latlon(lat, lon, e_iau)
+    lat_l, lon_l = shift_latlon(lat, lon, e_lroc + np.column_stack([west, np.zeros(n)]))
+    src = np.array(["lroc"] * n + ["iau2015"] * n)
+    cat = {"lat_deg": np.r_[lat_l, lat_i], "lon_deg": np.r_[lon_l, lon_i],
+           "diameter_km": np.r_[d, d]}
+    labels = np.r_[np.arange(n), np.arange(n)]
+    fld, info = cb.source_offset_field(cat, src, labels, "lroc", ["iau2015", "salamuniccar"])
+    assert info["references"] == ["iau2015"] and info["n_obs"] == n
+    assert info["model"]["east"]["prior_sd_km"] > 0
+    got, _ = fld(lat_l, lon_l)
+    inner = (lon > 130) & (lon < 170)
+    far = (lon > -150) & (lon < 110)
+    assert np.median(got[inner, 0]) == pytest.approx(0.4, abs=0.05)
+    assert abs(np.median(got[far, 0])) < 0.03 and np.all(np.abs(got[:, 1]) < 0.05)
+    # the corrected LROC positions agree with the truth to the noise
+    fixed = shift_latlon(lat_l, lon_l, got)
+    res = east_north_km(lat, lon, *fixed)
+    assert np.sqrt(np.mean(res[inner] ** 2)) < 0.15  # km, against 0.4 km before
+
+
+def test_cli_build_without_regional_correction(tmp_path):
+    folder = _write_sources(tmp_path / "src")
+    out = tmp_path / "u.parquet"
+    with redirect_stdout(io.StringIO()):
+        assert cli_main(["catalogue", "build", "--sources", str(folder), "--dem", str(DEM),
+                         "--out", str(out), "--no-regional-correction"]) == 0
+    cat = load_catalogue(out)
+    assert cat.metadata["regional_correction"] == {}
+    assert "--no-regional-correction" in cat.metadata["command"]
+    assert np.all(cat.column("shift_east_km") == 0) and np.all(cat.column("shift_north_km") == 0)
+    # with it (the default), one LROC/Wang pair is too little to estimate a field from (its
+    # noise is the pairs' spread)
+    with redirect_stdout(io.StringIO()):
+        assert cli_main(["catalogue", "build", "--sources", str(folder), "--dem", str(DEM),
+                         "--out", str(out)]) == 0
+    meta = load_catalogue(out).metadata["regional_correction"]["lroc"]
+    assert meta["n_obs"] == 0 and meta["references"] == []
+    assert meta["model"]["east"]["prior_sd_km"] == 0 and meta["model"]["east"]["mean_km"] == 0

@@ -107,3 +107,23 @@ def test_shipped_catalogue_lroc_rows_agree_with_the_iau_gazetteer_over_120_180_e
     assert abs(np.median(after[:, 0])) < 0.08
     shift = np.column_stack([cat.column("shift_east_km"), cat.column("shift_north_km")])
     assert np.all(shift[src != "lroc"] == 0) and np.all(np.abs(shift) < 0.5)
+
+
+def test_cross_validation_leaves_a_crater_out_with_its_twins():
+    # no field, but every crater of this catalogue is seen by two references, so its own
+    # error (0.3 km, much larger than the references' 0.05 km) is in both observations:
+    # left out one at a time, each is "predicted" by its twin at distance 0
+    rng = np.random.default_rng(8)
+    n = 1500
+    lat, lon = _points(rng, n)
+    own = rng.normal(size=(n, 2)) * 0.3
+    y = np.repeat(own, 2, axis=0) + rng.normal(size=(2 * n, 2)) * 0.05
+    la, lo = np.repeat(lat, 2), np.repeat(lon, 2)
+    sig = np.full(2 * n, np.hypot(0.3, 0.05))
+    leaky = ro.fit_offset_field(la, lo, y, sig)
+    fair = ro.fit_offset_field(la, lo, y, sig, groups=np.repeat(np.arange(n), 2))
+    q = _points(np.random.default_rng(9), 300)
+    assert leaky.prior_sd_km[0] > 0 and leaky.length_scale_deg[0] == 1.0  # fits the twins
+    assert np.sqrt(np.mean(fair(*q)[0] ** 2)) < 0.01  # km: no field
+    with pytest.raises(ValueError):
+        ro.fit_offset_field(la, lo, y, sig, groups=np.arange(3))
