@@ -11,10 +11,11 @@ import numpy as np
 
 from pipeline.errors import InputError
 
-#: Printed columns (``members`` is nested and left out), then the distance from the centre.
+#: Printed columns (``members`` is nested and left out; those a catalogue lacks are skipped),
+#: then the distance from the centre.
 COLUMNS = ("id", "name", "source", "source_id", "n_sources", "lat_deg", "lon_deg",
            "diameter_km", "depth_km", "h_km", "radius_km", "x_km", "y_km", "z_km",
-           "xi", "eta", "zeta", "octant")
+           "xi", "eta", "zeta", "octant", "shift_east_km", "shift_north_km")
 
 
 def register(add) -> None:

@@ -269,6 +269,9 @@ def test_cli_select_csv_and_json(tmp_path):
     rows = list(csv.DictReader(io.StringIO(buf.getvalue())))
     assert "Copernicus" in [r["name"] for r in rows]
     assert all(float(r["distance_km"]) <= 60 * np.sqrt(3) for r in rows)
+    # the regional correction applied to each row (0 but for LROC's): shown with the row
+    assert all(float(r["shift_east_km"]) == 0 == float(r["shift_north_km"]) for r in rows
+               if r["source"] != "lroc")
     buf = io.StringIO()
     with redirect_stdout(buf):
         rc = cli_main(["catalogue", "select", "--lat", "9.62", "--lon", "339.92", "--radius",
