@@ -73,6 +73,8 @@ __all__ = [
     "find_sources",
     "cross_match",
     "build_catalogue",
+    "shared_offsets",
+    "pair_sigma_rel",
     "source_offset_field",
     "write_catalogue",
     "sha256_file",
@@ -618,6 +620,48 @@ def build_catalogue(
     return table.replace_schema_metadata({METADATA_KEY: json.dumps(meta, sort_keys=True)})
 
 
+def shared_offsets(cat: Mapping[str, np.ndarray], src: np.ndarray, labels: np.ndarray,
+                   target: str, ref: str):
+    """The craters one source shares with another: their entries and position offsets.
+
+    Parameters
+    ----------
+    cat : mapping
+        The entries' ``lat_deg``, ``lon_deg``, ``diameter_km`` (N,).
+    src : ndarray of str, shape (N,)
+        Each entry's source.
+    labels : ndarray of int, shape (N,)
+        Group labels from :func:`cross_match` (at most one entry per source in a group).
+    target, ref : str
+        The two sources.
+
+    Returns
+    -------
+    t, e : ndarray of int, shape (P,)
+        The target's and the reference's entry of each shared crater.
+    offset_km : ndarray, shape (P, 2)
+        Reference position minus the target's, km east and north.
+    dmean_km : ndarray, shape (P,)
+        The pair's mean diameter, km.
+    """
+    target_of = np.full(int(labels.max()) + 1 if labels.size else 0, -1)
+    m = src == target
+    target_of[labels[m]] = np.flatnonzero(m)
+    e = np.flatnonzero(src == ref)
+    t = target_of[labels[e]]
+    e, t = e[t >= 0], t[t >= 0]
+    off = east_north_km(cat["lat_deg"][t], cat["lon_deg"][t], cat["lat_deg"][e],
+                        cat["lon_deg"][e])
+    return t, e, off, 0.5 * (cat["diameter_km"][t] + cat["diameter_km"][e])
+
+
+def pair_sigma_rel(offset_km: np.ndarray, dmean_km: np.ndarray) -> float:
+    """Per-axis noise of a pair of sources' offsets over D: 1.4826 x the median absolute
+    deviation of ``offset_km / dmean_km`` ((P, 2) / (P,)), both axes together."""
+    rel = np.asarray(offset_km, float) / np.asarray(dmean_km, float)[:, None]
+    return float(1.4826 * np.median(np.abs(rel - np.median(rel, axis=0))))
+
+
 def source_offset_field(cat: Mapping[str, np.ndarray], src: np.ndarray, labels: np.ndarray,
                         target: str, refs: Sequence[str]):
     """Fit the regional offset field of one source against reference sources.
@@ -650,21 +694,10 @@ def source_offset_field(cat: Mapping[str, np.ndarray], src: np.ndarray, labels: 
         and per axis the chosen mean, length scale and prior SD with the leave-one-out score
         without any field and with the chosen one (1 for observations at their sigma).
     """
-    m = src == target
-    target_of = np.full(int(labels.max()) + 1, -1)
-    target_of[labels[m]] = np.flatnonzero(m)
     lat, lon, y, sig, grp, sigma_rel = [], [], [], [], [], {}
     for r in refs:
-        e = np.flatnonzero(src == r)
-        t = target_of[labels[e]]
-        e, t = e[t >= 0], t[t >= 0]
-        if e.size == 0:
-            continue
-        off = east_north_km(cat["lat_deg"][t], cat["lon_deg"][t], cat["lat_deg"][e],
-                            cat["lon_deg"][e])
-        dmean = 0.5 * (cat["diameter_km"][t] + cat["diameter_km"][e])
-        rel = off / dmean[:, None]
-        c = float(1.4826 * np.median(np.abs(rel - np.median(rel, axis=0))))
+        t, _, off, dmean = shared_offsets(cat, src, labels, target, r)
+        c = pair_sigma_rel(off, dmean) if t.size else 0.0
         if not c > 0:
             continue
         sigma_rel[r] = c
@@ -678,18 +711,11 @@ def source_offset_field(cat: Mapping[str, np.ndarray], src: np.ndarray, labels: 
     else:
         fld = fit_offset_field(np.concatenate(lat), np.concatenate(lon), np.concatenate(y),
                                np.concatenate(sig), groups=np.concatenate(grp))
-    chosen = {}
-    for a, axis in enumerate(("east", "north")):
-        rows = [c for c in fld.cv if c["axis"] == axis]
-        plain = [c["loo_score"] for c in rows if c["prior_sd_km"] == 0.0 and not c["mean"]]
-        pick = [c["loo_score"] for c in rows if c["mean"] == (fld.mean_km[a] != 0.0)
-                and c["prior_sd_km"] == fld.prior_sd_km[a]
-                and (fld.prior_sd_km[a] == 0.0 or c["length_scale_deg"]
-                     == fld.length_scale_deg[a])]
-        chosen[axis] = {"mean_km": fld.mean_km[a], "length_scale_deg": fld.length_scale_deg[a],
-                        "prior_sd_km": fld.prior_sd_km[a],
-                        "loo_score_no_field": plain[0] if plain else None,
-                        "loo_score": pick[0] if pick else None}
+    chosen = {axis: {"mean_km": fld.mean_km[a], "length_scale_deg": fld.length_scale_deg[a],
+                     "prior_sd_km": fld.prior_sd_km[a],
+                     "loo_score_no_field": fld.loo_score_no_field[a],
+                     "loo_score": fld.loo_score[a]}
+              for a, axis in enumerate(("east", "north"))}
     info = {"references": list(sigma_rel), "sigma_rel": sigma_rel, "n_obs": fld.n_obs,
             "n_clipped": fld.n_clipped, "model": chosen}
     return fld, info

@@ -124,6 +124,8 @@ class OffsetField:
     cv : list of dict
         Per axis, mean (with or without), length scale and prior SD: the leave-one-out score
         (mean weighted squared error per observation; 1 for a perfect model).
+    loo_score, loo_score_no_field : tuple of float or None, (east, north)
+        That score of the chosen model, and of no field at all (None without observations).
     """
 
     mean_km: tuple
@@ -132,6 +134,8 @@ class OffsetField:
     n_obs: int
     n_clipped: int
     cv: list = field(repr=False)
+    loo_score: tuple
+    loo_score_no_field: tuple
     _u: np.ndarray = field(repr=False)
     _r: np.ndarray = field(repr=False)
     _w: np.ndarray = field(repr=False)
@@ -242,6 +246,12 @@ def _choose_axis(kernels, y, w, taus, groups):
     return chosen, rows
 
 
+def _plain_score(rows):
+    """The leave-one-out score of "no mean, no regional part" among an axis' cv rows."""
+    return next((r["loo_score"] for r in rows if not r["mean"] and r["prior_sd_km"] == 0.0),
+                None)
+
+
 def fit_offset_field(lat_deg, lon_deg, offset_km, sigma_km, *, groups=None,
                      length_scales_deg=LENGTH_SCALES_DEG, prior_sds_km=PRIOR_SDS_KM,
                      clip_alpha: float = 1e-3) -> OffsetField:
@@ -310,6 +320,7 @@ def fit_offset_field(lat_deg, lon_deg, offset_km, sigma_km, *, groups=None,
         zero = (0.0, 0.0)
         return OffsetField(mean_km=zero, length_scale_deg=(float(length_scales_deg[0]),) * 2,
                            prior_sd_km=zero, n_obs=n, n_clipped=int(n - keep.sum()), cv=[],
+                           loo_score=(None, None), loo_score_no_field=(None, None),
                            _u=np.zeros((0, 3)), _r=np.zeros((0, 2)), _w=np.zeros(0))
     b = [best[a][0] for a in range(2)]
     mean = np.array([b[a]["mean_km"] for a in range(2)])
@@ -317,5 +328,7 @@ def fit_offset_field(lat_deg, lon_deg, offset_km, sigma_km, *, groups=None,
     return OffsetField(mean_km=tuple(float(m) for m in mean),
                        length_scale_deg=tuple(b[a]["length_scale_deg"] for a in range(2)),
                        prior_sd_km=tuple(b[a]["prior_sd_km"] for a in range(2)), n_obs=n,
-                       n_clipped=int(n - keep.sum()), cv=cv, _u=u[keep],
-                       _r=y[keep] - mean, _w=w[keep])
+                       n_clipped=int(n - keep.sum()), cv=cv,
+                       loo_score=tuple(b[a]["loo_score"] for a in range(2)),
+                       loo_score_no_field=tuple(_plain_score(best[a][1]) for a in range(2)),
+                       _u=u[keep], _r=y[keep] - mean, _w=w[keep])

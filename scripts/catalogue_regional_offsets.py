@@ -54,7 +54,7 @@ from bench_real_reference import sample_pose as pose_of  # noqa: E402
 from pipeline.camera import camera_from_sidecar, intersect_sphere, rays_world  # noqa: E402
 from pipeline.catalogue import load_catalogue  # noqa: E402
 from pipeline.crater_detection import match_craters  # noqa: E402
-from pipeline.selenography import R_MOON_KM, xyz_to_latlon  # noqa: E402
+from pipeline.selenography import xyz_to_latlon  # noqa: E402
 
 FRAMES = ("AS15-M-0295", "AS15-M-0296", "AS15-M-0297", "AS15-M-0298")
 OTHERS = ("iau2015", "salamuniccar", "head2010", "wang2022")
@@ -62,21 +62,23 @@ OTHERS = ("iau2015", "salamuniccar", "head2010", "wang2022")
 
 def member_offsets(cat) -> dict[str, np.ndarray]:
     """Per other source: rows (lat, lon, east km, north km) of its member minus the LROC one."""
-    out = {s: [] for s in OTHERS}
+    from pipeline.regional_offsets import east_north_km
+
+    pairs = {s: [] for s in OTHERS}  # (LROC lat, lon, other lat, lon)
     for members in cat.column("members"):
         by = {m["source"]: m for m in members}
         ref = by.get("lroc")
         if ref is None:
             continue
         for s in OTHERS:
-            m = by.get(s)
-            if m is None:
-                continue
-            dlon = (m["lon_deg"] - ref["lon_deg"] + 180.0) % 360.0 - 180.0
-            east = np.radians(dlon) * np.cos(np.radians(ref["lat_deg"])) * R_MOON_KM
-            north = np.radians(m["lat_deg"] - ref["lat_deg"]) * R_MOON_KM
-            out[s].append((ref["lat_deg"], ref["lon_deg"], east, north))
-    return {s: np.array(v).reshape(-1, 4) for s, v in out.items()}
+            if s in by:
+                pairs[s].append((ref["lat_deg"], ref["lon_deg"], by[s]["lat_deg"],
+                                 by[s]["lon_deg"]))
+    out = {}
+    for s, v in pairs.items():
+        a = np.array(v, dtype=float).reshape(-1, 4)
+        out[s] = np.c_[a[:, :2], east_north_km(*a.T)]
+    return out
 
 
 def summary(rows: np.ndarray) -> dict:
@@ -204,7 +206,6 @@ def fixes(catalogues: dict[str, Path], tmp: Path) -> dict:
 def held_out_sources(cat) -> dict:
     """The LROC field fitted from some reference sources, checked against the others."""
     from pipeline import catalogue_build as cb
-    from pipeline.regional_offsets import east_north_km
 
     ent = {"lat_deg": [], "lon_deg": [], "diameter_km": []}
     src, labels = [], []
@@ -218,23 +219,15 @@ def held_out_sources(cat) -> dict:
             labels.append(g)
     ent = {k: np.array(v, dtype=float) for k, v in ent.items()}
     src, labels = np.array(src), np.unique(np.array(labels), return_inverse=True)[1]
-    t_of = np.full(labels.max() + 1, -1)
-    t_of[labels[src == "lroc"]] = np.flatnonzero(src == "lroc")
     out = {}
     for fit_refs, test_refs in ((("iau2015",), ("salamuniccar", "wang2022")),
                                 (("salamuniccar", "wang2022"), ("iau2015",))):
         fld, info = cb.source_offset_field(ent, src, labels, "lroc", list(fit_refs))
         res = {"fit": list(fit_refs), "model": info["model"], "test": {}}
         for r in test_refs:
-            e = np.flatnonzero(src == r)
-            t = t_of[labels[e]]
-            e, t = e[t >= 0], t[t >= 0]
-            y = east_north_km(ent["lat_deg"][t], ent["lon_deg"][t], ent["lat_deg"][e],
-                              ent["lon_deg"][e])
+            t, _, y, dmean = cb.shared_offsets(ent, src, labels, "lroc", r)
             f, _ = fld(ent["lat_deg"][t], ent["lon_deg"][t])
-            dmean = 0.5 * (ent["diameter_km"][t] + ent["diameter_km"][e])
-            rel = y / dmean[:, None]
-            sig = 1.4826 * np.median(np.abs(rel - np.median(rel, axis=0))) * dmean
+            sig = cb.pair_sigma_rel(y, dmean) * dmean
             good = np.sum((y / sig[:, None]) ** 2, axis=1) < 13.8  # chi2(2) at 1e-3
             lon = ent["lon_deg"][t]
             bands = {}
@@ -259,6 +252,27 @@ def held_out_sources(cat) -> dict:
     return out
 
 
+def iau_minus_lroc(cat):
+    """For the rows whose position comes from LROC and that have an IAU 2015 member: the row
+    indices (M,), and the IAU member's position minus the LROC file's and minus the row's
+    (corrected) one, (M, 2) km east and north each."""
+    from pipeline.regional_offsets import east_north_km
+
+    mt = cat.members_table()
+    row = mt.column("row").to_numpy()
+    ms = np.asarray(mt.column("source").to_pylist(), dtype=object)
+    mlat, mlon = mt.column("lat_deg").to_numpy(), mt.column("lon_deg").to_numpy()
+    lroc_rows = cat.column("source") == "lroc"
+    own = (ms == "lroc") & lroc_rows[row]
+    iau = (ms == "iau2015") & lroc_rows[row]
+    both, i_own, i_iau = np.intersect1d(row[own], row[iau], return_indices=True)
+    ia_lat, ia_lon = mlat[iau][i_iau], mlon[iau][i_iau]
+    before = east_north_km(mlat[own][i_own], mlon[own][i_own], ia_lat, ia_lon)
+    after = east_north_km(cat.column("lat_deg")[both], cat.column("lon_deg")[both], ia_lat,
+                          ia_lon)
+    return both, before, after
+
+
 def plot_correction(cat, region, path: Path) -> Path:
     """Figure: the LROC shift east over the Moon, and IAU minus LROC by band before/after."""
     import matplotlib
@@ -266,7 +280,6 @@ def plot_correction(cat, region, path: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from pipeline.regional_offsets import east_north_km
 
     src = cat.column("source")
     m = src == "lroc"
@@ -284,16 +297,8 @@ def plot_correction(cat, region, path: Path) -> Path:
     a1.set_ylabel("latitude, deg")
     a1.set_title("shift applied to each LROC 5-20 km crater, east (km)", fontsize=9)
     fig.colorbar(sc, ax=a1, shrink=0.85)
-    before, after = [], []
-    for i in np.flatnonzero(m):
-        by = {mm["source"]: mm for mm in cat.table.column("members")[int(i)].as_py()}
-        if "iau2015" not in by:
-            continue
-        iau, raw = by["iau2015"], by["lroc"]
-        args = (np.array([iau["lat_deg"]]), np.array([iau["lon_deg"]]))
-        before.append((lon[i], *east_north_km(np.array([raw["lat_deg"]]),
-                                               np.array([raw["lon_deg"]]), *args)[0]))
-        after.append((lon[i], *east_north_km(lat[i:i + 1], lon[i:i + 1], *args)[0]))
+    row, before, after = iau_minus_lroc(cat)
+    before, after = np.c_[lon[row], before], np.c_[lon[row], after]
     centres = np.arange(-175, 180, 10)
     for rows, name, mk in ((np.array(before), "LROC file", "o-"),
                            (np.array(after), "corrected", "s-")):

@@ -121,6 +121,14 @@ def reassociation_candidates(det_uv, det_d_px, cat_xyz, cat_d_km, K, est, cfg: R
     return pairs[new, 0], pairs[new, 1]
 
 
+def _mahalanobis2(uv, X, up_unit, cov_px, K, est, *, height_km: float, bias) -> np.ndarray:
+    """Squared Mahalanobis distance of each match's residual under its 2x2 covariance, (N,):
+    centres ``uv`` (N, 2, rim-centre corrected) against ``X`` (N, 3) raised by ``height_km``
+    along ``up_unit``, at the pose ``est``, less the common image ``bias`` (2,)."""
+    r = reprojection_residuals(uv, X + height_km * up_unit, K, est.R, est.t) - bias
+    return np.einsum("ni,nij,nj->n", r, np.linalg.inv(cov_px), r)
+
+
 def _describe(check) -> str:
     """One readable phrase for a failed integrity check (its name, value and threshold)."""
     text = _CHECK_TEXT.get(check.name, check.name + " {v:.4g} vs {t:.4g}")
@@ -273,8 +281,8 @@ class Resect(Stage):
                                   uv[inl], X[inl], K, R1, t1) ** 2, axis=1)))))
                 cov_px = point_covariance_px(X, K, est.R, est.t, sigma_px=sig, sigma_xy_km=s_xy,
                                              sigma_h_km=s_h)
-            r = reprojection_residuals(uv, X + height_km * up_unit, K, est.R, est.t) - bias
-            m2_all = np.einsum("ni,nij,nj->n", r, np.linalg.inv(cov_px), r)
+            m2_all = _mahalanobis2(uv, X, up_unit, cov_px, K, est, height_km=height_km,
+                                   bias=bias)
             # re-admission: identify's matches outside RANSAC's one threshold (the larger
             # craters, whose catalogue error is a fraction of D) that pass the chi2 test of the
             # noise model at this pose join the inliers; before any snooping, 3 rounds at most
@@ -306,9 +314,8 @@ class Resect(Stage):
                     off_n = (rim_centre_offset_px(Xn, Dn, K, est.R, est.t) if use_cc
                              else np.zeros((len(d_new), 2)))
                     up_n = Xn / np.linalg.norm(Xn, axis=1, keepdims=True)
-                    rn = reprojection_residuals(det.uv[d_new] - off_n, Xn + height_km * up_n,
-                                                K, est.R, est.t) - bias
-                    m2n = np.einsum("ni,nij,nj->n", rn, np.linalg.inv(cov_n), rn)
+                    m2n = _mahalanobis2(det.uv[d_new] - off_n, Xn, up_n, cov_n, K, est,
+                                        height_km=height_km, bias=bias)
                     ok = m2n <= stats.chi2.isf(readmit, 2)
                     if ok.any():
                         def grow(a, b, ok=ok):

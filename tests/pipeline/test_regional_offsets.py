@@ -90,18 +90,16 @@ def test_shipped_catalogue_lroc_rows_agree_with_the_iau_gazetteer_over_120_180_e
     # own positions, so the IAU members give the offset before and after the correction
     cat = load_catalogue()
     src = cat.column("source")
-    lat, lon = cat.column("lat_deg"), cat.column("lon_deg")
-    before, after = [], []
-    for i in np.flatnonzero(src == "lroc"):
-        by = {m["source"]: m for m in cat.table.column("members")[int(i)].as_py()}
-        if "iau2015" not in by or not 120.0 <= lon[i] < 180.0:
-            continue
-        iau, raw = by["iau2015"], by["lroc"]
-        before.append(ro.east_north_km(np.array([raw["lat_deg"]]), np.array([raw["lon_deg"]]),
-                                       np.array([iau["lat_deg"]]), np.array([iau["lon_deg"]])))
-        after.append(ro.east_north_km(lat[i:i + 1], lon[i:i + 1], np.array([iau["lat_deg"]]),
-                                      np.array([iau["lon_deg"]])))
-    before, after = np.concatenate(before), np.concatenate(after)
+    mt = cat.members_table()
+    row = mt.column("row").to_numpy()
+    ms = np.asarray(mt.column("source").to_pylist(), dtype=object)
+    mlat, mlon = mt.column("lat_deg").to_numpy(), mt.column("lon_deg").to_numpy()
+    band = (src == "lroc") & (cat.column("lon_deg") >= 120.0) & (cat.column("lon_deg") < 180.0)
+    own, iau = (ms == "lroc") & band[row], (ms == "iau2015") & band[row]
+    both, i_own, i_iau = np.intersect1d(row[own], row[iau], return_indices=True)
+    ia = (mlat[iau][i_iau], mlon[iau][i_iau])
+    before = ro.east_north_km(mlat[own][i_own], mlon[own][i_own], *ia)
+    after = ro.east_north_km(cat.column("lat_deg")[both], cat.column("lon_deg")[both], *ia)
     assert len(before) > 150
     assert np.median(before[:, 0]) > 0.2  # km: LROC's regional error, as measured
     assert abs(np.median(after[:, 0])) < 0.08
