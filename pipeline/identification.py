@@ -5,9 +5,10 @@ Two modes (:func:`choose_mode` picks one from the prior's uncertainty):
 * **tracking** (:func:`identify_tracking`): the prior pose predicts where each catalogue crater
   falls in the image and how large it is; the prior covariance, propagated to each predicted
   position, gives per-crater position gates and the altitude uncertainty a size gate; all the
-  (detection, catalogue) pairs inside the gates are candidates, a RANSAC over poses (pycolmap
-  P3P LO-RANSAC) keeps the consistent subset, and guided matching at the estimated pose
-  completes it (one-to-one, mutual nearest).
+  (detection, catalogue) pairs inside the gates are candidates, a 2D similarity found by a
+  Hough vote and by sampled pairs (:func:`prealign_similarity`) thins them, a RANSAC over
+  poses (pycolmap P3P LO-RANSAC) keeps the consistent subset, and guided matching at the
+  estimated pose completes it (one-to-one, nearest first).
 * **lost-in-space** (:func:`identify_lost`, index in :mod:`pipeline.triad_index`): the
   detections are put on the ground of a nadir-looking camera at the prior altitude (this
   removes most of the sphere's curvature at wide angles; the yaw stays free), the similarity
@@ -47,6 +48,7 @@ __all__ = [
     "gate_candidates",
     "guided_matching",
     "prealign_similarity",
+    "hough_similarity",
     "identify_tracking",
     "identify_lost",
     "hypothesis_support",
@@ -203,12 +205,17 @@ def gate_candidates(det_uv, det_d_px, pred_uv, pred_d_px, pred_cov, *,
 
 def prealign_similarity(det_uv, pred_uv, cand, *, tol_px: float = 20.0,
                         n_samples: int = 20000, max_log_scale: float = 0.3,
-                        max_rotation_rad: float = 0.3, n_hypotheses: int = 1, seed: int = 0):
+                        max_rotation_rad: float = 0.3, n_hypotheses: int = 1, seed: int = 0,
+                        centre=None, hough: bool = True, max_scored: int = 2000):
     """The 2D similarities that bring most candidate predictions onto their detections.
 
     A prior pose error moves the whole predicted pattern almost rigidly (translation from
-    position and pitch/roll, scale from range, rotation from yaw), so a 2-point RANSAC over
-    the candidate pairs finds it even when most candidates are wrong.
+    position and pitch/roll, scale from range, rotation from yaw). Two searches find it even
+    when most candidates are wrong: the Hough vote of :func:`hough_similarity` (first), then
+    a 2-point RANSAC over the candidate pairs. (Identify version 9 added the vote: a dense
+    frame with 1.2 % true candidates left the RANSAC without one all-true sample, and its
+    three best similarities were chance patterns at scale 0.84, which the pose RANSAC turned
+    into a pose 26 km off with 33 inliers.)
 
     Parameters
     ----------
@@ -230,6 +237,16 @@ def prealign_similarity(det_uv, pred_uv, cand, *, tol_px: float = 20.0,
         pattern of a dense frame can outvote the true similarity, whose consensus the
         perspective of a wide field spreads).
     seed : int
+    centre : (2,), optional
+        Centre of the vote's scale and rotation grid, pixels (the principal point; default
+        the mean of the predictions).
+    hough : bool
+        Put the Hough vote's similarity first (``n_hypotheses`` then counts it); the sampled
+        ones follow when they share at most half of its agreeing candidates.
+    max_scored : int
+        With more candidates, the samples are first scored on this many of them (drawn with
+        ``seed``) and the ``50 n_hypotheses`` best scored again on all (a dense frame's
+        26,000 candidates: 1.07 -> 0.2 s).
 
     Returns
     -------
@@ -243,6 +260,16 @@ def prealign_similarity(det_uv, pred_uv, cand, *, tol_px: float = 20.0,
     none = [(np.ones(P, bool), 1.0 + 0j, 0j)]
     if P < 3:
         return none
+    out = []
+    if hough:
+        centre = np.mean(pred_uv, axis=0) if centre is None else np.asarray(centre, float)
+        keep, m, c, _ = hough_similarity(det_uv, pred_uv, cand, centre=centre, tol_px=tol_px,
+                                         max_log_scale=max_log_scale,
+                                         max_rotation_rad=max_rotation_rad)
+        if keep.sum() >= 2:
+            out.append((keep, m, c))
+            if len(out) == n_hypotheses:
+                return out
     zd = det_uv[cand[:, 0], 0] + 1j * det_uv[cand[:, 0], 1]
     zp = pred_uv[cand[:, 1], 0] + 1j * pred_uv[cand[:, 1], 1]
     rng = np.random.default_rng(seed)
@@ -258,12 +285,18 @@ def prealign_similarity(det_uv, pred_uv, cand, *, tol_px: float = 20.0,
         c = zd[i] - m * zp[i]
     m, c = m[ok], c[ok]
     if len(m) == 0:
-        return none
-    score = np.concatenate([
-        (np.abs(zd[None, :] - (m[s:s + 512, None] * zp[None, :] + c[s:s + 512, None]))
-         <= tol_px).sum(axis=1) for s in range(0, len(m), 512)])
+        return out or none
+    def support(mm, cc, sel):
+        return np.concatenate([
+            (np.abs(zd[None, sel] - (mm[s:s + 512, None] * zp[None, sel] + cc[s:s + 512, None]))
+             <= tol_px).sum(axis=1) for s in range(0, len(mm), 512)])
+
+    if P > max_scored:  # dense frames: a preemptive score on a subset, then the best exactly
+        pre = support(m, c, np.sort(rng.choice(P, max_scored, replace=False)))
+        top = np.argsort(-pre, kind="stable")[: 50 * n_hypotheses]
+        m, c = m[top], c[top]
+    score = support(m, c, slice(None))
     order = np.argsort(-score, kind="stable")
-    out = []
     for k in order[: 50 * n_hypotheses]:
         keep = np.abs(zd - (m[k] * zp + c[k])) <= tol_px
         if all(np.count_nonzero(keep & kp) <= 0.5 * np.count_nonzero(keep) for kp, _, _ in out):
@@ -271,6 +304,91 @@ def prealign_similarity(det_uv, pred_uv, cand, *, tol_px: float = 20.0,
             if len(out) == n_hypotheses:
                 break
     return out
+
+
+def hough_similarity(det_uv, pred_uv, cand, *, centre, tol_px: float = 20.0,
+                     max_log_scale: float = 0.3, max_rotation_rad: float = 0.3,
+                     max_cells: int = 4_000_000):
+    """The 2D similarity most candidate pairs vote for, by a Hough transform.
+
+    Every candidate pair votes, for each scale and rotation about ``centre`` on a grid whose
+    step moves a point at the candidates' largest distance from ``centre`` by ``tol_px``,
+    for the translation that brings its prediction onto its detection, in translation cells
+    of ``tol_px / 2`` summed two by two (a ``tol_px`` window); the least-squares refit on
+    the winning cell's pairs takes out the grid's coarseness. Unlike
+    random 2-point samples (:func:`prealign_similarity`), the vote does not need to draw two
+    true pairs, so it finds the similarity when a dense frame leaves ~1 % of the candidates
+    true (a 5 km / 1 deg prior over 1,265 predicted craters: 19,480 candidates for 242 true
+    pairs; 20,000 samples draw about one all-true pair).
+
+    Parameters
+    ----------
+    det_uv : (D, 2); pred_uv : (M, 2)
+        Detections and predictions, pixels.
+    cand : (P, 2) int
+        Candidate pairs ``(detection, prediction)``.
+    centre : (2,)
+        Centre of the scale and rotation, pixels (the principal point).
+    tol_px : float
+        Window of the translation vote and residual that counts as agreement, pixels.
+    max_log_scale, max_rotation_rad : float
+        Extent of the scale (log) and rotation (rad) grid, each about 0.
+    max_cells : int
+        Votes, and accumulator cells, of one block of the grid (a memory bound).
+
+    Returns
+    -------
+    keep : (P,) bool
+        Candidates within ``tol_px`` of the winning similarity after a least-squares refit
+        on them.
+    m, c : complex
+        The similarity ``z_det = m z_pred + c`` (complex pixels).
+    votes : int
+        Votes of the winning cell.
+    """
+    cand = np.asarray(cand, int).reshape(-1, 2)
+    P = len(cand)
+    if P < 3:
+        return np.ones(P, bool), 1.0 + 0j, 0j, int(P)
+    z0 = complex(centre[0], centre[1])
+    zd = det_uv[cand[:, 0], 0] + 1j * det_uv[cand[:, 0], 1] - z0
+    zp = pred_uv[cand[:, 1], 0] + 1j * pred_uv[cand[:, 1], 1] - z0
+    step = tol_px / max(float(np.abs(zp).max()), tol_px)
+    ls = np.arange(-np.floor(max_log_scale / step), np.floor(max_log_scale / step) + 1) * step
+    rot = np.arange(-np.floor(max_rotation_rad / step),
+                    np.floor(max_rotation_rad / step) + 1) * step
+    grid = np.exp(ls[:, None] + 1j * rot[None, :]).ravel()
+    cell = tol_px / 2.0
+    # the translations t = z_det - m z_pred = (z_det - z_pred) - (m - 1) z_pred of one grid
+    # point span at most this many cells: blocks of the grid sized to max_cells
+    d0, reach = zd - zp, 2.0 * float(np.abs(grid - 1).max() * np.abs(zp).max())
+    n_box = ((np.ptp(d0.real) + reach) / cell + 2) * ((np.ptp(d0.imag) + reach) / cell + 2)
+    best_votes, best_m, best_t = -1, 1.0 + 0j, 0j
+    per = int(max(1, min(max_cells // P, max_cells // n_box)))
+    for s in range(0, len(grid), per):
+        m = grid[s:s + per]
+        t = zd[None, :] - m[:, None] * zp[None, :]
+        x0, y0 = t.real.min(), t.imag.min()
+        ix = np.floor((t.real - x0) / cell).astype(np.int64)
+        iy = np.floor((t.imag - y0) / cell).astype(np.int64)
+        nx, ny = int(ix.max()) + 2, int(iy.max()) + 2
+        flat = (np.arange(len(m))[:, None] * nx + ix) * ny + iy
+        H = np.bincount(flat.ravel(), minlength=len(m) * nx * ny).reshape(len(m), nx, ny)
+        S = H[:, :-1, :-1] + H[:, 1:, :-1] + H[:, :-1, 1:] + H[:, 1:, 1:]
+        k = int(np.argmax(S))
+        if S.flat[k] > best_votes:
+            g, a, b = np.unravel_index(k, S.shape)
+            best_votes, best_m = int(S.flat[k]), m[g]
+            best_t = complex(x0 + (a + 1) * cell, y0 + (b + 1) * cell)
+    m, c = best_m, best_t
+    keep = np.abs(zd - (m * zp + c)) <= tol_px
+    for _ in range(2):  # least-squares similarity on the agreeing pairs
+        if keep.sum() < 2:
+            break
+        A = np.c_[zp[keep], np.ones(int(keep.sum()))]
+        m, c = np.linalg.lstsq(A, zd[keep], rcond=None)[0]
+        keep = np.abs(zd - (m * zp + c)) <= tol_px
+    return keep, complex(m), complex(c + z0 - m * z0), best_votes
 
 
 def guided_matching(det_uv, det_d_px, cat_xyz, cat_d_km, K, R, C, *, width: int, height: int,
@@ -440,22 +558,27 @@ def identify_tracking(
         return out
     # the similarity a prior error can cause: scale from the range error, rotation from the
     # yaw error (4 sigma each; never wider than the function's defaults); the pose RANSAC
-    # tries the best three distinct similarities in turn
+    # runs on the Hough vote's and the three best sampled distinct similarities, and the
+    # pose with the most inliers is kept (version 9; before: the first that succeeded)
     max_log_scale = min(0.3, 4.0 * float(np.median(position_sigma_km / z)) + 0.02)
     max_rotation = min(0.3, 4.0 * np.radians(attitude_sigma_deg) + 0.01)
     hyps = prealign_similarity(det_uv, pred_uv, cand, tol_px=prealign_tol_px,
                                max_log_scale=max_log_scale, max_rotation_rad=max_rotation,
-                               n_hypotheses=3, seed=seed)
+                               n_hypotheses=4, seed=seed, centre=K[:2, 2])
     all_cand, chosen = cand, None
     for h, (keep, m, _) in enumerate(hyps):
+        if keep.sum() < min_inliers and h > 0:
+            continue  # (only the first falls back to every candidate)
         sub = all_cand[keep] if keep.sum() >= min_inliers else all_cand
+        if chosen is not None and chosen[4] and \
+                chosen[4].n_inliers >= len(np.unique(sub[:, 0])):
+            continue  # cannot beat the best pose so far
         e = estimate_pose(det_uv[sub[:, 0]], cat_xyz[idx[sub[:, 1]]], K, method=method,
                           width=width, height=height, max_error_px=max_error_px,
                           min_inliers=min_inliers, seed=seed, min_inlier_ratio=0.02)
-        if chosen is None or e:  # the first that succeeds, else the best one's failure
+        # the pose with the most inliers, else the first one's failure
+        if chosen is None or (e and (not chosen[4] or e.n_inliers > chosen[4].n_inliers)):
             chosen = (h, keep, m, sub, e)
-        if e:
-            break
     h, keep, m, cand, est = chosen
     out.info.update({"prealign_hypothesis": h, "n_prealign_hypotheses": len(hyps),
                      "n_prealigned": int(keep.sum()), "prealign_scale": float(abs(m)),

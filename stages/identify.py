@@ -139,7 +139,8 @@ class Identify(Stage):
     """Identify detected craters in the catalogue (tracking or lost-in-space)."""
 
     name = "identify"
-    version = 8  # 8: the tracking footprint at the prior's attitude (tilted views); 7: guided
+    version = 9  # 9: tracking pre-alignment by a Hough vote too, the pose with the most
+    #              inliers kept; 8: the tracking footprint at the prior's attitude; 7: guided
     #              matching's gate grows with D; 6: inlier threshold 4 sigma_px by
     #              default; 5: lost query of local triads, tilts
     needs = ("detect",)

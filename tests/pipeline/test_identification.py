@@ -12,6 +12,7 @@ from pipeline.identification import (
     choose_mode,
     gate_candidates,
     guided_matching,
+    hough_similarity,
     identify_lost,
     identify_tracking,
     prealign_similarity,
@@ -156,16 +157,74 @@ def test_prealign_returns_distinct_similarities_best_first():
             det = np.vstack([det, [z.real, z.imag]])
             cand.append((len(det) - 1, int(k)))
     cand = np.array(cand)
-    hyps = prealign_similarity(det, pred, cand, tol_px=10.0, n_hypotheses=3, seed=1)
+    kw = dict(tol_px=10.0, max_log_scale=0.15, max_rotation_rad=0.1)
+    hyps = prealign_similarity(det, pred, cand, n_hypotheses=3, seed=1, **kw)
     assert len(hyps) >= 2
     (k1, m1, _), (k2, m2, _) = hyps[:2]
     assert abs(m1 - 1.05 * np.exp(0.02j)) < 0.02 and k1.sum() >= 40
     assert abs(m2 - 0.9) < 0.02 and k2.sum() >= 25
     assert np.count_nonzero(k1 & k2) <= 0.5 * k2.sum()
     # one hypothesis asked: the best only; nothing to align: every candidate kept
-    assert len(prealign_similarity(det, pred, cand, tol_px=10.0, seed=1)) == 1
+    assert len(prealign_similarity(det, pred, cand, seed=1, **kw)) == 1
     (keep, m, c), = prealign_similarity(det, pred, cand[:2], tol_px=10.0)
     assert keep.all() and m == 1 and c == 0
+
+
+def test_hough_vote_finds_the_similarity_when_one_percent_of_candidates_are_true():
+    """200 true pairs under a known similarity among 20,000 chance candidates (1 %, the
+    dense frames of the benchmark): the vote recovers the similarity and every true pair;
+    the 2-point RANSAC alone, at its 20,000 samples, returns a chance pattern first."""
+    rng = np.random.default_rng(3)
+    m_true, c_true = 1.03 * np.exp(0.012j), 25.0 - 40.0j
+    pred = rng.uniform(0, 1012, (1500, 2))
+    k_true = rng.choice(1500, 200, replace=False)
+    z = m_true * (pred[k_true, 0] + 1j * pred[k_true, 1]) + c_true + (
+        rng.normal(0, 3, 200) + 1j * rng.normal(0, 3, 200))
+    det = np.vstack([np.c_[z.real, z.imag], rng.uniform(0, 1012, (300, 2))])
+    chance = np.c_[rng.integers(0, len(det), 20000), rng.integers(0, 1500, 20000)]
+    cand = np.vstack([np.c_[np.arange(200), k_true], chance])
+    true = np.zeros(len(cand), bool)
+    true[:200] = True
+    kw = dict(tol_px=20.0, max_log_scale=0.1, max_rotation_rad=0.08)
+    keep, m, c, votes = hough_similarity(det, pred, cand, centre=(506, 506), **kw)
+    assert abs(m - m_true) < 0.003 and abs(c - c_true) < 3.0
+    assert np.count_nonzero(keep & true) == 200 and votes >= 150
+    (k1, m1, _), *_ = prealign_similarity(det, pred, cand, hough=False, n_hypotheses=3,
+                                          seed=0, **kw)
+    assert abs(m1 - m_true) > 0.01 and np.count_nonzero(k1 & true) < 100
+    (k2, m2, _), *_ = prealign_similarity(det, pred, cand, n_hypotheses=3, seed=0,
+                                          centre=(506, 506), **kw)
+    assert abs(m2 - m_true) < 0.003 and np.count_nonzero(k2 & true) == 200
+
+
+def test_tracking_identifies_a_dense_frame(repo_root):
+    """Views over the D >= 1 km Wang tile of the shipped catalogue (37.5N 120.9E, 119 km,
+    150-280 craters seen among 8,000-27,000 candidates, about 1 % true), prior 5 km / 1
+    deg: both are identified. Identify version 8 put these two 21 and 29 km off (33 and 44
+    inliers, 66 % and 0 % correct): none of its three sampled pre-alignments was the true
+    one, and it took the first that gave a pose."""
+    from pipeline.catalogue import load_catalogue
+
+    cat = load_catalogue(repo_root / "data" / "catalogue" / "unified.parquet")
+    d_all = np.asarray(cat.column("diameter_km"), float)
+    for seed in (0, 4):
+        rng = np.random.default_rng(seed)
+        R, C = view_pose(37.5, 120.9, 119.0, yaw_deg=rng.uniform(0, 360),
+                         tilt_deg=rng.normal(0, 2, 2))
+        up = C / np.linalg.norm(C)
+        near = np.flatnonzero(cat.xyz_km @ up >= 1737.4 * np.cos(400 / 1737.4))
+        xyz, d = cat.xyz_km[near], d_all[near]
+        v = synthetic_view(xyz, d, R, C, K, width=W, height=H, sigma_px=1.0, p_detect=0.85,
+                           n_spurious=5, rng=rng)
+        Rp, Cp = perturb_pose(R, C, position_sigma_km=5.0, attitude_sigma_deg=1.0, rng=rng)
+        res = identify_tracking(v.uv, v.diameter_px, xyz, d, K, width=W, height=H,
+                                prior_R=Rp, prior_C=Cp, position_sigma_km=5.0,
+                                attitude_sigma_deg=1.0, max_error_px=4.0, error_rel=0.12,
+                                min_inliers=8, seed=seed)
+        frac, n = _correct(res, v)
+        assert res.info["n_candidates"] > 50 * np.count_nonzero(v.truth >= 0)
+        assert frac >= 0.99 and n >= 150, (seed, frac, n)
+        assert np.linalg.norm(res.pose.center_km - C) < 0.5
 
 
 def test_tracking_fails_cleanly_without_craters(field):
