@@ -573,9 +573,13 @@ def identify_tracking(
         if chosen is not None and chosen[4] and \
                 chosen[4].n_inliers >= len(np.unique(sub[:, 0])):
             continue  # cannot beat the best pose so far
+        # only a pose with more inliers than the best so far matters: its inlier ratio
+        # bounds the RANSAC's trials (pycolmap's min_inlier_ratio)
+        best = chosen[4].n_inliers if chosen is not None and chosen[4] else 0
         e = estimate_pose(det_uv[sub[:, 0]], cat_xyz[idx[sub[:, 1]]], K, method=method,
                           width=width, height=height, max_error_px=max_error_px,
-                          min_inliers=min_inliers, seed=seed, min_inlier_ratio=0.02)
+                          min_inliers=min_inliers, seed=seed,
+                          min_inlier_ratio=max(0.02, best / len(sub)))
         # the pose with the most inliers, else the first one's failure
         if chosen is None or (e and (not chosen[4] or e.n_inliers > chosen[4].n_inliers)):
             chosen = (h, keep, m, sub, e)
