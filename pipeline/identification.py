@@ -246,7 +246,7 @@ def prealign_similarity(det_uv, pred_uv, cand, *, tol_px: float = 20.0,
     max_scored : int
         With more candidates, the samples are first scored on this many of them (drawn with
         ``seed``) and the ``50 n_hypotheses`` best scored again on all (a dense frame's
-        26,000 candidates: 1.07 -> 0.2 s).
+        26,000 candidates: 1.07 -> 0.13 s).
 
     Returns
     -------
@@ -286,6 +286,7 @@ def prealign_similarity(det_uv, pred_uv, cand, *, tol_px: float = 20.0,
     m, c = m[ok], c[ok]
     if len(m) == 0:
         return out or none
+
     def support(mm, cc, sel):
         return np.concatenate([
             (np.abs(zd[None, sel] - (mm[s:s + 512, None] * zp[None, sel] + cc[s:s + 512, None]))
@@ -565,24 +566,23 @@ def identify_tracking(
     hyps = prealign_similarity(det_uv, pred_uv, cand, tol_px=prealign_tol_px,
                                max_log_scale=max_log_scale, max_rotation_rad=max_rotation,
                                n_hypotheses=4, seed=seed, centre=K[:2, 2])
-    all_cand, chosen = cand, None
+    all_cand, chosen, n_best = cand, None, 0  # chosen: (h, keep, m, sub, est)
     for h, (keep, m, _) in enumerate(hyps):
         if keep.sum() < min_inliers and h > 0:
             continue  # (only the first falls back to every candidate)
         sub = all_cand[keep] if keep.sum() >= min_inliers else all_cand
-        if chosen is not None and chosen[4] and \
-                chosen[4].n_inliers >= len(np.unique(sub[:, 0])):
+        if n_best >= len(np.unique(sub[:, 0])):
             continue  # cannot beat the best pose so far
         # only a pose with more inliers than the best so far matters: its inlier ratio
         # bounds the RANSAC's trials (pycolmap's min_inlier_ratio)
-        best = chosen[4].n_inliers if chosen is not None and chosen[4] else 0
         e = estimate_pose(det_uv[sub[:, 0]], cat_xyz[idx[sub[:, 1]]], K, method=method,
                           width=width, height=height, max_error_px=max_error_px,
                           min_inliers=min_inliers, seed=seed,
-                          min_inlier_ratio=max(0.02, best / len(sub)))
+                          min_inlier_ratio=max(0.02, n_best / len(sub)))
         # the pose with the most inliers, else the first one's failure
-        if chosen is None or (e and (not chosen[4] or e.n_inliers > chosen[4].n_inliers)):
+        if chosen is None or (e and e.n_inliers > n_best):
             chosen = (h, keep, m, sub, e)
+            n_best = e.n_inliers if e else 0
     h, keep, m, cand, est = chosen
     out.info.update({"prealign_hypothesis": h, "n_prealign_hypotheses": len(hyps),
                      "n_prealigned": int(keep.sum()), "prealign_scale": float(abs(m)),
