@@ -211,7 +211,13 @@ def test_rebuild_from_shared_sources_matches_shipped_file(shared_data):
     assert table.schema.remove_metadata() == shipped.schema.remove_metadata()
     for c in table.column_names[:-1]:  # NaN depths: compare as arrays
         a, b = (t.column(c).to_numpy(zero_copy_only=False) for t in (table, shipped))
-        assert np.array_equal(a, b, equal_nan=a.dtype.kind == "f"), c
+        if a.dtype.kind == "f":
+            # to the last bits: another CPU's rounding of a sum moved a latitude of 0 to
+            # 4e-19 deg (session 10's machine); 1e-12 is 3e-11 km
+            np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12, equal_nan=True,
+                                       err_msg=c)
+        else:
+            assert np.array_equal(a, b), c
     assert table.column("members").to_pylist() == shipped.column("members").to_pylist()
     meta = json.loads(shipped.schema.metadata[cb.METADATA_KEY.encode()])
     assert {s["source"]: s["sha256"] for s in meta["sources"]} == {
