@@ -203,6 +203,20 @@ def gate_candidates(det_uv, det_d_px, pred_uv, pred_d_px, pred_cov, *,
     return np.array(pairs, dtype=int).reshape(-1, 2)
 
 
+def _checked_pairs(det_uv, pred_uv, cand):
+    """``det_uv`` (D, 2), ``pred_uv`` (M, 2) as float and ``cand`` (P, 2) int indices into
+    them, or ValueError."""
+    det_uv, pred_uv = np.asarray(det_uv, float), np.asarray(pred_uv, float)
+    for name, a in (("det_uv", det_uv), ("pred_uv", pred_uv)):
+        if a.ndim != 2 or a.shape[1] != 2:
+            raise ValueError(f"{name} must be (N, 2), got {a.shape}")
+    cand = np.asarray(cand, int).reshape(-1, 2)
+    if len(cand) and (cand.min() < 0 or cand[:, 0].max() >= len(det_uv)
+                      or cand[:, 1].max() >= len(pred_uv)):
+        raise ValueError("cand must index det_uv (column 0) and pred_uv (column 1)")
+    return det_uv, pred_uv, cand
+
+
 def prealign_similarity(det_uv, pred_uv, cand, *, tol_px: float = 20.0,
                         n_samples: int = 20000, max_log_scale: float = 0.3,
                         max_rotation_rad: float = 0.3, n_hypotheses: int = 1, seed: int = 0,
@@ -255,7 +269,7 @@ def prealign_similarity(det_uv, pred_uv, cand, *, tol_px: float = 20.0,
         ``z_det = m z_pred + c`` (complex pixels). One entry, with every candidate kept,
         when no similarity was found.
     """
-    cand = np.asarray(cand, int).reshape(-1, 2)
+    det_uv, pred_uv, cand = _checked_pairs(det_uv, pred_uv, cand)
     P = len(cand)
     none = [(np.ones(P, bool), 1.0 + 0j, 0j)]
     if P < 3:
@@ -347,7 +361,7 @@ def hough_similarity(det_uv, pred_uv, cand, *, centre, tol_px: float = 20.0,
     votes : int
         Votes of the winning cell.
     """
-    cand = np.asarray(cand, int).reshape(-1, 2)
+    det_uv, pred_uv, cand = _checked_pairs(det_uv, pred_uv, cand)
     P = len(cand)
     if P < 3:
         return np.ones(P, bool), 1.0 + 0j, 0j, int(P)

@@ -280,16 +280,10 @@ def _debug_picture(raw, normed, valid, fid_meas):
     """Raw (left) and corrected (right), 8 bit RGB; invalid pixels tinted red."""
     import cv2
 
-    def u8(a, m):
-        vals = a[m & np.isfinite(a)]
-        if vals.size == 0:
-            return np.zeros(a.shape, np.uint8)
-        lo, hi = np.percentile(vals, [1, 99])
-        return np.clip((np.nan_to_num(a, nan=lo) - lo) / max(hi - lo, 1e-6) * 255, 0,
-                       255).astype(np.uint8)
+    from pipeline.imageio import stretch_u8
 
-    left = cv2.cvtColor(u8(raw, np.isfinite(raw)), cv2.COLOR_GRAY2RGB)
-    right = cv2.cvtColor(u8(normed, valid), cv2.COLOR_GRAY2RGB)
+    left = cv2.cvtColor(stretch_u8(raw), cv2.COLOR_GRAY2RGB)
+    right = cv2.cvtColor(stretch_u8(normed, valid), cv2.COLOR_GRAY2RGB)
     right[~valid] = (right[~valid] * 0.4 + np.array([150, 0, 0])).astype(np.uint8)
     if fid_meas is not None:
         for u, v in np.asarray(fid_meas):

@@ -314,10 +314,9 @@ def _overlay(raw, rows: dict, sun_az) -> np.ndarray:
     """Raw image with the rims (green; yellow below confidence 0.5) and the Sun's direction."""
     import cv2
 
-    vals = raw[np.isfinite(raw)]
-    lo, hi = (np.percentile(vals, [1, 99]) if vals.size else (0.0, 1.0))
-    g = np.clip((np.nan_to_num(raw, nan=lo) - lo) / max(hi - lo, 1e-6) * 255, 0, 255)
-    img = cv2.cvtColor(g.astype(np.uint8), cv2.COLOR_GRAY2RGB)
+    from pipeline.imageio import stretch_u8
+
+    img = cv2.cvtColor(stretch_u8(raw), cv2.COLOR_GRAY2RGB)
     for i in range(len(rows["u_px"])):
         col = (0, 255, 0) if rows["confidence"][i] >= 0.5 else (255, 220, 0)
         c = (int(round((rows["u_px"][i] - 0.5) * 16)), int(round((rows["v_px"][i] - 0.5) * 16)))

@@ -7,8 +7,9 @@ catalogue; chooses the tracking or the lost-in-space mode from the prior's uncer
 * ``matches.csv``: ``detection, catalogue_id, inlier`` (detection = row of craters.csv), then
   ``u_ideal_px, v_ideal_px, residual_px`` (ideal pinhole pixels, residual at the identify pose);
 * ``identify.json``: mode, counts, timings and the diagnostics of the mode;
-* ``debug.png``: the image with the detections (red), the matched catalogue craters projected
-  with the identify pose (green) and the unmatched predictions (blue).
+* ``debug.png``: the image at its resolution, in raw pixels, with the detections (red circles),
+  the catalogue craters projected with the identify pose, or the prior without one (cyan +),
+  and the matched ones (green x).
 
 See ``docs/identify.md``.
 """
@@ -139,10 +140,11 @@ class Identify(Stage):
     """Identify detected craters in the catalogue (tracking or lost-in-space)."""
 
     name = "identify"
-    version = 9  # 9: tracking pre-alignment by a Hough vote too, the pose with the most
-    #              inliers kept; 8: the tracking footprint at the prior's attitude; 7: guided
-    #              matching's gate grows with D; 6: inlier threshold 4 sigma_px by
-    #              default; 5: lost query of local triads, tilts
+    version = 10  # 10: debug.png drawn with OpenCV in raw pixels (AS15-M-0297: stage 0.39 ->
+    #              0.17 s; matches as in 9); 9: tracking pre-alignment by a Hough vote too,
+    #              the pose with the most inliers kept; 8: the tracking footprint at the
+    #              prior's attitude; 7: guided matching's gate grows with D; 6: inlier
+    #              threshold 4 sigma_px by default; 5: lost query of local triads, tilts
     needs = ("detect",)
     Config = IdentifyConfig
     uses = ("image", "meta", "catalogue")
@@ -249,42 +251,59 @@ class Identify(Stage):
         (ctx.out / "identify.json").write_text(json.dumps(summary, indent=2, default=float))
         if cfg.debug_picture:
             pose = res.pose if (res is not None and res) else None
-            _debug_picture(ctx, det, xyz, dkm, K, W, H, R0, C0, pose,
+            _debug_picture(ctx, camera, det, xyz, dkm, K, R0, C0, pose,
                            res.pairs if pose is not None else None)
         if res is None or not res:
             return Outcome.no_fix(f"identify: {reason}")
         return None
 
 
-def _debug_picture(ctx, det, xyz, dkm, K, W, H, R0, C0, pose, pairs) -> None:
-    """debug.png: detections, matched and predicted catalogue craters (ideal pixels)."""
-    import matplotlib
+def _debug_picture(ctx, camera, det, xyz, dkm, K, R0, C0, pose, pairs) -> None:
+    """debug.png at the image's resolution, in its raw pixels: the detections (red circles
+    of their diameter), the catalogue craters projected with the identify pose, or the prior
+    without one (cyan +), and the matched ones (green x)."""
+    import cv2
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from pipeline.imageio import read_image, stretch_u8, write_png
 
-    from pipeline.imageio import read_image
-
+    W, H = int(camera.width), int(camera.height)
     try:
         img, _ = read_image(ctx.image_path)
     except Exception:  # noqa: BLE001 - a debug picture never fails the stage
         img = np.zeros((H, W))
-    fig, ax = plt.subplots(figsize=(8, 8 * H / W), dpi=100)
-    ax.imshow(img, cmap="gray", extent=(0, img.shape[1], img.shape[0], 0))
-    ax.scatter(det.uv_raw[:, 0], det.uv_raw[:, 1], s=30, facecolors="none", edgecolors="r",
-               linewidths=0.8, label="detections")
+    rgb = np.ascontiguousarray(cv2.cvtColor(stretch_u8(img), cv2.COLOR_GRAY2RGB))
     R, C = (pose.R, pose.center_km) if pose is not None else (R0, C0)
-    idx, uv, _ = predict_catalogue(xyz, dkm, K, R, C, width=W, height=H)
-    ax.scatter(uv[:, 0], uv[:, 1], s=8, c="c", marker="+", linewidths=0.6,
-               label="catalogue (fix pose)" if pose is not None else "catalogue (prior)")
+    idx, _, _ = predict_catalogue(xyz, dkm, K, R, C, width=W, height=H)
+
+    def raw_px(points):  # Moon-fixed points (in front of the camera) -> raw pixels
+        if len(points) == 0:
+            return np.zeros((0, 2))
+        uv = np.asarray(camera.project((np.asarray(points) - C) @ np.asarray(R).T), float)
+        return uv.reshape(-1, 2)
+
+    def px(u, v):  # continuous pixel coordinates (centre of [0, 0] at 0.5) -> cv2's
+        return int(round(u - 0.5)), int(round(v - 0.5))
+
+    s = max(1, round(max(W, H) / 1000))  # line width and marker size follow the image
+    for (u, v), d in zip(det.uv_raw, det.diameter_px, strict=True):
+        if np.isfinite(u) and np.isfinite(v):
+            cv2.circle(rgb, px(u, v), max(3, int(round(d / 2))), (255, 60, 60), s, cv2.LINE_AA)
+    for u, v in raw_px(xyz[idx]):
+        if np.isfinite(u) and np.isfinite(v):
+            cv2.drawMarker(rgb, px(u, v), (0, 255, 255), cv2.MARKER_CROSS, 7 * s, s)
+    n_matched = 0
     if pairs is not None and len(pairs):
-        m, _ = project_points(K, pose.R, pose.t, xyz[pairs[:, 1]])
-        ax.scatter(m[:, 0], m[:, 1], s=14, c="lime", marker="x", linewidths=0.8,
-                   label="matched")
-    ax.set_xlim(0, W)
-    ax.set_ylim(H, 0)
-    ax.legend(loc="lower right", fontsize=7)
-    ax.set_axis_off()
-    fig.tight_layout()
-    fig.savefig(ctx.out / "debug.png")
-    plt.close(fig)
+        for u, v in raw_px(xyz[pairs[:, 1]]):
+            if np.isfinite(u) and np.isfinite(v):
+                cv2.drawMarker(rgb, px(u, v), (0, 255, 0), cv2.MARKER_TILTED_CROSS, 11 * s, s)
+        n_matched = len(pairs)
+    legend = [(f"detections ({len(det)})", (255, 60, 60)),
+              (f"catalogue, {'fix pose' if pose is not None else 'prior'} ({len(idx)})",
+               (0, 255, 255)), (f"matched ({n_matched})", (0, 255, 0))]
+    line, bottom = 22 * s, rgb.shape[0]
+    cv2.rectangle(rgb, (0, bottom - line * len(legend) - 8 * s), (260 * s, bottom), (0, 0, 0),
+                  -1)
+    for k, (text, col) in enumerate(legend):
+        org = (8 * s, bottom - 8 * s - line * (len(legend) - 1 - k))
+        cv2.putText(rgb, text, org, cv2.FONT_HERSHEY_SIMPLEX, 0.55 * s, col, s, cv2.LINE_AA)
+    write_png(ctx.out / "debug.png", rgb)

@@ -197,6 +197,16 @@ def test_hough_vote_finds_the_similarity_when_one_percent_of_candidates_are_true
     assert abs(m2 - m_true) < 0.003 and np.count_nonzero(k2 & true) == 200
 
 
+def test_similarity_searches_check_their_inputs():
+    det, pred = np.zeros((4, 2)), np.zeros((5, 2))
+    with pytest.raises(ValueError, match="det_uv"):
+        hough_similarity(np.zeros((4, 3)), pred, [[0, 0]], centre=(0, 0))
+    with pytest.raises(ValueError, match="cand"):
+        prealign_similarity(det, pred, [[0, 5], [1, 1], [2, 2]])
+    with pytest.raises(ValueError, match="cand"):
+        hough_similarity(det, pred, [[4, 0], [1, 1], [2, 2]], centre=(0, 0))
+
+
 def test_tracking_identifies_a_dense_frame(repo_root):
     """Views over the D >= 1 km Wang tile of the shipped catalogue (37.5N 120.9E, 119 km,
     150-280 craters seen among 8,000-27,000 candidates, about 1 % true), prior 5 km / 1

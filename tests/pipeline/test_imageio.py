@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from pipeline.errors import InputError
-from pipeline.imageio import read_image, write_png, write_tiff
+from pipeline.imageio import read_image, stretch_u8, write_png, write_tiff
 
 
 def test_png_tiff_pgm_round_trip(tmp_path):
@@ -66,3 +66,20 @@ def test_real_formats(shared_data):
         arr, profile = read_image(shared_data / rel)
         assert arr.shape == shape, rel
         assert np.isfinite(arr).mean() > 0.5, rel
+
+
+def test_stretch_u8_maps_the_percentiles_of_the_valid_pixels():
+    img = np.linspace(0.0, 1.0, 101 * 11).reshape(11, 101)
+    img[0, 0] = np.nan
+    out = stretch_u8(img, percentiles=(10.0, 90.0))
+    assert out.dtype == np.uint8 and out.shape == img.shape
+    vals = img[np.isfinite(img)]
+    lo, hi = np.percentile(vals, [10, 90])
+    np.testing.assert_allclose(out[5, 50], (img[5, 50] - lo) / (hi - lo) * 255, atol=1)
+    assert out[0, 0] == 0 and out[-1, -1] == 255 and (out == 0).sum() > 100
+    valid = np.zeros(img.shape, bool)
+    valid[:2] = True  # percentiles over the two top (darkest) rows only: the rest saturates
+    assert (stretch_u8(img, valid)[3:] == 255).all()
+    assert not stretch_u8(np.full((4, 4), np.nan)).any()
+    with pytest.raises(ValueError, match=r"\(H, W\)"):
+        stretch_u8(np.zeros((2, 3, 3)))

@@ -32,7 +32,20 @@ def test_tracking_identifies_and_writes_files(tmp_path):
     assert right >= len(inl) - 1
     summary = json.loads((ctx.out / "identify.json").read_text())
     assert summary["mode"] == "tracking"
-    assert (ctx.out / "debug.png").stat().st_size > 1000
+    # the picture: the image's size, a green x (matched) at each inlier's detection
+    from pipeline.imageio import read_image
+
+    pic, info = read_image(ctx.out / "debug.png", band=2)
+    img, _ = read_image(ctx.image_path)
+    assert pic.shape == img.shape and info["count"] == 3
+    red, _ = read_image(ctx.out / "debug.png", band=1)
+    blue, _ = read_image(ctx.out / "debug.png", band=3)
+    green = (pic > 200) & (red < 60) & (blue < 60)
+    with open(ctx.inputs["detect"] / "craters.csv", newline="") as fh:
+        det = [(float(r["u_px"]), float(r["v_px"])) for r in csv.DictReader(fh)]
+    near = [green[max(0, int(v) - 3):int(v) + 4, max(0, int(u) - 3):int(u) + 4].any()
+            for u, v in (det[int(r["detection"])] for r in inl)]
+    assert np.mean(near) >= 0.9
 
 
 def test_lost_mode_is_chosen_and_works(tmp_path):
