@@ -10,7 +10,10 @@ Suites (all seeded; identify runs with the configured ``identify`` section):
 * ``tracking_15plus``: the same, views drawn until 200 have >= 15 catalogue craters detected
   (``n_views_drawn`` says how many were drawn). ``tracking_15plus_noise``: the same views
   (pycolmap) with the detection noise at 0.5 and 2 px instead of 1 (``NOISE_SWEEP_PX``),
-  configured as such, and 2 px configured as 1 px.
+  configured as such, and 2 px configured as 1 px. ``tracking_15plus_heldout``: 1,000 more
+  such views from another seed (``--n-heldout``), none of which was looked at while identify
+  and resect were developed (identify version 9 was made on the views of
+  ``tracking_15plus``): the fix rate with a tighter interval.
 * ``lost`` / ``lost_15plus``: the same views, prior position 100 km off (sigma 100 km),
   attitude unknown.
 * ``simulated``: images rendered by ``selenofix simulate suite highlands`` and ``maria``
@@ -31,7 +34,9 @@ the number of catalogue craters detected in the view (``by_seen``).
 
 Metrics: fix rate, wrong-fix rate (fixed with error > 5 sigma (Mahalanobis) or > 10 GSD),
 median position error (m and GSD), median attitude error, median error / CRLB (norm of error
-over sqrt(trace CRLB)), mean position NEES (expected 3), median and p95 time per image.
+over sqrt(trace CRLB)), mean position NEES (expected 3), median and p95 time per image; on
+the rendered suites also the median and p95 of the identify stage's own time (its manifest's
+``elapsed_s``, files and debug picture included: ``*_identify_stage_s``).
 
 Usage::
 
@@ -299,6 +304,13 @@ def _latest_file(image_dir: Path, stage: str, name: str) -> Path | None:
     except (StopIteration, OSError):
         return None
     return f if f.is_file() else None
+
+
+def _time_stats(times, name: str) -> dict:
+    """``median_<name>`` and ``p95_<name>`` of the known ``times`` (None when none)."""
+    t = [x for x in times if x is not None]
+    return {f"median_{name}": float(np.median(t)) if t else None,
+            f"p95_{name}": float(np.percentile(t, 95)) if t else None}
 
 
 def resect_direct(run_dir: Path, image_path: Path, meta_path: Path, out_dir: Path,
@@ -771,9 +783,13 @@ def suite_simulated(names, n: int, seed: int, cache: Path | None = None) -> dict
                 C = np.array(truth["position_km"])
                 idf = _latest_file(root / "out" / iid, "03_identify", "identify.json")
                 idj = json.loads(idf.read_text()) if idf else {"reason": "not run"}
+                # the identify stage's own time (its manifest; the run that computed it)
+                man = _latest_file(root / "out" / iid, "03_identify", "manifest.json")
+                t_id = json.loads(man.read_text()).get("elapsed_s") if man else None
                 for vname, ov in SIM_VARIANTS.items():
                     row = {"image_id": iid, "gsd_m": gsd * 1000,
-                           "n_truth_craters": len(truth.get("craters", []))}
+                           "n_truth_craters": len(truth.get("craters", [])),
+                           "identify_stage_s": t_id}
                     if idj.get("status") != "ok":
                         row.update(status="no_fix", reason="identify: "
                                    + str(idj.get("reason", ""))[:100])
@@ -809,6 +825,7 @@ def suite_simulated(names, n: int, seed: int, cache: Path | None = None) -> dict
                                      if fixed else None),
             "median_sigma_gsd": float(np.median([r["sigma_gsd"] for r in res_
                                                  if r["sigma_gsd"]])) if res_ else None,
+            **_time_stats([r["identify_stage_s"] for r in rr], "identify_stage_s"),
             "median_resect_time_s": (float(np.median([r["time_s"] for r in res_
                                                       if r.get("time_s") is not None]))
                                      if any(r.get("time_s") is not None for r in res_)
@@ -833,6 +850,8 @@ def main(argv=None) -> int:
     ap.add_argument("--no-apollo", action="store_true", help="skip the real-frame suite")
     ap.add_argument("--apollo-draws", type=int, default=5,
                     help="priors drawn per real frame (10 km / 1 deg off SPICE)")
+    ap.add_argument("--n-heldout", type=int, default=1000,
+                    help="tracking views (>= 15 seen) of the held-out sample (--quick: 30)")
     ap.add_argument("--apollo-lost-draws", type=int, default=3,
                     help="lost-in-space priors per real frame (100 km off, attitude unknown)")
     args = ap.parse_args(argv)
@@ -859,6 +878,9 @@ def main(argv=None) -> int:
                                      min_seen=15, noise_px=noise, configured_px=conf)
         key = f"{noise:g}px" + ("" if conf is None else f"_configured_{conf:g}px")
         res["tracking_15plus_noise"][key] = {**_summary(trn_["pycolmap"]), **info_}
+    trh, infoh = suite_tracking(xyz, dkm, 30 if args.quick else args.n_heldout,
+                                args.seed + 20, methods=("pycolmap",), min_seen=15)
+    res["tracking_15plus_heldout"] = {**_summary(trh["pycolmap"]), **infoh}
     lost_rows, lost_info, index = suite_lost(xyz, dkm, n_lost, args.seed + 1)
     res["lost"] = {**_summary(lost_rows), **lost_info}
     lost15, lost15_info, _ = suite_lost(xyz, dkm, n_track if not args.quick else n_lost,
@@ -896,7 +918,8 @@ def main(argv=None) -> int:
         except Exception as exc:  # noqa: BLE001 - the real suite needs the other stages
             res["apollo"] = {"error": f"{type(exc).__name__}: {exc}"}
     res["elapsed_s"] = time.perf_counter() - t0
-    res["rows"] = {"tracking": tr, "tracking_15plus": tr15, "lost": lost_rows,
+    res["rows"] = {"tracking": tr, "tracking_15plus": tr15,
+                   "tracking_15plus_heldout": trh["pycolmap"], "lost": lost_rows,
                    "lost_15plus": lost15}
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
