@@ -256,16 +256,38 @@ def loo_rms(ref_xyz, ref_h, *, p: float) -> float:
         ``sqrt(mean_i (H_i - H_hat_{-i})^2)``, km, where ``H_hat_{-i}`` is the IDW estimate
         at object i from all the others (objects coinciding with i are left out too).
     """
+    return float(_loo_rms_curve(ref_xyz, ref_h, np.array([p], dtype=float))[0])
+
+
+def _loo_rms_curve(ref_xyz, ref_h, powers: np.ndarray) -> np.ndarray:
+    """:func:`loo_rms` for each of ``powers`` (K,), km: the distances between the objects
+    are computed once (the same arithmetic as :func:`idw_height` with ``exclude_self``, so
+    each value equals that function's to the last bit)."""
     ref = _xyz(ref_xyz, "ref_xyz")
     h = np.asarray(ref_h, dtype=float)
     if h.shape != (ref.shape[0],):
         raise ValueError(f"ref_h must have shape ({ref.shape[0]},), got {h.shape}")
     if ref.shape[0] < 2:
-        return float("nan")
-    est = idw_height(ref, ref, h, p=p, exclude_self=True).h_km
-    err = h - est
-    err = err[np.isfinite(err)]
-    return float(np.sqrt(np.mean(err**2))) if err.size else float("nan")
+        return np.full(len(powers), np.nan)
+    ok = np.isfinite(h) & np.all(np.isfinite(ref), axis=1)
+    src, hs = ref[ok], h[ok]
+    if src.shape[0] == 0:
+        return np.full(len(powers), np.nan)
+    dist = np.linalg.norm(ref[:, None, :] - src[None, :, :], axis=2)  # (N, N_ok)
+    mask = dist > 0  # each object left out, with any coinciding with it
+    dist = np.where(mask, dist, np.inf)
+    good = mask.sum(axis=1) > 0
+    d_good = dist[good]
+    hg = np.where(mask[good], np.broadcast_to(hs, dist.shape)[good], 0.0)
+    out = np.full(len(powers), np.nan)
+    for k, q in enumerate(powers):
+        est = np.full(ref.shape[0], np.nan)
+        est[good] = np.sum(idw_weights(d_good, p=float(q)) * hg, axis=1)
+        err = h - est
+        err = err[np.isfinite(err)]
+        if err.size:
+            out[k] = np.sqrt(np.mean(err**2))
+    return out
 
 
 def choose_p_loo(ref_xyz, ref_h, *, p_grid=DEFAULT_P_GRID) -> PChoice:
@@ -289,7 +311,7 @@ def choose_p_loo(ref_xyz, ref_h, *, p_grid=DEFAULT_P_GRID) -> PChoice:
     grid = np.asarray(p_grid, dtype=float).ravel()
     if grid.size == 0 or np.any(grid < 0):
         raise ValueError("p_grid must be a non-empty array of powers >= 0")
-    rms = np.array([loo_rms(ref_xyz, ref_h, p=float(q)) for q in grid])
+    rms = _loo_rms_curve(ref_xyz, ref_h, grid)
     if not np.any(np.isfinite(rms)):
         return PChoice(float("nan"), float("nan"), grid, rms)
     k = int(np.nanargmin(rms))

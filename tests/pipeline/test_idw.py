@@ -130,3 +130,19 @@ def test_cli_heights_real_point(tmp_path, capsys):
     # the seed's Kaguya limits refuse a point beyond 174 deg
     assert main(["heights", "--lat", "0", "--lon", "178", "--lon-limit", "174"]) == 2
     assert main(["heights", "--lat", "0", "--lon", "0", "--p", "x"]) == 2
+
+
+def test_loo_curve_equals_idw_height_left_one_out():
+    """choose_p_loo computes the distances once for the whole grid: each point of its curve
+    equals the leave-one-out RMS from idw_height itself, to the last bit (a NaN height and
+    two coinciding objects included)."""
+    rng = np.random.default_rng(5)
+    ref = rng.normal(0.0, 40.0, (30, 3)) + [1737.4, 0.0, 0.0]
+    ref[1] = ref[0]
+    h = rng.normal(0.0, 1.0, 30)
+    h[7] = np.nan
+    grid = np.arange(0.5, 6.01, 0.25)
+    curve = choose_p_loo(ref, h, p_grid=grid).rms_grid_km
+    for q, r in zip(grid, curve, strict=True):
+        err = h - idw_height(ref, ref, h, p=q, exclude_self=True).h_km
+        assert r == np.sqrt(np.mean(err[np.isfinite(err)] ** 2))
