@@ -109,6 +109,7 @@ class Catalogue:
         self.xyz_km = np.ascontiguousarray(
             np.column_stack([self.column("x_km"), self.column("y_km"), self.column("z_km")]),
             dtype=np.float64)
+        self.xyz_km.flags.writeable = False  # shared by every user of a loaded catalogue
         if not np.all(np.isfinite(self.xyz_km)):
             raise ValueError("x_km, y_km, z_km must be finite")
         ids = table.column("id")
@@ -142,6 +143,8 @@ class Catalogue:
                 arr = np.array(col.to_pylist(), dtype=object)
             else:
                 arr = col.to_numpy()
+            if arr.flags.writeable:  # (Arrow's zero-copy views are read-only already)
+                arr.flags.writeable = False
             self._columns[name] = arr
         return self._columns[name]
 
@@ -395,6 +398,10 @@ def load_catalogue(path: str | Path | None = None) -> Catalogue:
     Returns
     -------
     Catalogue
+        Shared within the process: a second call for the same file, unchanged (same size
+        and modification time), returns the same object, whose arrays are read-only (the
+        stages identify, resect and heights each load it: 0.05 s each for the shipped
+        51,012 rows).
 
     Raises
     ------
@@ -405,6 +412,21 @@ def load_catalogue(path: str | Path | None = None) -> Catalogue:
     path = DEFAULT_CATALOGUE if path is None else Path(path)
     if not path.is_file():
         raise InputError(path, "catalogue file not found")
+    st = path.stat()
+    key = (str(path.resolve()), st.st_size, st.st_mtime_ns)
+    cat = _LOADED.get(key)
+    if cat is None:
+        cat = _read_catalogue(path)
+        if len(_LOADED) >= 4:
+            _LOADED.pop(next(iter(_LOADED)))
+        _LOADED[key] = cat
+    return cat
+
+
+_LOADED: dict[tuple, Catalogue] = {}  # load_catalogue's catalogues, oldest first
+
+
+def _read_catalogue(path: Path) -> Catalogue:
     try:
         table = pq.read_table(path)
     except (pa.ArrowException, OSError) as exc:

@@ -282,3 +282,25 @@ def test_cli_select_csv_and_json(tmp_path):
     assert cli_main(["catalogue", "select", "--lat", "0", "--lon", "0", "--radius", "1",
                      "--catalogue", str(tmp_path / "none.parquet")]) == 2
     assert cli_main(["catalogue", "select", "--lat", "91", "--lon", "0", "--radius", "1"]) == 2
+
+
+def test_a_loaded_catalogue_is_shared_read_only_and_reread_when_its_file_changes(tmp_path):
+    import os
+
+    cat = Catalogue.from_arrays([0.0, 10.0, -5.0], [0.0, 20.0, 40.0], [5.0, 30.0, 8.0])
+    path = tmp_path / "c.parquet"
+    pq.write_table(cat.table, path)
+    a = load_catalogue(path)
+    assert load_catalogue(path) is a  # the same object: the stages share one read
+    with pytest.raises(ValueError, match="read-only"):
+        a.xyz_km[0, 0] = 0.0
+    with pytest.raises(ValueError, match="read-only"):
+        a.column("diameter_km")[0] = 1.0
+    with pytest.raises(ValueError, match="read-only"):
+        a.column("id")[0] = "x"
+    # the file rewritten (another catalogue, a later modification time): read again
+    pq.write_table(Catalogue.from_arrays([1.0], [2.0], [3.0]).table, path)
+    st = path.stat()
+    os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000_000))
+    b = load_catalogue(path)
+    assert b is not a and len(b) == 1 and len(a) == 3
