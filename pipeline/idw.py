@@ -195,14 +195,31 @@ def idw_height(points_xyz, ref_xyz, ref_h, *, p: float, radius_km: float | None 
         raise ValueError(f"ref_h must have shape ({ref.shape[0]},), got {h.shape}")
     if shape not in ("sphere", "cube"):
         raise ValueError(f"shape must be 'sphere' or 'cube', got {shape!r}")
-    ok = np.isfinite(h) & np.all(np.isfinite(ref), axis=1)
-    ref, h = ref[ok], h[ok]
     m = pts.shape[0]
     out_h = np.full(m, np.nan)
     out_s = np.full(m, np.nan)
     out_n = np.zeros(m, dtype=int)
-    if ref.shape[0] == 0:
+    table = _neighbours(pts, ref, h, radius_km=radius_km, shape=shape,
+                        exclude_self=exclude_self)
+    if table is None:
         return IdwEstimate(out_h, out_s, out_n)
+    good, n, d_good, hg = table
+    w = idw_weights(d_good, p=p)
+    est = np.sum(w * hg, axis=1)
+    spread = np.sqrt(np.sum(w * (hg - est[:, None]) ** 2, axis=1))
+    out_h[good], out_s[good], out_n[good] = est, spread, n[good]
+    return IdwEstimate(out_h, out_s, out_n)
+
+
+def _neighbours(pts, ref, h, *, radius_km, shape, exclude_self):
+    """The part of :func:`idw_height` that does not depend on the power: for the points
+    with any reference object, ``(good (M,) bool, n (M,) int, dist (G, K) km with inf for
+    unused slots, heights (G, K) with 0 there)``; None when no point has one."""
+    ok = np.isfinite(h) & np.all(np.isfinite(ref), axis=1)
+    ref, h = ref[ok], h[ok]
+    m = pts.shape[0]
+    if ref.shape[0] == 0:
+        return None
     if radius_km is None:
         dist = np.linalg.norm(pts[:, None, :] - ref[None, :, :], axis=2)  # (M, N)
         mask = np.ones_like(dist, dtype=bool)
@@ -213,7 +230,7 @@ def idw_height(points_xyz, ref_xyz, ref_h, *, p: float, radius_km: float | None 
         lists = tree.query_ball_point(pts, r_query)
         width = max((len(x) for x in lists), default=0)
         if width == 0:
-            return IdwEstimate(out_h, out_s, out_n)
+            return None
         idx = np.zeros((m, width), dtype=int)
         mask = np.zeros((m, width), dtype=bool)
         for i, lst in enumerate(lists):
@@ -230,12 +247,7 @@ def idw_height(points_xyz, ref_xyz, ref_h, *, p: float, radius_km: float | None 
     dist = np.where(mask, dist, np.inf)
     n = mask.sum(axis=1)
     good = n > 0
-    w = idw_weights(dist[good], p=p)
-    hg = np.where(mask[good], hh[good], 0.0)
-    est = np.sum(w * hg, axis=1)
-    spread = np.sqrt(np.sum(w * (hg - est[:, None]) ** 2, axis=1))
-    out_h[good], out_s[good], out_n[good] = est, spread, n[good]
-    return IdwEstimate(out_h, out_s, out_n)
+    return good, n, dist[good], np.where(mask[good], hh[good], 0.0)
 
 
 def loo_rms(ref_xyz, ref_h, *, p: float) -> float:
@@ -260,26 +272,19 @@ def loo_rms(ref_xyz, ref_h, *, p: float) -> float:
 
 
 def _loo_rms_curve(ref_xyz, ref_h, powers: np.ndarray) -> np.ndarray:
-    """:func:`loo_rms` for each of ``powers`` (K,), km: the distances between the objects
-    are computed once (the same arithmetic as :func:`idw_height` with ``exclude_self``, so
-    each value equals that function's to the last bit)."""
+    """:func:`loo_rms` for each of ``powers`` (K,), km: the table of neighbours
+    (:func:`_neighbours`) is built once for all of them."""
     ref = _xyz(ref_xyz, "ref_xyz")
     h = np.asarray(ref_h, dtype=float)
     if h.shape != (ref.shape[0],):
         raise ValueError(f"ref_h must have shape ({ref.shape[0]},), got {h.shape}")
-    if ref.shape[0] < 2:
-        return np.full(len(powers), np.nan)
-    ok = np.isfinite(h) & np.all(np.isfinite(ref), axis=1)
-    src, hs = ref[ok], h[ok]
-    if src.shape[0] == 0:
-        return np.full(len(powers), np.nan)
-    dist = np.linalg.norm(ref[:, None, :] - src[None, :, :], axis=2)  # (N, N_ok)
-    mask = dist > 0  # each object left out, with any coinciding with it
-    dist = np.where(mask, dist, np.inf)
-    good = mask.sum(axis=1) > 0
-    d_good = dist[good]
-    hg = np.where(mask[good], np.broadcast_to(hs, dist.shape)[good], 0.0)
     out = np.full(len(powers), np.nan)
+    if ref.shape[0] < 2:
+        return out
+    table = _neighbours(ref, ref, h, radius_km=None, shape="sphere", exclude_self=True)
+    if table is None:
+        return out
+    good, _, d_good, hg = table
     for k, q in enumerate(powers):
         est = np.full(ref.shape[0], np.nan)
         est[good] = np.sum(idw_weights(d_good, p=float(q)) * hg, axis=1)

@@ -27,12 +27,6 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 
 
-def _latest_identify(run_dir: Path) -> Path:
-    """The identify output folder written last under ``run_dir``."""
-    dirs = [p for p in (run_dir / "03_identify").glob("v*-*") if p.is_dir()]
-    return max(dirs, key=lambda p: (p / "manifest.json").stat().st_mtime_ns)
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cache", default=str(REPO / "bench" / "results" / "tmp" / "fix_sim"))
@@ -43,6 +37,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     sys.path.insert(0, str(REPO))
     from pipeline.cli import main as cli_main
+    from pipeline.store import StageStore
 
     cache = Path(args.cache)
     res = {"n": args.n, "seed": args.seed, "suites": {}}
@@ -66,7 +61,7 @@ def main(argv=None) -> int:
                     cli_main(["run", str(png), "--out", str(out), "--from", "identify",
                               "--to", "identify", "--force", "--no-report", "--quiet",
                               "--set", f"identify.debug_picture={flag}"])
-                    d = _latest_identify(out / iid)
+                    d = StageStore(out / iid, 3, "identify").latest()  # the run just made
                     times[key].append(json.loads((d / "manifest.json").read_text())["elapsed_s"])
                     matches[key] = (d / "matches.csv").read_text()
                 same.append(matches["picture"] == matches["no_picture"])

@@ -264,6 +264,7 @@ def _debug_picture(ctx, camera, det, xyz, dkm, K, R0, C0, pose, pairs) -> None:
     without one (cyan +), and the matched ones (green x)."""
     import cv2
 
+    from pipeline.camera import Pose, project_world
     from pipeline.imageio import read_image, stretch_u8, write_png
 
     W, H = int(camera.width), int(camera.height)
@@ -275,11 +276,10 @@ def _debug_picture(ctx, camera, det, xyz, dkm, K, R0, C0, pose, pairs) -> None:
     R, C = (pose.R, pose.center_km) if pose is not None else (R0, C0)
     idx, _, _ = predict_catalogue(xyz, dkm, K, R, C, width=W, height=H)
 
+    view = Pose.from_center(R, C)
+
     def raw_px(points):  # Moon-fixed points (in front of the camera) -> raw pixels
-        if len(points) == 0:
-            return np.zeros((0, 2))
-        uv = np.asarray(camera.project((np.asarray(points) - C) @ np.asarray(R).T), float)
-        return uv.reshape(-1, 2)
+        return project_world(camera, view, points)[0].reshape(-1, 2)
 
     def px(u, v):  # continuous pixel coordinates (centre of [0, 0] at 0.5) -> cv2's
         return int(round(u - 0.5)), int(round(v - 0.5))

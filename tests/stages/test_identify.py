@@ -34,6 +34,7 @@ def test_tracking_identifies_and_writes_files(tmp_path):
     assert summary["mode"] == "tracking"
     # the picture: the image's size, a green x (matched) at each inlier's detection
     from pipeline.imageio import read_image
+    from stages._fix_inputs import read_craters
 
     pic, info = read_image(ctx.out / "debug.png", band=2)
     img, _ = read_image(ctx.image_path)
@@ -41,10 +42,9 @@ def test_tracking_identifies_and_writes_files(tmp_path):
     red, _ = read_image(ctx.out / "debug.png", band=1)
     blue, _ = read_image(ctx.out / "debug.png", band=3)
     green = (pic > 200) & (red < 60) & (blue < 60)
-    with open(ctx.inputs["detect"] / "craters.csv", newline="") as fh:
-        det = [(float(r["u_px"]), float(r["v_px"])) for r in csv.DictReader(fh)]
+    det, _ = read_craters(ctx.inputs["detect"] / "craters.csv")
     near = [green[max(0, int(v) - 3):int(v) + 4, max(0, int(u) - 3):int(u) + 4].any()
-            for u, v in (det[int(r["detection"])] for r in inl)]
+            for u, v in det[[int(r["detection"]) for r in inl]]]
     assert np.mean(near) >= 0.9
 
 
