@@ -362,9 +362,9 @@ def spice_residuals(run_dir: Path, image_id: str, camera, R, C, sun_azimuth_deg:
     uv, dpx = read_craters(_latest_file(run_dir, "02_detect", "craters.csv"))
     rows, ids, inl = read_matches(_latest_file(run_dir, "03_identify", "matches.csv"))
     cat = load_catalogue(REPO / "data" / "catalogue" / "unified.parquet")
-    where = {c: k for k, c in enumerate(cat.column("id"))}
-    keep = [k for k in range(len(ids)) if inl[k] and ids[k] in where]
-    X = cat.xyz_km[[where[ids[k]] for k in keep]]
+    found = cat.rows_of_ids(ids)
+    keep = np.flatnonzero(inl & (found >= 0))
+    X = cat.xyz_km[found[keep]]
     det = uv[rows[keep]]
     pose = Pose.from_center(R, C)
     proj = project_world(camera, pose, X)[0]

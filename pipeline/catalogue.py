@@ -190,6 +190,21 @@ class Catalogue:
             cols[f.name] = flat.field(f.name)
         return pa.table(cols)
 
+    def rows_of_ids(self, ids) -> np.ndarray:
+        """The row of each crater id, -1 for an id not in this catalogue.
+
+        Parameters
+        ----------
+        ids : array_like of str, shape (M,)
+
+        Returns
+        -------
+        ndarray of int64, shape (M,)
+        """
+        found = pc.index_in(pa.array(np.asarray(ids, dtype=object).reshape(-1), pa.string()),
+                            value_set=self.table.column("id"))
+        return found.fill_null(-1).to_numpy(zero_copy_only=False).astype(np.int64)
+
     def rows(self, index) -> pa.Table:
         """The rows at ``index`` (an index array from a query), as a pyarrow Table."""
         return self.table.take(pa.array(np.asarray(index, dtype=np.int64)))

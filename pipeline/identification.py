@@ -23,6 +23,7 @@ Image coordinates here are ideal pinhole pixels (see :mod:`pipeline.resection`).
 
 from __future__ import annotations
 
+import itertools
 import time
 from dataclasses import dataclass, field
 
@@ -48,6 +49,7 @@ __all__ = [
     "gate_candidates",
     "guided_matching",
     "prealign_similarity",
+    "iter_prealignments",
     "hough_similarity",
     "identify_tracking",
     "identify_lost",
@@ -187,20 +189,18 @@ def gate_candidates(det_uv, det_d_px, pred_uv, pred_d_px, pred_cov, *,
     g2 = stats.chi2.isf(gate_alpha, 2)
     # coarse radius per prediction from its largest eigenvalue, then exact Mahalanobis test
     rad = np.sqrt(g2 * np.linalg.eigvalsh(pred_cov)[:, -1])
-    tree = cKDTree(det_uv)
-    pairs = []
+    near = cKDTree(det_uv).query_ball_point(pred_uv, rad)
+    counts = np.fromiter(map(len, near), dtype=np.int64, count=len(near))
+    # every (detection, prediction) pair inside the coarse radius, prediction-major
+    i = np.fromiter(itertools.chain.from_iterable(near), dtype=np.int64, count=counts.sum())
+    j = np.repeat(np.arange(len(pred_uv)), counts)
     info = np.linalg.inv(pred_cov)
     ld_det = np.log(np.maximum(np.asarray(det_d_px, float), 1e-6))
     ld_pred = np.log(np.maximum(np.asarray(pred_d_px, float), 1e-6))
-    for j, near in enumerate(tree.query_ball_point(pred_uv, rad)):
-        if not near:
-            continue
-        near = np.asarray(near)
-        d = det_uv[near] - pred_uv[j]
-        m2 = np.einsum("ni,ij,nj->n", d, info[j], d)
-        ok = (m2 <= g2) & (np.abs(ld_det[near] - ld_pred[j]) <= size_gate_sigma * size_sigma)
-        pairs.extend((i, j) for i in near[ok])
-    return np.array(pairs, dtype=int).reshape(-1, 2)
+    d = det_uv[i] - pred_uv[j]
+    m2 = np.einsum("ni,nij,nj->n", d, info[j], d)
+    ok = (m2 <= g2) & (np.abs(ld_det[i] - ld_pred[j]) <= size_gate_sigma * size_sigma)
+    return np.stack([i[ok], j[ok]], axis=1).astype(int, copy=False)
 
 
 def _checked_pairs(det_uv, pred_uv, cand):
@@ -268,12 +268,40 @@ def prealign_similarity(det_uv, pred_uv, cand, *, tol_px: float = 20.0,
         ``keep`` (P,) bool: the candidates within ``tol_px`` of the similarity
         ``z_det = m z_pred + c`` (complex pixels). One entry, with every candidate kept,
         when no similarity was found.
+
+    See Also
+    --------
+    iter_prealignments : the same, one at a time (the sampled similarities are searched
+        only when more than the vote's is asked for).
+    """
+    return list(iter_prealignments(
+        det_uv, pred_uv, cand, tol_px=tol_px, n_samples=n_samples, max_log_scale=max_log_scale,
+        max_rotation_rad=max_rotation_rad, n_hypotheses=n_hypotheses, seed=seed, centre=centre,
+        hough=hough, max_scored=max_scored))
+
+
+def iter_prealignments(det_uv, pred_uv, cand, *, tol_px: float = 20.0,
+                       n_samples: int = 20000, max_log_scale: float = 0.3,
+                       max_rotation_rad: float = 0.3, n_hypotheses: int = 1, seed: int = 0,
+                       centre=None, hough: bool = True, max_scored: int = 2000):
+    """The similarities of :func:`prealign_similarity` (same parameters), yielded best first.
+
+    The Hough vote's comes first; the 2-point RANSAC over the pairs runs only when a further
+    one is asked for, so a consumer that stops after the first skips its cost (40-100 ms on
+    a dense frame's 4,000-12,000 candidates). The sequence equals ``prealign_similarity``'s
+    list, element by element.
+
+    Yields
+    ------
+    (keep, m, c)
+        As in :func:`prealign_similarity`.
     """
     det_uv, pred_uv, cand = _checked_pairs(det_uv, pred_uv, cand)
     P = len(cand)
-    none = [(np.ones(P, bool), 1.0 + 0j, 0j)]
+    none = (np.ones(P, bool), 1.0 + 0j, 0j)
     if P < 3:
-        return none
+        yield none
+        return
     out = []
     if hough:
         centre = np.mean(pred_uv, axis=0) if centre is None else np.asarray(centre, float)
@@ -282,8 +310,9 @@ def prealign_similarity(det_uv, pred_uv, cand, *, tol_px: float = 20.0,
                                          max_rotation_rad=max_rotation_rad)
         if keep.sum() >= 2:
             out.append((keep, m, c))
+            yield out[-1]
             if len(out) == n_hypotheses:
-                return out
+                return
     zd = det_uv[cand[:, 0], 0] + 1j * det_uv[cand[:, 0], 1]
     zp = pred_uv[cand[:, 1], 0] + 1j * pred_uv[cand[:, 1], 1]
     rng = np.random.default_rng(seed)
@@ -299,7 +328,9 @@ def prealign_similarity(det_uv, pred_uv, cand, *, tol_px: float = 20.0,
         c = zd[i] - m * zp[i]
     m, c = m[ok], c[ok]
     if len(m) == 0:
-        return out or none
+        if not out:
+            yield none
+        return
 
     def support(mm, cc, sel):
         return np.concatenate([
@@ -316,9 +347,9 @@ def prealign_similarity(det_uv, pred_uv, cand, *, tol_px: float = 20.0,
         keep = np.abs(zd - (m[k] * zp + c[k])) <= tol_px
         if all(np.count_nonzero(keep & kp) <= 0.5 * np.count_nonzero(keep) for kp, _, _ in out):
             out.append((keep, complex(m[k]), complex(c[k])))
+            yield out[-1]
             if len(out) == n_hypotheses:
-                break
-    return out
+                return
 
 
 def hough_similarity(det_uv, pred_uv, cand, *, centre, tol_px: float = 20.0,
@@ -491,6 +522,7 @@ def identify_tracking(
     gate_alpha: float = 1e-4, size_sigma: float = 0.2, size_gate_sigma: float = 3.5,
     max_error_px: float = 4.0, min_inliers: int = 6, method: str = "pycolmap", seed: int = 0,
     prealign_tol_px: float = 20.0, rim_centre: bool = False, error_rel: float = 0.0,
+    sure_fraction: float = 0.5,
 ) -> Identification:
     """Identify detections from a good prior pose (tracking mode).
 
@@ -529,6 +561,13 @@ def identify_tracking(
     rim_centre : bool
         Guided matching predicts rim-ellipse centres (see :func:`guided_matching`); for
         detections that are ellipse centres (the detect stage), not projected points.
+    sure_fraction : float
+        The pose RANSAC runs on up to four pre-alignments (the Hough vote's first) and keeps
+        the pose with the most inliers; once a pose's inliers are at least this fraction of
+        the distinct detections among its candidates, the remaining pre-alignments are not
+        tried (a pose from a chance pattern explains a few per cent: 3 % for the one of
+        identify version 8 that this search replaced; the right ones 0.92-1.0 of the
+        correspondence views' and 0.48-0.93 of the rendered frames'; identify version 11).
 
     Returns
     -------
@@ -574,18 +613,23 @@ def identify_tracking(
     # the similarity a prior error can cause: scale from the range error, rotation from the
     # yaw error (4 sigma each; never wider than the function's defaults); the pose RANSAC
     # runs on the Hough vote's and the three best sampled distinct similarities, and the
-    # pose with the most inliers is kept (version 9; before: the first that succeeded)
+    # pose with the most inliers is kept (version 9; before: the first that succeeded);
+    # the next similarity is searched for only while no pose explains ``sure_fraction`` of
+    # its candidates' detections (version 11)
     max_log_scale = min(0.3, 4.0 * float(np.median(position_sigma_km / z)) + 0.02)
     max_rotation = min(0.3, 4.0 * np.radians(attitude_sigma_deg) + 0.01)
-    hyps = prealign_similarity(det_uv, pred_uv, cand, tol_px=prealign_tol_px,
-                               max_log_scale=max_log_scale, max_rotation_rad=max_rotation,
-                               n_hypotheses=4, seed=seed, centre=K[:2, 2])
+    hyps = iter_prealignments(det_uv, pred_uv, cand, tol_px=prealign_tol_px,
+                              max_log_scale=max_log_scale, max_rotation_rad=max_rotation,
+                              n_hypotheses=4, seed=seed, centre=K[:2, 2])
     all_cand, chosen, n_best = cand, None, 0  # chosen: (h, keep, m, sub, est)
+    n_tried = 0
     for h, (keep, m, _) in enumerate(hyps):
+        n_tried = h + 1
         if keep.sum() < min_inliers and h > 0:
             continue  # (only the first falls back to every candidate)
         sub = all_cand[keep] if keep.sum() >= min_inliers else all_cand
-        if n_best >= len(np.unique(sub[:, 0])):
+        n_det = len(np.unique(sub[:, 0]))
+        if n_best >= n_det:
             continue  # cannot beat the best pose so far
         # only a pose with more inliers than the best so far matters: its inlier ratio
         # bounds the RANSAC's trials (pycolmap's min_inlier_ratio)
@@ -597,14 +641,16 @@ def identify_tracking(
         if chosen is None or (e and e.n_inliers > n_best):
             chosen = (h, keep, m, sub, e)
             n_best = e.n_inliers if e else 0
+        if e and e.n_inliers >= sure_fraction * n_det:
+            break  # this pose explains most of its detections: not a chance pattern
     h, keep, m, cand, est = chosen
-    out.info.update({"prealign_hypothesis": h, "n_prealign_hypotheses": len(hyps),
+    out.info.update({"prealign_hypothesis": h, "n_prealign_hypotheses": n_tried,
                      "n_prealigned": int(keep.sum()), "prealign_scale": float(abs(m)),
                      "prealign_rotation_deg": float(np.degrees(np.angle(m)))})
     if not est:
         out.reason = f"RANSAC over {len(cand)} candidates: {est.reason}"
-        if len(hyps) > 1:
-            out.reason += f" (and at the {len(hyps) - 1} next pre-alignments)"
+        if n_tried > 1:
+            out.reason += f" (and at the {n_tried - 1} next pre-alignments)"
         out.pose = est
         out.time_s = time.perf_counter() - t0
         return out

@@ -1,7 +1,8 @@
 """Raster input and output through rasterio/GDAL: the one image reader of the project.
 
-Reads PNG, TIFF/GeoTIFF, ISIS3 cubes, PDS3 (``.LBL``/``.IMG``), PDS4 and PGM; writes TIFF and
-PNG. A missing, unreadable or truncated file raises :class:`~pipeline.errors.InputError`.
+Reads PNG, TIFF/GeoTIFF, ISIS3 cubes, PDS3 (``.LBL``/``.IMG``), PDS4 and PGM; writes TIFF
+(GDAL) and PNG (OpenCV's libpng, faster for debug pictures). A missing, unreadable or
+truncated file raises :class:`~pipeline.errors.InputError`.
 """
 
 from __future__ import annotations
@@ -160,21 +161,44 @@ def stretch_u8(image: np.ndarray, valid: np.ndarray | None = None, *,
 
 
 def write_png(path: str | Path, image: np.ndarray) -> None:
-    """Write an 8-bit grey (H, W) or RGB (H, W, 3) PNG atomically (for debug pictures).
+    """Write an 8-bit grey (H, W) or RGB(A) (H, W, 3|4) PNG atomically.
 
-    zlib level 1: a 1 Mpx RGB picture in 0.08 s instead of 0.30 s at GDAL's default 6, 2 %
-    larger (measured on AS15-M-0297's identify picture)."""
+    Encoded by OpenCV (libpng) at zlib level 1 with the "up" row filter: a 1 Mpx RGB debug
+    picture in 47 ms, against 77 ms with libpng's adaptive filters and 84 ms through GDAL at
+    the same level (0.30 s at GDAL's default level 6), at the same size to 1 % (measured on
+    a ``trn_dense`` identify picture). Lossless: the pixels read back are the ones given.
+    """
+    import cv2
+
     arr = np.asarray(image)
     if arr.dtype != np.uint8:
         raise ValueError(f"write_png wants uint8, got {arr.dtype}")
-    if arr.ndim == 3 and arr.shape[2] in (3, 4):
-        arr = np.moveaxis(arr, 2, 0)
-    elif arr.ndim == 2:
-        arr = arr[None]
-    else:
+    if arr.ndim == 3 and arr.shape[2] == 3:
+        arr = cv2.cvtColor(arr, cv2.COLOR_RGB2BGR)  # OpenCV's channel order
+    elif arr.ndim == 3 and arr.shape[2] == 4:
+        arr = cv2.cvtColor(arr, cv2.COLOR_RGBA2BGRA)
+    elif arr.ndim != 2:
         raise ValueError(f"image must be (H, W) or (H, W, 3|4), got {np.shape(image)}")
-    _write_atomic(path, arr, dict(driver="PNG", dtype="uint8", count=arr.shape[0],
-                                  height=arr.shape[1], width=arr.shape[2], zlevel=1))
+    ok, buf = cv2.imencode(".png", np.ascontiguousarray(arr),
+                           [cv2.IMWRITE_PNG_COMPRESSION, 1,
+                            cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_UP])
+    if not ok:
+        raise ValueError(f"{path}: OpenCV could not encode the PNG")
+    _write_bytes_atomic(path, buf.tobytes())
+
+
+def _write_bytes_atomic(path: str | Path, data: bytes) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
 
 
 def _write_atomic(path: str | Path, arr: np.ndarray, profile: dict) -> None:

@@ -34,13 +34,21 @@ def read_craters(path: Path) -> tuple[np.ndarray, np.ndarray]:
     """``craters.csv`` of the detect stage -> centres (N, 2) raw px and diameters (N,) px."""
     try:
         with open(path, newline="") as fh:
-            rows = list(csv.DictReader(fh))
+            reader = csv.reader(fh)
+            header = next(reader, None)
+            rows = list(reader)
     except OSError as exc:
         raise StageError(f"{path}: cannot read ({exc.strerror})") from None
-    if rows and not all(c in rows[0] for c in CRATER_COLUMNS):
+    if rows and not all(c in header for c in CRATER_COLUMNS):
         raise StageError(f"{path}: needs the columns {', '.join(CRATER_COLUMNS)}")
-    uv = np.array([[float(r["u_px"]), float(r["v_px"])] for r in rows]).reshape(-1, 2)
-    d = np.array([float(r["diameter_px"]) for r in rows]).reshape(-1)
+    if not rows:
+        return np.zeros((0, 2)), np.zeros(0)
+    iu, iv, idia = (header.index(c) for c in ("u_px", "v_px", "diameter_px"))
+    try:
+        uv = np.array([[float(r[iu]), float(r[iv])] for r in rows]).reshape(-1, 2)
+        d = np.array([float(r[idia]) for r in rows]).reshape(-1)
+    except (ValueError, IndexError):
+        raise StageError(f"{path}: a row without numbers in u_px, v_px, diameter_px") from None
     return uv, d
 
 

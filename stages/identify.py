@@ -140,7 +140,10 @@ class Identify(Stage):
     """Identify detected craters in the catalogue (tracking or lost-in-space)."""
 
     name = "identify"
-    version = 10  # 10: debug.png drawn with OpenCV in raw pixels (AS15-M-0297: stage 0.39 ->
+    version = 11  # 11: tracking stops trying pre-alignments once a pose explains half of
+    #              its candidates' detections (trn_dense stage time about halved; the same
+    #              matches on every benchmark frame); 10: debug.png drawn with OpenCV in raw
+    #              pixels (AS15-M-0297: stage 0.39 ->
     #              0.17 s; matches as in 9); 9: tracking pre-alignment by a Hough vote too,
     #              the pose with the most inliers kept; 8: the tracking footprint at the
     #              prior's attitude; 7: guided matching's gate grows with D; 6: inlier
@@ -281,21 +284,22 @@ def _debug_picture(ctx, camera, det, xyz, dkm, K, R0, C0, pose, pairs) -> None:
     def raw_px(points):  # Moon-fixed points (in front of the camera) -> raw pixels
         return project_world(camera, view, points)[0].reshape(-1, 2)
 
-    def px(u, v):  # continuous pixel coordinates (centre of [0, 0] at 0.5) -> cv2's
-        return int(round(u - 0.5)), int(round(v - 0.5))
+    def px(uv):  # continuous pixel coordinates (centre of [0, 0] at 0.5) -> cv2's, finite
+        uv = np.asarray(uv, float).reshape(-1, 2)
+        ok = np.all(np.isfinite(uv), axis=1)
+        return [tuple(p) for p in np.rint(uv[ok] - 0.5).astype(int).tolist()], ok
 
     s = max(1, round(max(W, H) / 1000))  # line width and marker size follow the image
-    for (u, v), d in zip(det.uv_raw, det.diameter_px, strict=True):
-        if np.isfinite(u) and np.isfinite(v):
-            cv2.circle(rgb, px(u, v), max(3, int(round(d / 2))), (255, 60, 60), s, cv2.LINE_AA)
-    for u, v in raw_px(xyz[idx]):
-        if np.isfinite(u) and np.isfinite(v):
-            cv2.drawMarker(rgb, px(u, v), (0, 255, 255), cv2.MARKER_CROSS, 7 * s, s)
+    centres, ok = px(det.uv_raw)
+    radii = np.maximum(3, np.rint(np.asarray(det.diameter_px, float)[ok] / 2)).astype(int)
+    for c, r in zip(centres, radii.tolist(), strict=True):
+        cv2.circle(rgb, c, r, (255, 60, 60), s, cv2.LINE_AA)
+    for c in px(raw_px(xyz[idx]))[0]:
+        cv2.drawMarker(rgb, c, (0, 255, 255), cv2.MARKER_CROSS, 7 * s, s)
     n_matched = 0
     if pairs is not None and len(pairs):
-        for u, v in raw_px(xyz[pairs[:, 1]]):
-            if np.isfinite(u) and np.isfinite(v):
-                cv2.drawMarker(rgb, px(u, v), (0, 255, 0), cv2.MARKER_TILTED_CROSS, 11 * s, s)
+        for c in px(raw_px(xyz[pairs[:, 1]]))[0]:
+            cv2.drawMarker(rgb, c, (0, 255, 0), cv2.MARKER_TILTED_CROSS, 11 * s, s)
         n_matched = len(pairs)
     legend = [(f"detections ({len(det)})", (255, 60, 60)),
               (f"catalogue, {'fix pose' if pose is not None else 'prior'} ({len(idx)})",

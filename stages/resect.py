@@ -207,12 +207,11 @@ class Resect(Stage):
         if len(rows) < cfg.min_inliers:
             return self._no_fix(ctx, fix, f"only {len(rows)} matches from identify")
         cat = load_catalogue(ctx.resources["catalogue"])
-        where = {cid: k for k, cid in enumerate(cat.column("id"))}
-        missing = [c for c in cat_ids if c not in where]
-        if missing:
+        cat_rows = cat.rows_of_ids(cat_ids)
+        missing = cat_ids[cat_rows < 0]
+        if len(missing):
             return self._no_fix(ctx, fix, f"{len(missing)} matched ids not in the catalogue "
                                           f"(e.g. {missing[0]!r})")
-        cat_rows = np.array([where[c] for c in cat_ids], dtype=int)
         cat_D_all = np.asarray(cat.column("diameter_km"), float)
         X = cat.xyz_km[cat_rows]
         D_km = cat_D_all[cat_rows]

@@ -304,3 +304,11 @@ def test_a_loaded_catalogue_is_shared_read_only_and_reread_when_its_file_changes
     os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000_000))
     b = load_catalogue(path)
     assert b is not a and len(b) == 1 and len(a) == 3
+
+
+def test_rows_of_ids(shipped):
+    ids = shipped.column("id")
+    pick = np.array([5, 0, len(ids) - 1, 5])
+    rows = shipped.rows_of_ids(list(ids[pick]) + ["no such crater"])
+    assert rows.dtype == np.int64 and rows.tolist() == [*pick.tolist(), -1]
+    assert shipped.rows_of_ids([]).shape == (0,)

@@ -15,6 +15,7 @@ from pipeline.identification import (
     hough_similarity,
     identify_lost,
     identify_tracking,
+    iter_prealignments,
     prealign_similarity,
     predict_catalogue,
     tilt_hypotheses,
@@ -71,6 +72,31 @@ def test_gate_candidates_shapes_and_gates():
     assert len(gate_candidates(det, [10, 10], pred, [40, 10], cov)) == 0  # size gate
     with pytest.raises(ValueError):
         gate_candidates(det, [10, 10], pred, [10, 10], cov[:1])
+
+
+def test_gate_candidates_equals_a_loop_over_the_predictions():
+    """The vectorised gates give the pairs, in the order, of one Mahalanobis and size test
+    per prediction (identify version 10's loop, kept here as the reference)."""
+    from scipy import stats
+    from scipy.spatial import cKDTree
+
+    rng = np.random.default_rng(2)
+    det = rng.uniform(0, 500, (400, 2))
+    pred = rng.uniform(0, 500, (300, 2))
+    d_det, d_pred = rng.uniform(8, 40, 400), rng.uniform(8, 40, 300)
+    a = rng.uniform(1, 6, (300, 2, 2))
+    cov = a @ np.transpose(a, (0, 2, 1)) + np.eye(2)
+    pairs = gate_candidates(det, d_det, pred, d_pred, cov, gate_alpha=1e-3, size_sigma=0.3)
+    g2 = stats.chi2.isf(1e-3, 2)
+    rad = np.sqrt(g2 * np.linalg.eigvalsh(cov)[:, -1])
+    ref = []
+    for j, near in enumerate(cKDTree(det).query_ball_point(pred, rad)):
+        for i in near:
+            dd = det[i] - pred[j]
+            if dd @ np.linalg.inv(cov[j]) @ dd <= g2 and \
+                    abs(np.log(d_det[i] / d_pred[j])) <= 3.5 * 0.3:
+                ref.append((i, j))
+    assert len(ref) > 100 and pairs.tolist() == [list(p) for p in ref]
 
 
 def test_predict_catalogue_hides_far_side(field):
@@ -170,6 +196,37 @@ def test_prealign_returns_distinct_similarities_best_first():
     assert keep.all() and m == 1 and c == 0
 
 
+def test_prealignments_one_at_a_time_are_the_list():
+    """``iter_prealignments`` yields ``prealign_similarity``'s list element by element, the
+    Hough vote's first (with and without the vote, more asked than exist, too few pairs)."""
+    rng = np.random.default_rng(7)
+    pred = rng.uniform(0, 1000, (300, 2))
+    det = rng.uniform(0, 1000, (500, 2))
+    cand = np.c_[rng.integers(0, 500, 3000), rng.integers(0, 300, 3000)]
+    for m, c, n in ((1.02 * np.exp(0.01j), 15 - 10j, 60), (0.95, 30 + 5j, 30)):
+        k = rng.choice(300, n, replace=False)
+        z = m * (pred[k, 0] + 1j * pred[k, 1]) + c
+        det = np.vstack([det, np.c_[z.real, z.imag]])
+        cand = np.vstack([cand, np.c_[len(det) - n + np.arange(n), k]])
+    for kw in (dict(n_hypotheses=4), dict(n_hypotheses=4, hough=False), dict(n_hypotheses=9),
+               dict(n_hypotheses=2, max_scored=500)):
+        kw.update(tol_px=10.0, max_log_scale=0.1, max_rotation_rad=0.05, seed=3,
+                  centre=(500, 500))
+        listed = prealign_similarity(det, pred, cand, **kw)
+        lazily = list(iter_prealignments(det, pred, cand, **kw))
+        assert len(listed) == len(lazily) >= 2
+        for (k1, m1, c1), (k2, m2, c2) in zip(listed, lazily, strict=True):
+            assert np.array_equal(k1, k2) and m1 == m2 and c1 == c2
+    first = next(iter_prealignments(det, pred, cand, n_hypotheses=4, tol_px=10.0,
+                                    max_log_scale=0.1, max_rotation_rad=0.05,
+                                    centre=(500, 500)))
+    keep, m, c, _ = hough_similarity(det, pred, cand, centre=(500, 500), tol_px=10.0,
+                                     max_log_scale=0.1, max_rotation_rad=0.05)
+    assert np.array_equal(first[0], keep) and first[1] == m and first[2] == c
+    (keep, m, c), = iter_prealignments(det, pred, cand[:2], n_hypotheses=4)
+    assert keep.all() and m == 1 and c == 0
+
+
 def test_hough_vote_finds_the_similarity_when_one_percent_of_candidates_are_true():
     """200 true pairs under a known similarity among 20,000 chance candidates (1 %, the
     dense frames of the benchmark): the vote recovers the similarity and every true pair;
@@ -235,6 +292,16 @@ def test_tracking_identifies_a_dense_frame(repo_root):
         assert res.info["n_candidates"] > 50 * np.count_nonzero(v.truth >= 0)
         assert frac >= 0.99 and n >= 150, (seed, frac, n)
         assert np.linalg.norm(res.pose.center_km - C) < 0.5
+        # the vote's pose explains most of its detections: the sampled pre-alignments
+        # are not searched (identify version 11), and searching them changes nothing
+        assert res.info["n_prealign_hypotheses"] == 1
+        every = identify_tracking(v.uv, v.diameter_px, xyz, d, K, width=W, height=H,
+                                  prior_R=Rp, prior_C=Cp, position_sigma_km=5.0,
+                                  attitude_sigma_deg=1.0, max_error_px=4.0, error_rel=0.12,
+                                  min_inliers=8, seed=seed, sure_fraction=np.inf)
+        assert every.info["n_prealign_hypotheses"] > 1
+        assert np.array_equal(every.pairs, res.pairs)
+        np.testing.assert_array_equal(every.pose.R, res.pose.R)
 
 
 def test_tracking_fails_cleanly_without_craters(field):

@@ -22,6 +22,21 @@ def test_png_tiff_pgm_round_trip(tmp_path):
     assert read_image(tmp_path / "a.tif")[1]["bits"] == 16
 
 
+def test_png_colour_round_trip(tmp_path):
+    rng = np.random.default_rng(0)
+    for channels in (3, 4):
+        img = rng.integers(0, 256, (20, 30, channels), dtype=np.uint8)
+        img[:, :, 3:] = 255  # (an alpha of 0 reads as nodata)
+        write_png(tmp_path / "c.png", img)
+        for band in range(channels):  # band k + 1 is channel k (R, G, B, A)
+            arr, profile = read_image(tmp_path / "c.png", band=band + 1)
+            assert profile["count"] == channels
+            np.testing.assert_array_equal(arr, img[:, :, band].astype(np.float32))
+    with pytest.raises(ValueError, match="uint8"):
+        write_png(tmp_path / "c.png", np.zeros((4, 4)))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["c.png"]  # no temporary left
+
+
 def test_nodata_becomes_nan(tmp_path):
     img = np.ones((8, 8), np.float32)
     img[2, 3] = -9999

@@ -153,3 +153,21 @@ def test_tracking_footprint_follows_the_tilt():
     assert reach == pytest.approx(1.5 * max(far) + 5.0, rel=0.05)
     # lost mode: the nadir view tilted as far as the query's tilt search
     assert footprint_reach_km(C, K, 1000, 1000, extra_km=5.0, tilt_deg=18.0) > flat
+
+
+def test_craters_file_with_a_bad_row_is_named(tmp_path):
+    from pipeline.errors import StageError
+    from stages._fix_inputs import read_craters
+
+    p = tmp_path / "craters.csv"
+    p.write_text("u_px,v_px,diameter_px,confidence\n10.5,20.5,12.0,0.9\n")
+    uv, d = read_craters(p)
+    assert uv.tolist() == [[10.5, 20.5]] and d.tolist() == [12.0]
+    p.write_text("u_px,v_px,diameter_px\n10.5,oops,12.0\n")
+    with pytest.raises(StageError, match="craters.csv: a row without numbers"):
+        read_craters(p)
+    p.write_text("u_px,v_px\n10.5,20.5\n")
+    with pytest.raises(StageError, match="needs the columns"):
+        read_craters(p)
+    p.write_text("")
+    assert read_craters(p)[0].shape == (0, 2)
