@@ -291,12 +291,21 @@ def iter_prealignments(det_uv, pred_uv, cand, *, tol_px: float = 20.0,
     a dense frame's 4,000-12,000 candidates). The sequence equals ``prealign_similarity``'s
     list, element by element.
 
-    Yields
-    ------
-    (keep, m, c)
-        As in :func:`prealign_similarity`.
+    Returns
+    -------
+    iterator of (keep, m, c)
+        As in :func:`prealign_similarity`; the inputs are checked at the call.
     """
     det_uv, pred_uv, cand = _checked_pairs(det_uv, pred_uv, cand)
+    return _prealignments(det_uv, pred_uv, cand, tol_px=tol_px, n_samples=n_samples,
+                          max_log_scale=max_log_scale, max_rotation_rad=max_rotation_rad,
+                          n_hypotheses=n_hypotheses, seed=seed, centre=centre, hough=hough,
+                          max_scored=max_scored)
+
+
+def _prealignments(det_uv, pred_uv, cand, *, tol_px, n_samples, max_log_scale,
+                   max_rotation_rad, n_hypotheses, seed, centre, hough, max_scored):
+    """The generator of :func:`iter_prealignments` (inputs already checked)."""
     P = len(cand)
     none = (np.ones(P, bool), 1.0 + 0j, 0j)
     if P < 3:

@@ -260,6 +260,8 @@ def test_similarity_searches_check_their_inputs():
         hough_similarity(np.zeros((4, 3)), pred, [[0, 0]], centre=(0, 0))
     with pytest.raises(ValueError, match="cand"):
         prealign_similarity(det, pred, [[0, 5], [1, 1], [2, 2]])
+    with pytest.raises(ValueError, match="cand"):  # at the call, not at the first element
+        iter_prealignments(det, pred, [[0, 5], [1, 1], [2, 2]])
     with pytest.raises(ValueError, match="cand"):
         hough_similarity(det, pred, [[4, 0], [1, 1], [2, 2]], centre=(0, 0))
 
