@@ -575,8 +575,9 @@ def identify_tracking(
         the pose with the most inliers; once a pose's inliers are at least this fraction of
         the distinct detections among its candidates, the remaining pre-alignments are not
         tried (a pose from a chance pattern explains a few per cent: 3 % for the one of
-        identify version 8 that this search replaced; the right ones 0.92-1.0 of the
-        correspondence views' and 0.48-0.93 of the rendered frames'; identify version 11).
+        identify version 8 that this search replaced; the right ones 0.92-1.2 of the
+        correspondence views' and 0.48-1.25 of the rendered frames', above 1 where a
+        detection pairs with two catalogue rows of one crater; identify version 11).
 
     Returns
     -------
