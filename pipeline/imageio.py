@@ -184,21 +184,10 @@ def write_png(path: str | Path, image: np.ndarray) -> None:
                             cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_UP])
     if not ok:
         raise ValueError(f"{path}: OpenCV could not encode the PNG")
-    _write_bytes_atomic(path, buf.tobytes())
+    from pipeline.atomic import atomic_write
 
-
-def _write_bytes_atomic(path: str | Path, data: bytes) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_write(path, "wb") as fh:
+        fh.write(buf.tobytes())
 
 
 def _write_atomic(path: str | Path, arr: np.ndarray, profile: dict) -> None:

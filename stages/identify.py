@@ -143,11 +143,11 @@ class Identify(Stage):
     version = 11  # 11: tracking stops trying pre-alignments once a pose explains half of
     #              its candidates' detections (trn_dense stage time about halved; the same
     #              matches on every benchmark frame); 10: debug.png drawn with OpenCV in raw
-    #              pixels (AS15-M-0297: stage 0.39 ->
-    #              0.17 s; matches as in 9); 9: tracking pre-alignment by a Hough vote too,
-    #              the pose with the most inliers kept; 8: the tracking footprint at the
-    #              prior's attitude; 7: guided matching's gate grows with D; 6: inlier
-    #              threshold 4 sigma_px by default; 5: lost query of local triads, tilts
+    #              pixels (AS15-M-0297: stage 0.39 -> 0.17 s; matches as in 9); 9: tracking
+    #              pre-alignment by a Hough vote too, the pose with the most inliers kept;
+    #              8: the tracking footprint at the prior's attitude; 7: guided matching's
+    #              gate grows with D; 6: inlier threshold 4 sigma_px by default; 5: lost
+    #              query of local triads, tilts
     needs = ("detect",)
     Config = IdentifyConfig
     uses = ("image", "meta", "catalogue")
