@@ -127,19 +127,19 @@ def select_reference(point_xyz, ref_xyz, *, radius_km: float, shape: str = "sphe
     return idx[np.argsort(dist, kind="stable")]
 
 
-def idw_weights(dist_km, *, p: float) -> np.ndarray:
+def idw_weights(dist_km, *, p) -> np.ndarray:
     """Normalised inverse-distance weights (seed eq. 11-12) along the last axis.
 
     Parameters
     ----------
     dist_km : array_like, shape (..., N)
         Distances to the N reference objects, km (>= 0; ``inf`` marks an unused slot).
-    p : float
-        Power, >= 0.
+    p : float or array_like, shape (K,)
+        Power, >= 0; several powers give the weights for each of them at once.
 
     Returns
     -------
-    ndarray, shape (..., N)
+    ndarray, shape (..., N), or (K, ..., N) for K powers
         ``D^-p / sum D^-p``, summing to 1 over the last axis; where some distance is 0 the
         zero-distance objects share the whole weight equally. Rows with no finite distance
         are NaN.
@@ -147,17 +147,26 @@ def idw_weights(dist_km, *, p: float) -> np.ndarray:
     d = np.asarray(dist_km, dtype=float)
     if np.any(d < 0):
         raise ValueError("distances must be >= 0")
-    if not p >= 0:
-        raise ValueError(f"p must be >= 0, got {p}")
+    q = np.asarray(p, dtype=float)
+    if q.ndim > 1 or q.size == 0 or not np.all(q >= 0):
+        raise ValueError(f"p must be a power >= 0 or a 1-D array of them, got {p}")
+    many = q.ndim == 1
     zero = d == 0
     has_zero = zero.any(axis=-1, keepdims=True)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         # scale by the nearest distance first so that large p cannot overflow
-        dmin = np.min(np.where(zero, np.inf, d), axis=-1, keepdims=True)
-        raw = np.where(np.isfinite(d), (d / dmin) ** (-p), 0.0)
+        scaled = d / np.min(np.where(zero, np.inf, d), axis=-1, keepdims=True)
+        # one leading axis per power; each power is applied as a scalar, so that K powers
+        # give exactly the weights of K calls (NumPy's scalar fast paths, e.g. 1/x for
+        # p = 1, differ from an array exponent in the last bit)
+        raw = np.empty((q.size,) + d.shape)
+        for k, qk in enumerate(q.ravel().tolist()):
+            raw[k] = scaled ** (-qk)
+        raw = np.where(np.isfinite(d), raw, 0.0)
         raw = np.where(has_zero, zero.astype(float), raw)
         s = raw.sum(axis=-1, keepdims=True)
-        return raw / s
+        w = raw / s
+    return w if many else w[0]
 
 
 def idw_height(points_xyz, ref_xyz, ref_h, *, p: float, radius_km: float | None = None,
@@ -271,9 +280,14 @@ def loo_rms(ref_xyz, ref_h, *, p: float) -> float:
     return float(_loo_rms_curve(ref_xyz, ref_h, np.array([p], dtype=float))[0])
 
 
+#: Most weights :func:`_loo_rms_curve` holds at once (powers x pairs; 32 MB of float64).
+_CURVE_BLOCK = 4_000_000
+
+
 def _loo_rms_curve(ref_xyz, ref_h, powers: np.ndarray) -> np.ndarray:
     """:func:`loo_rms` for each of ``powers`` (K,), km: the table of neighbours
-    (:func:`_neighbours`) is built once for all of them."""
+    (:func:`_neighbours`) is built once, and the weights of many powers are computed in one
+    call (:func:`idw_weights` with an array of powers, the same values as one at a time)."""
     ref = _xyz(ref_xyz, "ref_xyz")
     h = np.asarray(ref_h, dtype=float)
     if h.shape != (ref.shape[0],):
@@ -285,13 +299,19 @@ def _loo_rms_curve(ref_xyz, ref_h, powers: np.ndarray) -> np.ndarray:
     if table is None:
         return out
     good, _, d_good, hg = table
-    for k, q in enumerate(powers):
-        est = np.full(ref.shape[0], np.nan)
-        est[good] = np.sum(idw_weights(d_good, p=float(q)) * hg, axis=1)
+    # all powers at once, in chunks of at most _CURVE_BLOCK weights
+    step = max(1, _CURVE_BLOCK // max(d_good.size, 1))
+    for k0 in range(0, len(powers), step):
+        est = np.full((min(step, len(powers) - k0), ref.shape[0]), np.nan)
+        est[:, good] = np.sum(idw_weights(d_good, p=powers[k0:k0 + step]) * hg, axis=-1)
         err = h - est
-        err = err[np.isfinite(err)]
-        if err.size:
-            out[k] = np.sqrt(np.mean(err**2))
+        ok = np.isfinite(err)
+        if ok.all():  # one mean per row: the same sums as one power at a time
+            out[k0:k0 + len(err)] = np.sqrt(np.mean(err**2, axis=1))
+            continue
+        for k, (e, m) in enumerate(zip(err, ok, strict=True), start=k0):
+            if m.any():
+                out[k] = np.sqrt(np.mean(e[m] ** 2))
     return out
 
 

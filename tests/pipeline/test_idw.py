@@ -43,6 +43,39 @@ def test_weights_sum_to_one_and_handle_zero_distance():
         idw_weights(np.array([-1.0]), p=1)
 
 
+def test_weights_of_many_powers_are_those_of_one_power_at_a_time():
+    """An array of K powers gives (K, ..., N) weights, each exactly (to the bit) the weights
+    of that power alone, with zero distances, unused slots and p = 1 (NumPy's 1/x fast path)
+    among them; the leave-one-out curve built on it (``_loo_rms_curve``, K powers at once,
+    in blocks) equals loo_rms power by power, with a NaN height and a duplicate point."""
+    from pipeline import idw
+
+    rng = np.random.default_rng(5)
+    d = np.abs(rng.normal(size=(4, 6, 30)))
+    d[0, 1, 3] = 0.0
+    d[1, 2, :5] = np.inf
+    powers = np.array([0.0, 0.5, 1.0, 2.25, 6.0])
+    w = idw_weights(d, p=powers)
+    assert w.shape == (5, 4, 6, 30)
+    for k, p in enumerate(powers):
+        np.testing.assert_array_equal(w[k], idw_weights(d, p=float(p)))
+    ref, h = _cloud(rng, n=35)
+    ref[1] = ref[0]
+    h[4] = np.nan
+    grid = idw.DEFAULT_P_GRID
+    curve = idw._loo_rms_curve(ref, h, grid)
+    np.testing.assert_array_equal(curve, [loo_rms(ref, h, p=float(p)) for p in grid])
+    old_block = idw._CURVE_BLOCK
+    try:  # one power per block: the same curve
+        idw._CURVE_BLOCK = 1
+        np.testing.assert_array_equal(idw._loo_rms_curve(ref, h, grid), curve)
+    finally:
+        idw._CURVE_BLOCK = old_block
+    for bad in (np.zeros((2, 2)), np.zeros(0), np.array([1.0, -1.0]), float("nan")):
+        with pytest.raises(ValueError):
+            idw_weights(d, p=bad)
+
+
 def test_idw_height_equals_direct_computation():
     rng = np.random.default_rng(1)
     ref, h = _cloud(rng)
