@@ -33,12 +33,17 @@ img{max-width:100%;height:auto;border:1px solid #ddd} .row{display:flex;gap:1em;
 """
 
 
-def _figure_png(fig) -> str:
-    import matplotlib.pyplot as plt
+def _figure(**kwargs):
+    """A matplotlib figure of its own, without pyplot (no global state, no GUI backend, and
+    none of pyplot's 0.4-0.6 s import); ``kwargs`` go to :class:`matplotlib.figure.Figure`."""
+    from matplotlib.figure import Figure
 
+    return Figure(**kwargs)
+
+
+def _figure_png(fig) -> str:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=90, bbox_inches="tight")
-    plt.close(fig)
     return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode()
 
 
@@ -48,18 +53,20 @@ def _residual_figure(residuals: list[dict[str, str]], craters: list[dict[str, st
     detected diameter, with the chi2 (2 dof) test resect admits and drops inliers by
     (``readmit_alpha``, else ``snoop_alpha``, of ``resect_config``) drawn in the same units
     (``residuals.csv`` of resect version 4 and later; None for older ones)."""
-    import matplotlib.pyplot as plt
-    from scipy import stats
+    from matplotlib.ticker import LogLocator, NullFormatter, ScalarFormatter
+
+    from pipeline.chisquare import chi2_isf
 
     if "normalised" not in residuals[0]:
         return None
     alpha = resect_config.get("readmit_alpha") or resect_config.get("snoop_alpha") or 1e-3
-    k = float(np.sqrt(stats.chi2.isf(alpha, 2)))
+    k = float(np.sqrt(chi2_isf(alpha, 2)))
     d = np.array([float(craters[int(r["detection"])]["diameter_px"]) for r in residuals])
     px = np.array([np.hypot(float(r["du_px"]), float(r["dv_px"])) for r in residuals])
     nrm = np.array([float(r["normalised"]) for r in residuals])
     sig = np.array([float(r["sigma_px"]) for r in residuals])
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.2))
+    fig = _figure(figsize=(9, 3.2))
+    a1, a2 = fig.subplots(1, 2)
     a1.scatter(d, px, s=14, c="k", label="inlier")
     a1.scatter(d, k * sig, s=30, c="r", marker="_",
                label=f"its {k:.1f} sigma (the admission test, p = {alpha:g})")
@@ -68,7 +75,11 @@ def _residual_figure(residuals: list[dict[str, str]], craters: list[dict[str, st
     a2.scatter(d, nrm, s=14, c="k")
     a2.axhline(k, color="r", ls="--", lw=0.8)
     a2.set(xlabel="crater diameter (px)", ylabel="residual / its sigma", xscale="log")
-    fig.tight_layout()
+    for a in (a1, a2):  # 20, 30, 50, 100 px: plain labels, none crowded on the minor ticks
+        a.xaxis.set_major_locator(LogLocator(subs=(1.0, 2.0, 3.0, 5.0)))
+        a.xaxis.set_major_formatter(ScalarFormatter())
+        a.xaxis.set_minor_formatter(NullFormatter())
+    fig.subplots_adjust(wspace=0.3)  # savefig crops the margins (bbox_inches="tight")
     return _figure_png(fig)
 
 
@@ -142,10 +153,7 @@ def image_footprint(image_dir: Path) -> list[list[float]] | None:
 
 def write_image_report(image_dir: str | Path) -> Path:
     """Write ``OUT/<image_id>/report.html`` from what the stages wrote; return its path."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.collections import EllipseCollection
 
     from pipeline.imageio import read_image
 
@@ -168,7 +176,8 @@ def write_image_report(image_dir: str | Path) -> Path:
     craters = _read_csv(detect / "craters.csv") if detect else []
     matches = _read_csv(identify / "matches.csv") if identify else []
     residuals = _read_csv(resect / "residuals.csv") if resect else []
-    fig, ax = plt.subplots(figsize=(7, 7 * img.shape[0] / img.shape[1]))
+    fig = _figure(figsize=(7, 7 * img.shape[0] / img.shape[1]))
+    ax = fig.subplots()
     finite = img[np.isfinite(img)]
     lo, hi = (np.percentile(finite, [1, 99]) if finite.size else (0, 1))
     ax.imshow(img, cmap="gray", vmin=lo, vmax=hi, extent=(0, img.shape[1], img.shape[0], 0))
@@ -176,13 +185,18 @@ def write_image_report(image_dir: str | Path) -> Path:
     inlier = ({int(r["detection"]) for r in residuals} if residuals else
               {int(m["detection"]) for m in matches if m.get("inlier") in ("1", "True", "true")})
     matched = {int(m["detection"]) for m in matches}
-    from matplotlib.patches import Ellipse
-
-    for i, c in enumerate(craters):
-        color = "lime" if i in inlier else ("orange" if i in matched else "deepskyblue")
-        ax.add_patch(Ellipse((float(c["u_px"]), float(c["v_px"])), 2 * float(c["a_px"]),
-                             2 * float(c["b_px"]), angle=float(c["angle_deg"]), fill=False,
-                             color=color, lw=0.8))
+    if craters:  # one collection: 400 separate patches cost 0.6 s
+        col = {"u_px": [], "v_px": [], "a_px": [], "b_px": [], "angle_deg": []}
+        for c in craters:
+            for k, v in col.items():
+                v.append(float(c[k]))
+        colors = ["lime" if i in inlier else ("orange" if i in matched else "deepskyblue")
+                  for i in range(len(craters))]
+        ax.add_collection(EllipseCollection(
+            2 * np.array(col["a_px"]), 2 * np.array(col["b_px"]), np.array(col["angle_deg"]),
+            units="xy", offsets=np.column_stack([col["u_px"], col["v_px"]]),
+            offset_transform=ax.transData, facecolors="none", edgecolors=colors,
+            linewidths=0.8))
     if residuals:
         u = np.array([float(r["u_px"]) for r in residuals])
         v = np.array([float(r["v_px"]) for r in residuals])
@@ -199,8 +213,8 @@ def write_image_report(image_dir: str | Path) -> Path:
 
     # footprint on the Moon
     poly = image_footprint(image_dir)
-    fig, (ax, zoom) = plt.subplots(2, 1, figsize=(7, 7.5),
-                                   gridspec_kw={"height_ratios": [1, 1.1], "hspace": 0.35})
+    fig = _figure(figsize=(7, 7.5))
+    ax, zoom = fig.subplots(2, 1, gridspec_kw={"height_ratios": [1, 1.1], "hspace": 0.35})
     _moon_map(ax)
     ax.set_title("footprint (from the fix, else the prior)", fontsize=9)
     if poly:
@@ -268,7 +282,8 @@ def write_image_report(image_dir: str | Path) -> Path:
     if points:
         h_idw = np.array([float(p["h_idw_km"]) for p in points])
         h_dem = np.array([float(p["h_dem_km"]) for p in points])
-        fig, ax = plt.subplots(figsize=(4.5, 4))
+        fig = _figure(figsize=(4.5, 4))
+        ax = fig.subplots()
         ax.plot(h_dem, h_idw, ".", ms=4)
         lim = [np.nanmin([h_dem, h_idw]), np.nanmax([h_dem, h_idw])]
         ax.plot(lim, lim, "k--", lw=0.8)
@@ -285,11 +300,6 @@ def write_image_report(image_dir: str | Path) -> Path:
 
 def write_batch_report(out_dir: str | Path) -> Path:
     """Write ``OUT/index.html`` from ``OUT/index.sqlite`` and the images' footprints."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     from pipeline.batch import read_index
 
     out_dir = Path(out_dir)
@@ -310,8 +320,8 @@ def write_batch_report(out_dir: str | Path) -> Path:
                 polys.append((np.array(poly + poly[:1]), r["status"] == "fixed"))
     every = np.concatenate([p for p, _ in polys]) if polys else np.zeros((0, 2))
     close = len(every) and max(np.ptp(every[:, 0]), np.ptp(every[:, 1])) < 60
-    fig, axes = plt.subplots(1, 2 if close else 1, figsize=(13 if close else 9, 4.6),
-                             squeeze=False)
+    fig = _figure(figsize=(13 if close else 9, 4.6))
+    axes = fig.subplots(1, 2 if close else 1, squeeze=False)
     ax = axes[0, 0]
     _moon_map(ax)
     if close:
@@ -328,7 +338,8 @@ def write_batch_report(out_dir: str | Path) -> Path:
     errs = [r["position_error_km"] for r in rows if r.get("position_error_km") is not None]
     att = [r["attitude_error_deg"] for r in rows if r.get("attitude_error_deg") is not None]
     if errs or att:
-        fig, axes = plt.subplots(1, 2, figsize=(9, 3))
+        fig = _figure(figsize=(9, 3))
+        axes = fig.subplots(1, 2)
         axes[0].hist(np.array(errs) * 1000, bins=30)
         axes[0].set_xlabel("position error (m)")
         axes[1].hist(att, bins=30)

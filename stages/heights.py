@@ -82,12 +82,10 @@ def _write_csv(path: Path, columns, rows) -> None:
 
 
 def _plot(path: Path, rows: list[dict]) -> None:
-    import matplotlib
+    from matplotlib.figure import Figure  # no pyplot: no global state, a faster import
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, 2, figsize=(9, 4))
+    fig = Figure(figsize=(9, 4))
+    axes = fig.subplots(1, 2)
     for kind, color in (("identified", "tab:green"), ("new", "tab:blue")):
         sel = [r for r in rows if r["kind"] == kind]
         if sel:
@@ -104,7 +102,6 @@ def _plot(path: Path, rows: list[dict]) -> None:
     axes[1].set_xlabel("delta = H - H_N (km)")
     fig.tight_layout()
     fig.savefig(path, dpi=90)
-    plt.close(fig)
 
 
 class Heights(Stage):
