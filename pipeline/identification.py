@@ -28,10 +28,10 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import stats
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
+from pipeline.chisquare import chi2_isf
 from pipeline.resection import (
     PoseEstimate,
     estimate_pose,
@@ -186,7 +186,7 @@ def gate_candidates(det_uv, det_d_px, pred_uv, pred_d_px, pred_cov, *,
         raise ValueError("pred_cov must have one (2, 2) block per prediction")
     if len(det_uv) == 0 or len(pred_uv) == 0:
         return np.zeros((0, 2), int)
-    g2 = stats.chi2.isf(gate_alpha, 2)
+    g2 = chi2_isf(gate_alpha, 2)
     # coarse radius per prediction from its largest eigenvalue, then exact Mahalanobis test
     rad = np.sqrt(g2 * np.linalg.eigvalsh(pred_cov)[:, -1])
     near = cKDTree(det_uv).query_ball_point(pred_uv, rad)

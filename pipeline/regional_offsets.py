@@ -37,8 +37,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.spatial import cKDTree
-from scipy.stats import chi2
 
+from pipeline.chisquare import chi2_isf
 from pipeline.selenography import R_MOON_KM, latlon_to_xyz
 
 __all__ = [
@@ -298,7 +298,7 @@ def fit_offset_field(lat_deg, lon_deg, offset_km, sigma_km, *, groups=None,
     w = 1.0 / sig ** 2
     taus = [float(t) for t in prior_sds_km]
     keep = np.ones(n, dtype=bool)
-    limit = chi2.isf(clip_alpha, 2)
+    limit = chi2_isf(clip_alpha, 2)
     best = None
     for it in range(3):  # choose; drop that choice's outliers; choose again (at most twice)
         if not keep.any():

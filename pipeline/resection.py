@@ -35,9 +35,10 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 import pycolmap
-from scipy import stats
 from scipy.spatial import ConvexHull, QhullError
 from scipy.spatial.transform import Rotation
+
+from pipeline.chisquare import chi2_sf
 
 __all__ = [
     "PoseEstimate",
@@ -594,7 +595,7 @@ def integrity_checks(
             chi2 = float(np.sum((r / sig[:, None]) ** 2))
         else:
             chi2 = float(np.einsum("ni,nij,nj->", r, np.linalg.inv(cov_px[inl]), r))
-        p = float(stats.chi2.sf(chi2, dof))
+        p = float(chi2_sf(chi2, dof))
     else:
         chi2, p = float("nan"), 0.0
     checks.append(Check("residuals_chi2", p, chi2_alpha, p >= chi2_alpha,
@@ -607,14 +608,14 @@ def integrity_checks(
             m2 = float(d @ np.linalg.solve(S, d))
         except np.linalg.LinAlgError:
             m2 = float("inf")
-        p = float(stats.chi2.sf(m2, 3))
+        p = float(chi2_sf(m2, 3))
         checks.append(Check("prior_position", p, prior_alpha, p >= prior_alpha,
                             f"p-value of Mahalanobis^2={m2:.2f} (3 dof), "
                             f"|d|={np.linalg.norm(d):.3f} km"))
     if prior_R is not None and prior_attitude_sigma_deg is not None:
         ang = rotation_angle_deg(est.R, prior_R)
         m2 = (ang / float(prior_attitude_sigma_deg)) ** 2
-        p = float(stats.chi2.sf(m2, 3))
+        p = float(chi2_sf(m2, 3))
         checks.append(Check("prior_attitude", p, prior_alpha, p >= prior_alpha,
                             f"p-value of (angle/sigma)^2 (3 dof), angle={ang:.4f} deg"))
     with np.errstate(invalid="ignore"):
@@ -666,7 +667,7 @@ def bias_check(bias_px, cov_bias_px2, *, bias_sigma_px: float,
     if np.any(np.linalg.eigvalsh(M) <= 0):
         M = Cb
     m2 = float(b @ np.linalg.solve(M, b))
-    p = float(stats.chi2.sf(m2, 2))
+    p = float(chi2_sf(m2, 2))
     return Check("bias", p, alpha, p >= alpha,
                  f"p-value of the common bias ({b[0]:.2f}, {b[1]:.2f}) px, "
                  f"Mahalanobis^2={m2:.2f} (2 dof), prior sigma {bias_sigma_px:g} px")

@@ -15,10 +15,10 @@ import json
 from dataclasses import asdict, dataclass, replace
 
 import numpy as np
-from scipy import stats
 
 from pipeline.camera import Pose, project_world
 from pipeline.catalogue import load_catalogue
+from pipeline.chisquare import chi2_isf
 from pipeline.resection import (
     bias_check,
     crlb_pose,
@@ -286,7 +286,7 @@ class Resect(Stage):
             # craters, whose catalogue error is a fraction of D) that pass the chi2 test of the
             # noise model at this pose join the inliers; before any snooping, 3 rounds at most
             if readmit > 0 and n_snooped == 0 and n_readmit_rounds < 3:
-                new = ~inl & (m2_all <= stats.chi2.isf(readmit, 2))
+                new = ~inl & (m2_all <= chi2_isf(readmit, 2))
                 if new.any():
                     inl = inl | new
                     est = replace(est, inliers=inl)
@@ -315,7 +315,7 @@ class Resect(Stage):
                     up_n = Xn / np.linalg.norm(Xn, axis=1, keepdims=True)
                     m2n = _mahalanobis2(det.uv[d_new] - off_n, Xn, up_n, cov_n, K, est,
                                         height_km=height_km, bias=bias)
-                    ok = m2n <= stats.chi2.isf(readmit, 2)
+                    ok = m2n <= chi2_isf(readmit, 2)
                     if ok.any():
                         def grow(a, b, ok=ok):
                             return np.concatenate([a, b[ok]])
@@ -335,7 +335,7 @@ class Resect(Stage):
                 break
             m2 = m2_all[inl]
             worst = int(np.argmax(m2))
-            if m2[worst] <= stats.chi2.isf(snoop, 2):
+            if m2[worst] <= chi2_isf(snoop, 2):
                 break
             inl = inl.copy()
             inl[np.flatnonzero(inl)[worst]] = False
