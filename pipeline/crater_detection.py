@@ -279,9 +279,55 @@ def _correlate(std, tmpl) -> np.ndarray:
     return np.nan_to_num(sc, nan=0.0, posinf=0.0, neginf=0.0)
 
 
+def shading_axis(image, mask=None) -> tuple[float, float]:
+    """The axis of the brightness gradients of a frame: the Sun's azimuth up to 180 deg.
+
+    Under an oblique Sun the shading of the relief changes most along the Sun's direction,
+    so the gradients of the whole frame line up with it. Their structure tensor, summed over
+    the valid pixels (3 x 3 Sobel; pixels next to an invalid one left out), gives the axis
+    (half the angle of ``(sum gx^2 - gy^2, sum 2 gx gy)``) and its coherence, the length of
+    that vector over ``sum gx^2 + gy^2``: 0 for gradients in every direction alike, 1 for
+    one direction only. Which end of the axis the Sun is at, the gradients cannot tell
+    (a bowl lit from one side shades like a mound lit from the other).
+
+    Parameters
+    ----------
+    image : ndarray, shape (H, W)
+        Brightness, any units (NaN = invalid).
+    mask : ndarray, shape (H, W), bool, optional
+        Valid pixels (default: the finite ones).
+
+    Returns
+    -------
+    axis_deg : float
+        ``atan2(dv, du)`` of the axis, degrees in [0, 180); NaN without valid gradients.
+    coherence : float
+        In [0, 1]; 0 without valid gradients.
+    """
+    img = np.asarray(image, dtype=np.float32)
+    if img.ndim != 2:
+        raise ValueError(f"image must have shape (H, W), got {img.shape}")
+    if mask is not None and np.shape(mask) != img.shape:
+        raise ValueError(f"mask {np.shape(mask)} must match image {img.shape}")
+    valid = np.isfinite(img) if mask is None else (np.asarray(mask, bool) & np.isfinite(img))
+    if valid.sum() < 16:
+        return float("nan"), 0.0
+    filled = np.where(valid, img, float(np.median(img[valid])))
+    gx = cv2.Sobel(filled, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(filled, cv2.CV_32F, 0, 1, ksize=3)
+    inner = cv2.erode(valid.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    gx, gy = gx[inner].astype(float), gy[inner].astype(float)
+    j1, j2 = float(np.sum(gx * gx - gy * gy)), float(np.sum(2.0 * gx * gy))
+    total = float(np.sum(gx * gx + gy * gy))
+    if not total > 0:
+        return float("nan"), 0.0
+    return float((0.5 * math.degrees(math.atan2(j2, j1))) % 180.0), math.hypot(j1, j2) / total
+
+
 def estimate_sun_azimuth(image, *, sun_elevation_deg: float, mask=None, n_azimuths: int = 12,
                          max_side_px: int = 512, fine_step_deg: float = 5.0,
-                         radii_px=(4.0, 5.7, 8.0), n_peaks: int = 50
+                         radii_px=(4.0, 5.7, 8.0), n_peaks: int = 50,
+                         axis_min_coherence: float = 0.15
                          ) -> tuple[float, np.ndarray, np.ndarray]:
     """The direction towards the Sun in an image of craters, from the image alone.
 
@@ -289,14 +335,17 @@ def estimate_sun_azimuth(image, *, sun_elevation_deg: float, mask=None, n_azimut
     from the pose. The craters give it. The image is reduced (area averaging) to at most
     ``max_side_px``.
 
-    1. **Coarse**: :func:`detect_craters` runs at each of ``n_azimuths`` azimuths, and the
-       score is the sum of the confidences of what it detects. The rim fit wants the
-       Sun-predicted edge signs on both halves of a rim, so the score is near zero
-       away from the true azimuth.
-    2. **Fine**: between the coarse best's neighbours, in ``fine_step_deg`` steps, the
-       templates of ``radii_px`` (:func:`crater_template`) are correlated with the image.
-       The score is the mean of the ``n_peaks`` highest local maxima of the correlation,
-       refined by a parabola.
+    1. **Coarse**: :func:`detect_craters` runs at candidate azimuths, and the score is the
+       sum of the confidences of what it detects. The rim fit wants the Sun-predicted edge
+       signs on both halves of a rim, so the score is near zero away from the true azimuth.
+       The candidates are the two ends of the :func:`shading_axis` of the reduced image when
+       its coherence is at least ``axis_min_coherence`` (the detector then tells which end
+       the Sun is at), else, or when neither end detects anything, ``n_azimuths`` evenly
+       spaced azimuths.
+    2. **Fine**: within ``360 / n_azimuths`` deg of the coarse best, in ``fine_step_deg``
+       steps, the templates of ``radii_px`` (:func:`crater_template`) are correlated with the
+       image. The score is the mean of the ``n_peaks`` highest local maxima of the
+       correlation, refined by a parabola.
 
     (Templates alone, over the whole circle, were tried first. They mistake the raised
     rims of a sparse scene, lit from the opposite side, for bowls, and on `crater_scene`
@@ -317,14 +366,17 @@ def estimate_sun_azimuth(image, *, sun_elevation_deg: float, mask=None, n_azimut
     radii_px : sequence of float, optional
         Template radii of the fine search, px of the reduced image.
     n_peaks : int, optional
+    axis_min_coherence : float, optional
+        Least coherence of the shading axis for the two-candidate coarse step (``inf``:
+        always the ``n_azimuths`` of them).
 
     Returns
     -------
     azimuth_deg : float
         ``atan2(dv, du)`` of the image direction towards the Sun, degrees in [0, 360); NaN
         when nothing crater-like is found at any azimuth.
-    azimuths_deg, scores : ndarray, shape (n_azimuths,)
-        The coarse azimuths and their scores.
+    azimuths_deg, scores : ndarray, shape (2,) or (n_azimuths,)
+        The coarse azimuths tried and their scores.
     """
     img = np.asarray(image, dtype=np.float32)
     if img.ndim != 2:
@@ -342,12 +394,19 @@ def estimate_sun_azimuth(image, *, sun_elevation_deg: float, mask=None, n_azimut
     fill = float(np.median(img[valid]))
     small = cv2.resize(np.where(valid, img, fill), size, interpolation=cv2.INTER_AREA)
     small_valid = cv2.resize(valid.astype(np.float32), size, interpolation=cv2.INTER_AREA) > 0.99
-    scores = np.zeros(n_azimuths)
-    for k, a in enumerate(az):
-        c = detect_craters(np.where(small_valid, small, np.nan), sun_azimuth_deg=float(a),
-                           sun_elevation_deg=sun_elevation_deg, mask=small_valid,
-                           min_confidence=0.5)
-        scores[k] = float(np.sum(c.confidence)) if len(c) else 0.0
+    axis, coherence = shading_axis(small, small_valid)
+    # the Sun is at one end of a coherent axis: try both; nothing at either, or no axis:
+    # the evenly spaced azimuths
+    tries = [np.array([axis, axis + 180.0]) % 360.0] if coherence >= axis_min_coherence else []
+    for tried in [*tries, az]:
+        az, scores = tried, np.zeros(len(tried))
+        for k, a in enumerate(az):
+            c = detect_craters(np.where(small_valid, small, np.nan), sun_azimuth_deg=float(a),
+                               sun_elevation_deg=sun_elevation_deg, mask=small_valid,
+                               min_confidence=0.5)
+            scores[k] = float(np.sum(c.confidence)) if len(c) else 0.0
+        if scores.max() > 0:
+            break
     if scores.max() <= 0:
         return float("nan"), az, scores
     best = az[int(np.argmax(scores))]

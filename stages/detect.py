@@ -95,7 +95,9 @@ class Detect(Stage):
     """Crater detection in the corrected image; results in raw-image pixels."""
 
     name = "detect"
-    version = 2  # 2: Sun-signed gradient voting, logistic confidence
+    version = 3  # 3: attitude unknown, the Sun's azimuth from the two ends of the shading
+    #             axis (3x faster; tracking-mode output unchanged); 2: Sun-signed
+    #             gradient voting, logistic confidence
     needs = ("correct",)
     Config = DetectConfig
     uses = ("image", "meta")

@@ -288,18 +288,50 @@ def test_pooled_rate_ci_resamples_whole_images():
 
 @pytest.mark.parametrize("az", [0.0, 75.0, 200.0, 305.0])
 def test_sun_azimuth_from_the_craters(az):
-    """estimate_sun_azimuth on crater_scene images lit from a known azimuth, 25 deg high."""
-    from pipeline.crater_detection import estimate_sun_azimuth
+    """estimate_sun_azimuth on crater_scene images lit from a known azimuth, 25 deg high:
+    by the two ends of the shading axis (the default), and by the 12 evenly spaced azimuths
+    (``axis_min_coherence=inf``), the same answer."""
+    from pipeline.crater_detection import estimate_sun_azimuth, shading_axis
 
     rng = np.random.default_rng(int(az))
     cr = random_craters((600, 600), 40, min_diameter_px=10, max_diameter_px=80, rng=rng)
     img = crater_scene((600, 600), cr, sun_azimuth_deg=az, sun_elevation_deg=25.0,
                        noise=0.02, seed=2)
+    axis, coherence = shading_axis(img)
+    assert abs((axis - az + 90) % 180 - 90) < 3 and coherence > 0.3
     est, tried, scores = estimate_sun_azimuth(img, sun_elevation_deg=25.0)
     assert abs((est - az + 180) % 360 - 180) < 8
-    assert tried.shape == scores.shape == (12,)
+    assert tried.shape == scores.shape == (2,)
+    # (the axis of the image reduced to 300 px: within a degree of the full one's)
+    assert abs((tried[0] - axis + 90) % 180 - 90) < 1
+    assert abs(tried[1] - tried[0]) == pytest.approx(180)
     # lit from the opposite side, the rims disagree with the Sun: (almost) nothing detected
-    assert scores.max() > 4 * scores[(np.argmax(scores) + 6) % 12]
+    assert scores.max() > 3 * scores.min()
+    est12, tried12, scores12 = estimate_sun_azimuth(img, sun_elevation_deg=25.0,
+                                                    axis_min_coherence=np.inf)
+    assert abs((est12 - az + 180) % 360 - 180) < 8
+    assert tried12.shape == scores12.shape == (12,)
+    assert scores12.max() > 4 * scores12[(np.argmax(scores12) + 6) % 12]
+
+
+def test_shading_axis_of_texture_without_a_sun():
+    """Gradients in every direction: no axis to speak of (coherence near 0), and the
+    estimate then tries the evenly spaced azimuths; a ramp is one direction (coherence 1);
+    no valid pixel, or a constant: NaN and 0."""
+    from pipeline.crater_detection import estimate_sun_azimuth, shading_axis
+
+    rng = np.random.default_rng(0)
+    assert shading_axis(rng.normal(size=(200, 200)))[1] < 0.05
+    axis, coherence = shading_axis(np.add.outer(np.zeros(40), np.arange(50.0)))
+    assert axis == pytest.approx(0.0) and coherence == pytest.approx(1.0)
+    assert shading_axis(np.add.outer(np.arange(40.0), np.zeros(50)))[0] == pytest.approx(90.0)
+    for blank in (np.full((30, 30), 2.0), np.full((30, 30), np.nan)):
+        a, c = shading_axis(blank)
+        assert np.isnan(a) and c == 0.0
+    with pytest.raises(ValueError):
+        shading_axis(np.zeros((10, 10)), np.ones((5, 5), bool))
+    _, tried, _ = estimate_sun_azimuth(rng.normal(size=(200, 200)), sun_elevation_deg=25.0)
+    assert tried.shape == (12,)
 
 
 def test_sun_azimuth_of_a_blank_image_is_nan():
