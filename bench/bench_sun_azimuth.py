@@ -102,10 +102,9 @@ def main(argv=None) -> int:
 
     summary = {"n_frames": len(rows), "n_real": sum(r["image_id"].startswith("AS15") for r in rows),
                "coherence_min": float(min(r["coherence"] for r in rows)),
-               "axis": {"median_error_deg": float(np.median(np.abs([r["axis_error_deg"]
-                                                                    for r in rows]))),
-                        "max_error_deg": float(np.max(np.abs([r["axis_error_deg"]
-                                                              for r in rows])))}}
+               "shading_axis": {"median_error_deg": float(np.median(np.abs(
+                   [r["axis_error_deg"] for r in rows]))), "max_error_deg": float(np.max(np.abs(
+                       [r["axis_error_deg"] for r in rows])))}}
     for name in VARIANTS:
         summary[name] = stats([r[name]["error_deg"] for r in rows],
                               [r[name]["time_s"] for r in rows])
