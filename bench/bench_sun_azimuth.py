@@ -4,8 +4,9 @@
 attitude is unknown, on the corrected frames of
 
 * the four real Apollo 15 frames (``sample_images``; stage ``correct`` is run here), and
-* the first ``--n`` renders of each rendered suite in ``bench_fix.py``'s cache
-  (``bench/results/tmp/fix_sim``, its cached ``correct`` outputs; skipped when absent),
+* the first ``--n`` renders of four rendered suites, from ``bench_fix.py --sim-cache``'s
+  folder (``bench/results/tmp/fix_sim``: its renders and ``correct`` results are reused when
+  current, rendered and computed there otherwise; about 7 s per frame),
 
 in two ways in the same run: the default (the detector at the two ends of the shading axis)
 and the baseline ``axis_min_coherence=inf`` (the detector at 12 evenly spaced azimuths).
@@ -36,8 +37,26 @@ SUITES = ("highlands", "maria", "trn", "trn_dense")
 VARIANTS = {"axis": {}, "12_azimuths": {"axis_min_coherence": float("inf")}}
 
 
-def corrected_frames(n: int, tmp: Path) -> list[tuple[str, Path]]:
-    """(image id, folder of its current ``correct`` result) for the real and cached frames."""
+def rendered(suite: str, n: int, cache: Path) -> list[Path]:
+    """The first ``n`` renders of ``suite`` (seed 0) in ``cache/img``, rendered there when
+    they are missing or from an older simulator (as ``bench_fix.py`` does)."""
+    from pipeline.cli import main as cli_main
+    from pipeline.simulate import suite_is_current
+
+    img = cache / "img"
+    pngs = sorted(img.glob(f"{suite}-0-*.png"))[:n]
+    stamp = img / f"{suite}-0.index.json"
+    if len(pngs) < n or not suite_is_current(stamp, n=n):
+        cli_main(["simulate", "suite", suite, "--n", str(n), "--seed", "0", "--out", str(img)])
+        shutil.copyfile(img / "index.json", stamp)
+        pngs = sorted(img.glob(f"{suite}-0-*.png"))[:n]
+    return pngs
+
+
+def corrected_frames(n: int, tmp: Path, cache: Path) -> list[tuple[str, Path]]:
+    """(image id, folder of its current ``correct`` result) for the real frames (corrected
+    into ``tmp``) and the renders (corrected into ``cache/out``, where a current result is
+    reused)."""
     from pipeline.cli import main as cli_main
 
     out = []
@@ -45,15 +64,11 @@ def corrected_frames(n: int, tmp: Path) -> list[tuple[str, Path]]:
         cli_main(["run", str(png), "--out", str(tmp), "--to", "correct", "--no-report",
                   "--quiet"])
         out.append((png.stem, tmp / png.stem / "01_correct" / "latest"))
-    if not (CACHE / "out").is_dir():
-        print(f"{CACHE}: no rendered frames (run bench_fix.py first); real frames only",
-              file=sys.stderr)
-        return out
     for suite in SUITES:
-        for d in sorted((CACHE / "out").glob(f"{suite}-0-*"))[:n]:
-            cor = d / "01_correct" / "latest"
-            if (cor / "corrected.tif").is_file():
-                out.append((d.name, cor))
+        for png in rendered(suite, n, cache):
+            cli_main(["run", str(png), "--out", str(cache / "out"), "--to", "correct",
+                      "--no-report", "--quiet"])
+            out.append((png.stem, cache / "out" / png.stem / "01_correct" / "latest"))
     return out
 
 
@@ -62,6 +77,8 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=str(ROOT / "bench" / "results" / "sun_azimuth.json"))
     ap.add_argument("--quick", action="store_true", help="real frames and 2 per suite")
     ap.add_argument("--n", type=int, default=16, help="rendered frames per suite")
+    ap.add_argument("--cache", default=str(CACHE),
+                    help="renders and their runs, shared with bench_fix.py --sim-cache")
     args = ap.parse_args(argv)
     from pipeline.crater_detection import estimate_sun_azimuth, shading_axis
     from pipeline.imageio import read_image
@@ -69,7 +86,8 @@ def main(argv=None) -> int:
     tmp = Path(tempfile.mkdtemp(prefix="bench_sun_azimuth_"))
     rows = []
     try:
-        for iid, cor in corrected_frames(2 if args.quick else args.n, tmp):
+        for iid, cor in corrected_frames(2 if args.quick else args.n, tmp,
+                                         Path(args.cache)):
             img, _ = read_image(cor / "corrected.tif")
             mask, _ = read_image(cor / "mask.tif")
             meta = json.loads((cor / "mapping.json").read_text())
