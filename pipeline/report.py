@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import base64
 import csv
+import functools
 import html
 import io
 import json
@@ -118,12 +119,36 @@ def _table(rows: list[dict[str, Any]], columns: list[str] | None = None) -> str:
     return f"<table><tr>{head}</tr>{''.join(body)}</table>"
 
 
-def _moon_map(ax, *, extent=(-180, 180, -90, 90)) -> None:
-    if MOSAIC.is_file():
-        from pipeline.imageio import read_image
+@functools.lru_cache(maxsize=1)
+def _mosaic() -> np.ndarray:
+    """The WAC mosaic (equirectangular, rows from 90 N, columns from 180 W), float32."""
+    from pipeline.imageio import read_image
 
-        img, _ = read_image(MOSAIC)
-        ax.imshow(img, cmap="gray", extent=(-180, 180, -90, 90), origin="upper")
+    return read_image(MOSAIC)[0].astype(np.float32)
+
+
+def _moon_map(ax, *, extent=(-180, 180, -90, 90), max_px: int = 1024) -> None:
+    """The WAC mosaic under ``extent`` (lon0, lon1, lat0, lat1, deg): only the part inside
+    it (and a pixel more), reduced to at most ``max_px`` columns by area averaging, in the
+    whole mosaic's grey range; drawing all 3 Mpx of it costs matplotlib 0.2 s a map."""
+    if MOSAIC.is_file():
+        import cv2
+
+        img = _mosaic()
+        h, w = img.shape
+        c0 = max(0, int(np.floor((extent[0] + 180.0) / 360.0 * w)) - 1)
+        c1 = min(w, int(np.ceil((extent[1] + 180.0) / 360.0 * w)) + 1)
+        r0 = max(0, int(np.floor((90.0 - extent[3]) / 180.0 * h)) - 1)
+        r1 = min(h, int(np.ceil((90.0 - extent[2]) / 180.0 * h)) + 1)
+        if c1 > c0 and r1 > r0:
+            part = img[r0:r1, c0:c1]
+            if part.shape[1] > max_px:
+                f = max_px / part.shape[1]
+                part = cv2.resize(part, (max_px, max(1, round(part.shape[0] * f))),
+                                  interpolation=cv2.INTER_AREA)
+            ax.imshow(part, cmap="gray", vmin=float(img.min()), vmax=float(img.max()),
+                      extent=(c0 / w * 360.0 - 180.0, c1 / w * 360.0 - 180.0,
+                              90.0 - r1 / h * 180.0, 90.0 - r0 / h * 180.0), origin="upper")
     ax.set_xlim(extent[0], extent[1])
     ax.set_ylim(extent[2], extent[3])
     ax.set_xlabel("longitude (deg E)")
