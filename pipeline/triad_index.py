@@ -204,6 +204,27 @@ class TriadIndex:
         return q, (e if sel is None else sel[e])
 
 
+def _triangles(pairs: np.ndarray, n: int) -> np.ndarray:
+    """Every triad (i < j < k) whose three pairs are all in ``pairs``, in lexicographic order.
+
+    ``pairs``: (P, 2) int, each row ``i < j``, unique, sorted (``np.unique(..., axis=0)``),
+    over nodes ``0..n-1``. Each pair (i, j) is extended by every k above j paired with j (the
+    two-paths i-j-k), and kept when (i, k) is a pair too: all arrays, no Python loop over the
+    million triads of the catalogue. Returns (T, 3) int64.
+    """
+    i, j = pairs[:, 0].astype(np.int64), pairs[:, 1].astype(np.int64)
+    start = np.searchsorted(i, np.arange(n + 1))  # pairs (a, .) are rows start[a]:start[a+1]
+    deg = np.diff(start)[j]  # how many k above j each pair can be extended by
+    rows = np.repeat(np.arange(len(pairs)), deg)
+    # position of each two-path among its pair's: 0..deg-1, then the row of (j, k)
+    first = np.repeat(np.cumsum(deg) - deg, deg)
+    jk = start[j][rows] + (np.arange(len(rows)) - first)
+    a, b, c = i[rows], j[rows], j[jk]
+    code = i * n + j  # the pairs' codes, ascending as the pairs are sorted
+    ok = np.isin(a * n + c, code, assume_unique=False)
+    return np.stack([a[ok], b[ok], c[ok]], axis=1)
+
+
 def build_triad_index(xyz_km, diameter_km, ids=None, *, params: IndexParams = IndexParams(),
                       catalogue_digest: str = "") -> TriadIndex:
     """Build the triad index of a catalogue.
@@ -241,19 +262,7 @@ def build_triad_index(xyz_km, diameter_km, ids=None, *, params: IndexParams = In
     pairs = np.unique(np.sort(np.c_[a[ok], b[ok]], axis=1), axis=0)
     if len(pairs) == 0:
         raise ValueError("no crater pairs within side_max_km: catalogue too sparse")
-    # triads (i < j < k) with all sides <= side_max: neighbours of i above i, pairs among them
-    nbr = [[] for _ in range(len(sel))]
-    for a, b in pairs:
-        nbr[min(a, b)].append(max(a, b))
-    pairset = {(int(min(a, b)), int(max(a, b))) for a, b in pairs}
-    tris = []
-    for i, ns in enumerate(nbr):
-        ns = sorted(ns)
-        for u in range(len(ns)):
-            for w in range(u + 1, len(ns)):
-                if (ns[u], ns[w]) in pairset:
-                    tris.append((i, ns[u], ns[w]))
-    tri = sel[np.array(tris, dtype=np.int64).reshape(-1, 3)]
+    tri = sel[_triangles(pairs, len(sel))]
     P = X[tri]  # (T, 3, 3)
     cen = P.mean(axis=1)
     cen /= np.linalg.norm(cen, axis=1, keepdims=True)

@@ -330,6 +330,26 @@ def test_triad_invariants_similarity_invariant():
         triad_invariants(np.zeros((3, 2)))
 
 
+def test_index_triangles_are_every_closed_triad_in_order():
+    """The index's triads of a random pair graph: exactly those a triple loop finds (all three
+    pairs present, i < j < k), in the loop's lexicographic order."""
+    import itertools
+
+    from pipeline.triad_index import _triangles
+
+    rng = np.random.default_rng(3)
+    n = 60
+    pairs = np.unique(np.sort(rng.integers(0, n, (400, 2)), axis=1), axis=0)
+    pairs = pairs[pairs[:, 0] < pairs[:, 1]]
+    have = {tuple(p) for p in pairs.tolist()}
+    loop = [t for t in itertools.combinations(range(n), 3)
+            if {(t[0], t[1]), (t[0], t[2]), (t[1], t[2])} <= have]
+    tri = _triangles(pairs, n)
+    assert len(loop) > 20
+    np.testing.assert_array_equal(tri, np.array(loop).reshape(-1, 3))
+    assert _triangles(pairs[:1], n).shape == (0, 3)
+
+
 def test_index_roundtrip_and_version(field, tmp_path):
     xyz, d = field
     idx = build_triad_index(xyz, d, [f"c{i}" for i in range(len(xyz))],
