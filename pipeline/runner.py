@@ -85,9 +85,10 @@ def prepare_image(image_path: str | Path, *, meta_path: str | Path | None,
         Naming the file at fault.
     """
     image_path = Path(image_path)
-    read_image(image_path)  # a full read: missing, unreadable or truncated images fail here
+    image, _ = read_image(image_path)  # a full read: missing, unreadable or truncated fail here
     meta = Path(meta_path) if meta_path is not None else sidecar_path_for(image_path)
     sidecar = load_sidecar(meta)
+    check_image_size(image.shape, sidecar, image_path)
     used = {r for s in stages for r in s.uses}
     resources: dict[str, Path] = {"image": image_path, "meta": meta}
     if "dem" in used:
@@ -101,6 +102,17 @@ def prepare_image(image_path: str | Path, *, meta_path: str | Path | None,
         digests[name] = resource_digest(path)
     return PreparedImage(image_path=image_path, meta_path=meta, sidecar=sidecar,
                          digests=digests, resources=resources)
+
+
+def check_image_size(shape, sidecar: Sidecar, image_path: Path) -> None:
+    """The image's (H, W) must be the sidecar camera's (height, width); InputError naming the
+    image otherwise (a camera block the camera model refuses names the sidecar)."""
+    from pipeline.camera import camera_from_sidecar
+
+    cam = camera_from_sidecar(sidecar.camera, path=sidecar.path)
+    if tuple(shape) != (cam.height, cam.width):
+        raise InputError(image_path, f"image is {shape[1]} x {shape[0]} px, "
+                                     f"the sidecar's camera {cam.width} x {cam.height}")
 
 
 def plan_keys(stages: Sequence[type[Stage]], settings: Settings,

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import dataclass, field
+from datetime import datetime
 from pathlib import Path
 from typing import Any
 
@@ -161,6 +162,11 @@ def validate_sidecar(doc: Any, path: str | Path) -> Sidecar:
     if "/" in image_id or image_id in (".", ".."):
         raise InputError(path, f"key 'image_id' must be a plain name, got {image_id!r}")
     time_utc = _string(doc, "time_utc", "", path)
+    try:  # ISO 8601 (a trailing Z or an offset accepted), as SPICE-like tools read it
+        datetime.fromisoformat(time_utc.strip().rstrip("Z").replace(" ", "T"))
+    except ValueError:
+        raise InputError(path, f"key 'time_utc' must be an ISO 8601 time, got {time_utc!r}"
+                         ) from None
 
     camera = _block(doc, "camera", path)
     _string(camera, "model", "camera.", path)

@@ -73,10 +73,8 @@ class Correct(Stage):
 
         cfg: CorrectConfig = ctx.config
         raw, profile = read_image(ctx.image_path)
+        # (its size is the camera's: pipeline.runner.prepare_image checks before any output)
         cam = camera_from_sidecar(ctx.sidecar.camera, path=ctx.meta_path)
-        if raw.shape != (cam.height, cam.width):
-            raise InputError(ctx.image_path, f"image is {raw.shape[1]} x {raw.shape[0]} px, "
-                             f"the sidecar's camera {cam.width} x {cam.height}")
         h, w = raw.shape
         report: dict = {"schema": "selenofix.correct/1", "image_id": ctx.image_id,
                         "warnings": []}

@@ -130,6 +130,21 @@ def test_bad_image_writes_nothing(toy_image, tmp_path):
     assert not out.exists()
 
 
+def test_image_of_another_size_than_its_camera_writes_nothing(toy_image, tmp_path):
+    """The size check is made before the output folder exists (it was the correct stage's,
+    which left config.yaml and a lock behind)."""
+    out = tmp_path / "runs"
+    doc = json.loads(toy_image.with_suffix(".json").read_text())
+    doc["camera"]["width"] += 1
+    other = toy_image.with_name("WIDE.png")
+    other.write_bytes(toy_image.read_bytes())
+    other.with_suffix(".json").write_text(json.dumps(doc))
+    with pytest.raises(InputError, match="the sidecar's camera") as info:
+        run(other, out)
+    assert "WIDE.png" in str(info.value)
+    assert not out.exists()
+
+
 def _toy_process(image, out, *overrides):
     return subprocess.Popen([sys.executable, str(HERE / "run_toy.py"), str(image), str(out),
                              *overrides], stdout=subprocess.PIPE, stderr=subprocess.PIPE,

@@ -62,11 +62,19 @@ def _with(key_path, value):
     (_with("sun.direction", [2, 0, 0]), "must be a unit vector"),
     (_with("schema", "selenofix.image/0"), "key 'schema' must be"),
     (_with("prior.frame", "J2000"), "must be 'MOON_ME'"),
+    (_with("time_utc", "yesterday"), "key 'time_utc' must be an ISO 8601 time"),
+    (_with("time_utc", "1971-13-31T01:25:02"), "key 'time_utc' must be an ISO 8601 time"),
 ])
 def test_bad_sidecars_name_the_key(tmp_path, doc, match):
     with pytest.raises(InputError, match=match) as info:
         load_sidecar(write(tmp_path, doc))
     assert str(tmp_path) in str(info.value)
+
+
+@pytest.mark.parametrize("t", ["1971-07-31T01:25:02.243Z", "1971-07-31 01:25:02",
+                               "2024-02-29T23:59:59+00:00", "2009-06-18"])
+def test_iso_times_load(tmp_path, t):
+    assert load_sidecar(write(tmp_path, _with("time_utc", t))).time_utc == t
 
 
 def test_nan_is_refused(tmp_path):

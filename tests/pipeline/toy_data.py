@@ -31,6 +31,7 @@ def make_archive(folder: Path, n: int, *, broken=()) -> list[Path]:
         write_png(img, (np.random.default_rng(i).random((24, 32)) * 255).astype(np.uint8))
         doc = json.loads(json.dumps(SIDECAR))
         doc["image_id"] = img.stem
+        doc["camera"].update(width=32, height=24, cx=16.0, cy=12.0)  # the image's size
         img.with_suffix(".json").write_text(json.dumps(doc))
         paths.append(img)
     for i in broken:
