@@ -3,8 +3,9 @@
 Layers, the last one wins: the typed defaults of each section (dataclasses), then
 ``configs/default.yaml`` (which must say the same), then each ``--config FILE`` in order, then each
 ``--set section.key=value``. Every section is validated into a frozen dataclass: an unknown
-section or key, or a value of the wrong type, raises :class:`~pipeline.errors.ConfigError`
-naming the key and the file (or ``--set``) it came from.
+section or key, a value of the wrong type, or a number outside the interval that the section's
+``RANGES`` gives for its key, raises :class:`~pipeline.errors.ConfigError` naming the key and
+the file (or ``--set``) it came from.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import typing
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal, Union, get_args, get_origin
+from typing import Any, ClassVar, Literal, Union, get_args, get_origin
 
 import yaml
 
@@ -32,6 +33,9 @@ class BodyConfig:
     radius_km: float = 1737.4
     seed_unit_radius_km: float = 1738.1
 
+    RANGES: ClassVar[dict[str, str]] = {"radius_km": "(0, inf)",
+                                        "seed_unit_radius_km": "(0, inf)"}
+
 
 @dataclass(frozen=True)
 class CatalogueConfig:
@@ -47,6 +51,8 @@ class DemConfig:
     path: str = "data/dem/LDEM_4.LBL"
     lon_limit_deg: float = 180.0
     lat_limit_deg: float = 90.0
+
+    RANGES: ClassVar[dict[str, str]] = {"lon_limit_deg": "(0, 180]", "lat_limit_deg": "(0, 90]"}
 
 
 #: Sections that every configuration has, beside one per stage.
@@ -183,6 +189,39 @@ def _coerce(value: Any, tp: Any, key: str, source: str) -> Any:
     raise ConfigError(source, f"key '{key}' has an unsupported type {tp!r} (a bug in selenofix)")
 
 
+def parse_interval(text: str) -> tuple[float, float, bool, bool]:
+    """``"(0, inf)"``, ``"[0, 1]"`` ... -> (low, high, low included, high included)."""
+    t = text.strip()
+    try:
+        lo, hi = (float(x) for x in t[1:-1].split(","))
+    except ValueError:
+        raise ValueError(f"not an interval: {text!r}") from None
+    if t[0] not in "([" or t[-1] not in ")]" or not lo <= hi:
+        raise ValueError(f"not an interval: {text!r}")
+    return lo, hi, t[0] == "[", t[-1] == "]"
+
+
+def in_interval(value: float, text: str) -> bool:
+    """Whether a number lies in an interval written as :func:`parse_interval` reads it."""
+    lo, hi, lo_in, hi_in = parse_interval(text)
+    return (lo < value or (lo_in and value == lo)) and (value < hi or (hi_in and value == hi))
+
+
+def _check_ranges(cls: type, obj: Any, values: Mapping[str, tuple[Any, str]],
+                  section: str) -> None:
+    """Every number (or item of a tuple of numbers) of ``obj`` inside its ``RANGES`` interval;
+    ConfigError naming the key and where its value came from (the typed default otherwise)."""
+    for key, interval in getattr(cls, "RANGES", {}).items():
+        value = getattr(obj, key)
+        items = value if isinstance(value, tuple | list) else (value,)
+        for v in items:
+            if isinstance(v, int | float) and not isinstance(v, bool) \
+                    and not in_interval(float(v), interval):
+                source = values[key][1] if key in values else f"the default of {cls.__name__}"
+                raise ConfigError(source, f"key '{section}.{key}' must be in {interval}, "
+                                          f"got {value!r}")
+
+
 def _build_section(cls: type, values: Mapping[str, tuple[Any, str]], section: str) -> Any:
     hints = typing.get_type_hints(cls)
     fields = {f.name for f in dataclasses.fields(cls)}
@@ -192,7 +231,9 @@ def _build_section(cls: type, values: Mapping[str, tuple[Any, str]], section: st
             known = ", ".join(sorted(fields)) or "none"
             raise ConfigError(source, f"unknown key '{section}.{key}' (known: {known})")
         kwargs[key] = _coerce(value, hints[key], f"{section}.{key}", source)
-    return cls(**kwargs)
+    obj = cls(**kwargs)
+    _check_ranges(cls, obj, values, section)
+    return obj
 
 
 def _read_yaml(path: Path) -> dict[str, Any]:

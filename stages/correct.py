@@ -22,7 +22,7 @@ import json
 import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Literal
+from typing import ClassVar, Literal
 
 import numpy as np
 
@@ -56,6 +56,14 @@ class CorrectConfig:
     clahe_clip: float = 2.0
     mapping_step_px: int = 8
     max_attitude_sigma_deg: float = 10.0
+
+    #: the interval each number must lie in (pipeline.config: checked when loaded)
+    RANGES: ClassVar[dict[str, str]] = {
+        "fiducial_search_px": "(0, inf)", "max_fiducial_rms_px": "(0, inf]",
+        "border_px": "[0, inf)", "mark_margin_px": "[0, inf)", "hapke_band_nm": "(0, inf)",
+        "reference_angles_deg": "[0, 180]", "contrast_sigma_px": "(0, inf)",
+        "clahe_clip": "(0, inf)", "mapping_step_px": "[1, inf)",
+        "max_attitude_sigma_deg": "[0, inf]"}
 
 
 class Correct(Stage):

@@ -22,7 +22,7 @@ import json
 import math
 import time
 from dataclasses import asdict, dataclass
-from typing import Literal
+from typing import ClassVar, Literal
 
 import numpy as np
 
@@ -61,6 +61,17 @@ class DetectConfig:
     vote_min_diameter_px: float = 16.0
     vote_threshold: float = 0.5
     sun_azimuth: Literal["auto", "prior", "image"] = "auto"
+
+    #: the interval each number must lie in (pipeline.config: checked when loaded)
+    RANGES: ClassVar[dict[str, str]] = {
+        "min_diameter_px": "(0, inf)", "max_diameter_fraction": "(0, inf)",
+        "scales_per_octave": "[1, inf)", "ncc_threshold": "[-1, 1]", "ncc_sigma": "[0, inf)",
+        "min_confidence": "[0, 1]", "max_candidates": "[1, inf)", "n_rays": "[8, inf)",
+        "max_craters": "[0, inf)", "rectify_min_tilt_deg": "[0, 90)",
+        "rectify_max_mpx": "(0, inf)", "template_depth_ratios": "(0, 1]",
+        "shallow_depth_ratios": "(0, 1]", "shallow_min_diameter_px": "[0, inf]",
+        "min_valid_fraction": "[0, 1]", "amplitude_ref": "(0, inf)",
+        "vote_min_diameter_px": "[0, inf]", "vote_threshold": "[0, inf]"}
 
 
 def detect_options(cfg: DetectConfig, *, shape) -> dict:

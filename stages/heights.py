@@ -16,7 +16,7 @@ import csv
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import ClassVar, Literal
 
 import numpy as np
 
@@ -48,6 +48,11 @@ class HeightsConfig:
     p_step: float = 0.25
     min_ref: int = 3                    # fewest reference objects for an estimate
     include_new: bool = True            # also the detections not in the catalogue
+
+    #: the interval each number must lie in (pipeline.config: checked when loaded)
+    RANGES: ClassVar[dict[str, str]] = {
+        "radius_r": "(0, inf)", "p": "[0, inf)", "p_min": "[0, inf)", "p_max": "[0, inf)",
+        "p_step": "(0, inf)", "min_ref": "[1, inf)"}
 
 
 def octant_table(rows: list[dict]) -> list[dict]:
@@ -120,8 +125,9 @@ class Heights(Stage):
             _write_csv(ctx.out / "heights.csv", HEIGHT_COLUMNS, [])
             _write_csv(ctx.out / "octants.csv", OCTANT_COLUMNS, [])
             return None
-        if not cfg.radius_r > 0 or cfg.min_ref < 1:
-            raise InputError("config", "heights.radius_r must be > 0 and heights.min_ref >= 1")
+        if cfg.p_min > cfg.p_max:  # (each number's own range is checked when loaded)
+            raise InputError("config", f"heights.p_min ({cfg.p_min:g}) must not exceed "
+                                       f"heights.p_max ({cfg.p_max:g})")
         uv, _ = read_craters(ctx.inputs["detect"] / "craters.csv")
         matches = {}
         with open(ctx.inputs["identify"] / "matches.csv", newline="") as fh:

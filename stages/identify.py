@@ -20,6 +20,7 @@ import hashlib
 import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 
@@ -87,6 +88,20 @@ class IdentifyConfig:
     lost_n_det_first: int = 0          # lost: a first pass with this many largest (0: none)
     rim_centre_correction: bool = True # guided matching with the rim-ellipse centre offset
     debug_picture: bool = True
+
+    #: the interval each number must lie in (pipeline.config: checked when loaded)
+    RANGES: ClassVar[dict[str, str]] = {
+        "max_shift_fraction": "(0, inf)", "sigma_px": "(0, inf)", "max_error_px": "(0, inf)",
+        "match_sigma_rel": "[0, inf)", "gate_alpha": "(0, 1)", "size_sigma": "(0, inf)",
+        "size_gate_sigma": "(0, inf]", "min_inliers": "[3, inf)", "min_diameter_km": "[0, inf)",
+        "seed": "[0, inf)", "index_d_min_km": "[0, inf)", "index_d_max_km": "(0, inf]",
+        "index_side_min_km": "[0, inf)", "index_side_max_km": "(0, inf)",
+        "index_max_neighbours": "[2, inf)", "lost_n_det_max": "[3, inf)",
+        "lost_neighbours": "[0, inf)", "lost_max_tilt_deg": "[0, 90)",
+        "lost_tilt_step_deg": "(0, 90]", "lost_ratio_tol": "(0, inf)",
+        "lost_size_log_tol": "(0, inf)", "lost_max_hypotheses": "[1, inf)",
+        "lost_verify_px": "(0, inf)", "lost_nadir_tol_km": "(0, inf]",
+        "lost_n_det_first": "[0, inf)"}
 
     @property
     def inlier_px(self) -> float:

@@ -13,6 +13,7 @@ from __future__ import annotations
 import csv
 import json
 from dataclasses import asdict, dataclass, replace
+from typing import ClassVar
 
 import numpy as np
 
@@ -177,6 +178,20 @@ class ResectConfig:
     max_condition: float = 1e10
     seed_unit_radius_km: float = 1738.1
     seed: int = 0
+
+    #: the interval each number must lie in (pipeline.config: checked when loaded)
+    RANGES: ClassVar[dict[str, str]] = {
+        "sigma_px": "(0, inf)", "sigma_rel": "[0, inf)", "sigma_border_rel": "[0, inf)",
+        "sigma_border_radii": "[0, inf)", "cat_sigma_xy_rel": "[0, inf)",
+        "cat_sigma_h_rel": "[0, inf)", "cat_sigma_h_max_km": "[0, inf)",
+        "cat_sigma_km": "[0, inf)", "cat_sigma_h_floor_km": "[0, inf)",
+        "cat_rim_height_rel": "[0, inf)", "cat_rim_height_max_km": "[0, inf)",
+        "snoop_alpha": "[0, 1)", "readmit_alpha": "[0, 1)", "reassociate_size_log": "(0, inf)",
+        "bias_sigma_px": "[0, inf)", "height_sigma_km": "[0, inf)", "bias_alpha": "(0, 1)",
+        "max_error_px": "(0, inf)", "min_inliers": "[3, inf)", "min_hull_fraction": "[0, 1]",
+        "chi2_alpha": "[0, 1)", "prior_alpha": "[0, 1)", "max_position_sigma_km": "(0, inf]",
+        "max_position_sigma_gsd": "(0, inf]", "max_condition": "(0, inf]",
+        "seed_unit_radius_km": "(0, inf)", "seed": "[0, inf)"}
 
 
 def _m(a) -> list:

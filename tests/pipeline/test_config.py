@@ -13,7 +13,9 @@ from pipeline.config import (
     CORE_SECTIONS,
     DEFAULT_CONFIG,
     dump_settings,
+    in_interval,
     load_settings,
+    parse_interval,
     settings_from_dict,
 )
 from pipeline.errors import ConfigError
@@ -101,3 +103,71 @@ def test_default_yaml_matches_code_defaults():
         code = {k: list(v) if isinstance(v, tuple) else v
                 for k, v in dataclasses.asdict(cls()).items()}
         assert (doc[name] or {}) == code, f"configs/default.yaml section {name} differs"
+
+
+@dataclass(frozen=True)
+class RangedConfig:
+    min_diameter_px: float = 6.0
+    threshold: float = 0.5
+    cap: float | None = None
+    ratios: tuple[float, ...] = (0.2,)
+    scales: int = 4
+
+    RANGES = {"min_diameter_px": "(0, inf)", "threshold": "[0, inf]", "cap": "(0, 10]",
+              "ratios": "(0, 1]", "scales": "[1, inf)"}
+
+
+def test_numbers_outside_their_range_name_the_key_and_source(tmp_path):
+    """A number outside its section's RANGES interval is refused when loaded, naming the key
+    and the --set or file it came from; the interval's ends, inf where the interval holds it
+    and None of an optional key pass; each item of a tuple is checked."""
+    stages = {"detect": RangedConfig}
+
+    def ranged(files=(), overrides=()):
+        return load_settings(files, overrides, stage_configs=stages, default_file=None)
+
+    ok = ranged(overrides=["detect.threshold=.inf", "detect.cap=10", "detect.scales=1"])
+    assert ok.section("detect").threshold == float("inf") and ok.section("detect").cap == 10
+    assert ranged().section("detect").cap is None
+    for override, interval in (("detect.min_diameter_px=-5", "(0, inf)"),
+                               ("detect.min_diameter_px=0", "(0, inf)"),
+                               ("detect.cap=10.5", "(0, 10]"),
+                               ("detect.ratios=[0.2, 1.5]", "(0, 1]"),
+                               ("detect.scales=0", "[1, inf)")):
+        with pytest.raises(ConfigError, match=rf"--set {override.split('=')[0]}.*must be in "
+                                              rf"\{interval[0]}{interval[1:-1]}\{interval[-1]}"):
+            ranged(overrides=[override])
+    f = tmp_path / "c.yaml"
+    f.write_text("detect:\n  threshold: -1\n")
+    with pytest.raises(ConfigError, match=r"c\.yaml.*'detect\.threshold' must be in \[0, inf\]"):
+        ranged([f])
+    with pytest.raises(ValueError):
+        parse_interval("0, 1")
+    assert in_interval(1.0, "[0, 1]") and not in_interval(1.0, "[0, 1)")
+
+
+def test_every_number_of_every_section_has_a_range():
+    """Each int/float key of the stages' and core sections has a RANGES interval (so a new key
+    cannot skip it), each interval parses, and the defaults lie inside."""
+    import typing
+
+    from stages import available_stages
+
+    sections = {**CORE_SECTIONS, **{s.name: s.Config for s in available_stages()}}
+    for name, cls in sections.items():
+        ranges = getattr(cls, "RANGES", {})
+        hints = typing.get_type_hints(cls)
+        fields = {f.name: hints[f.name] for f in dataclasses.fields(cls)}
+        assert set(ranges) <= set(fields), f"{name}: RANGES names unknown keys"
+        for key, tp in fields.items():
+            text = str(tp)
+            numeric = tp in (int, float) or "float" in text or "int" in text
+            if numeric and tp is not bool:
+                assert key in ranges, f"{name}.{key} has no RANGES interval"
+        for key, interval in ranges.items():
+            parse_interval(interval)
+            value = getattr(cls(), key)
+            for v in (value if isinstance(value, tuple) else (value,)):
+                if isinstance(v, int | float) and not isinstance(v, bool):
+                    assert in_interval(float(v), interval), f"{name}.{key} default {v}"
+    load_settings([], [])  # configs/default.yaml itself passes
