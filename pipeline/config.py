@@ -3,9 +3,9 @@
 Layers, the last one wins: the typed defaults of each section (dataclasses), then
 ``configs/default.yaml`` (which must say the same), then each ``--config FILE`` in order, then each
 ``--set section.key=value``. Every section is validated into a frozen dataclass: an unknown
-section or key, a value of the wrong type, or a number outside the interval that the section's
-``RANGES`` gives for its key, raises :class:`~pipeline.errors.ConfigError` naming the key and
-the file (or ``--set``) it came from.
+section or key, a value of the wrong type, a number outside the interval that the section's
+``RANGES`` gives for its key, or a pair of its ``ORDERED`` keys out of order, raises
+:class:`~pipeline.errors.ConfigError` naming the key and the file (or ``--set``) it came from.
 """
 
 from __future__ import annotations
@@ -209,17 +209,29 @@ def in_interval(value: float, text: str) -> bool:
 
 def _check_ranges(cls: type, obj: Any, values: Mapping[str, tuple[Any, str]],
                   section: str) -> None:
-    """Every number (or item of a tuple of numbers) of ``obj`` inside its ``RANGES`` interval;
-    ConfigError naming the key and where its value came from (the typed default otherwise)."""
+    """Every number (or item of a tuple of numbers) of ``obj`` inside its ``RANGES`` interval,
+    and the first key of each ``ORDERED`` pair not above the second; ConfigError naming the
+    key and where its value came from (the typed default otherwise)."""
+    def source(*keys: str) -> str:  # of the keys' values, the one from the latest layer
+        def layer(src: str) -> int:
+            return 3 if src.startswith("--set") else (1 if src == str(DEFAULT_CONFIG) else 2)
+
+        given = sorted((values[k][1] for k in keys if k in values), key=layer)
+        return given[-1] if given else f"the default of {cls.__name__}"
+
     for key, interval in getattr(cls, "RANGES", {}).items():
         value = getattr(obj, key)
         items = value if isinstance(value, tuple | list) else (value,)
         for v in items:
             if isinstance(v, int | float) and not isinstance(v, bool) \
                     and not in_interval(float(v), interval):
-                source = values[key][1] if key in values else f"the default of {cls.__name__}"
-                raise ConfigError(source, f"key '{section}.{key}' must be in {interval}, "
-                                          f"got {value!r}")
+                raise ConfigError(source(key), f"key '{section}.{key}' must be in {interval}, "
+                                               f"got {value!r}")
+    for low, high in getattr(cls, "ORDERED", ()):
+        a, b = getattr(obj, low), getattr(obj, high)
+        if a > b:
+            raise ConfigError(source(low, high), f"key '{section}.{low}' ({a!r}) must not "
+                                                 f"exceed '{section}.{high}' ({b!r})")
 
 
 def _build_section(cls: type, values: Mapping[str, tuple[Any, str]], section: str) -> Any:

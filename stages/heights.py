@@ -53,6 +53,8 @@ class HeightsConfig:
     RANGES: ClassVar[dict[str, str]] = {
         "radius_r": "(0, inf)", "p": "[0, inf)", "p_min": "[0, inf)", "p_max": "[0, inf)",
         "p_step": "(0, inf)", "min_ref": "[1, inf)"}
+    #: pairs of keys whose first must not exceed the second (checked when loaded)
+    ORDERED: ClassVar[tuple[tuple[str, str], ...]] = (("p_min", "p_max"),)
 
 
 def octant_table(rows: list[dict]) -> list[dict]:
@@ -125,9 +127,6 @@ class Heights(Stage):
             _write_csv(ctx.out / "heights.csv", HEIGHT_COLUMNS, [])
             _write_csv(ctx.out / "octants.csv", OCTANT_COLUMNS, [])
             return None
-        if cfg.p_min > cfg.p_max:  # (each number's own range is checked when loaded)
-            raise InputError("config", f"heights.p_min ({cfg.p_min:g}) must not exceed "
-                                       f"heights.p_max ({cfg.p_max:g})")
         uv, _ = read_craters(ctx.inputs["detect"] / "craters.csv")
         matches = {}
         with open(ctx.inputs["identify"] / "matches.csv", newline="") as fh:

@@ -102,6 +102,9 @@ class IdentifyConfig:
         "lost_size_log_tol": "(0, inf)", "lost_max_hypotheses": "[1, inf)",
         "lost_verify_px": "(0, inf)", "lost_nadir_tol_km": "(0, inf]",
         "lost_n_det_first": "[0, inf)"}
+    #: pairs of keys whose first must not exceed the second (checked when loaded)
+    ORDERED: ClassVar[tuple[tuple[str, str], ...]] = (
+        ("index_d_min_km", "index_d_max_km"), ("index_side_min_km", "index_side_max_km"))
 
     @property
     def inlier_px(self) -> float:

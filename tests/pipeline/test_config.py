@@ -108,13 +108,14 @@ def test_default_yaml_matches_code_defaults():
 @dataclass(frozen=True)
 class RangedConfig:
     min_diameter_px: float = 6.0
-    threshold: float = 0.5
+    threshold: float = 10.0
     cap: float | None = None
     ratios: tuple[float, ...] = (0.2,)
     scales: int = 4
 
     RANGES = {"min_diameter_px": "(0, inf)", "threshold": "[0, inf]", "cap": "(0, 10]",
               "ratios": "(0, 1]", "scales": "[1, inf)"}
+    ORDERED = (("min_diameter_px", "threshold"),)
 
 
 def test_numbers_outside_their_range_name_the_key_and_source(tmp_path):
@@ -141,6 +142,11 @@ def test_numbers_outside_their_range_name_the_key_and_source(tmp_path):
     f.write_text("detect:\n  threshold: -1\n")
     with pytest.raises(ConfigError, match=r"c\.yaml.*'detect\.threshold' must be in \[0, inf\]"):
         ranged([f])
+    # a pair of ORDERED keys out of order names the --set that broke it
+    with pytest.raises(ConfigError, match=r"--set detect.threshold.*'detect.min_diameter_px' "
+                                          r"\(6.0\) must not exceed 'detect.threshold'"):
+        ranged(overrides=["detect.threshold=2"])
+    assert ranged(overrides=["detect.threshold=6"]).section("detect").threshold == 6.0
     with pytest.raises(ValueError):
         parse_interval("0, 1")
     assert in_interval(1.0, "[0, 1]") and not in_interval(1.0, "[0, 1)")
