@@ -114,7 +114,8 @@ class Correct(Stage):
 
         # -- geometric maps (corrected ideal pinhole -> raw)
         a = fit.raw_from_nominal if fit else None
-        project = cam.project if cfg.undistort else None
+        project = _reusing_projection(cam, ctx.sidecar.camera, (h, w)) if cfg.undistort \
+            else None
         map_u, map_v = corr.correction_maps((h, w), fx=cam.fx, fy=cam.fy, cx=cam.cx, cy=cam.cy,
                                             project=project, raw_from_nominal=a)
         bits = int(profile.get("bits", 8))
@@ -262,6 +263,28 @@ class Correct(Stage):
         if len(polys) < 3:
             raise StageError(f"{path}: a fiducial layout needs 3 marks or more")
         return polys, nominal
+
+
+#: the last camera's projection of the corrected grid: (key, nominal px (H W, 2)); a batch
+#: worker or a multi-image run of one camera computes it once (0.45 s per 1 Mpx Apollo frame)
+_LAST_PROJECTION: list = []
+
+
+def _reusing_projection(cam, camera_dict: dict, shape: tuple[int, int]):
+    """``cam.project`` for :func:`pipeline.correction.correction_maps`, whose rays depend only
+    on the camera block and the image size: the result for the same block and size is
+    reused (the same array, so the maps are bit-identical)."""
+    key = (json.dumps(camera_dict, sort_keys=True, default=str), tuple(shape))
+
+    def project(rays):
+        if _LAST_PROJECTION and _LAST_PROJECTION[0][0] == key:
+            return _LAST_PROJECTION[0][1]
+        nominal = np.asarray(cam.project(rays), dtype=np.float64)
+        nominal.setflags(write=False)  # shared: no caller may change it
+        _LAST_PROJECTION[:] = [(key, nominal)]
+        return nominal
+
+    return project
 
 
 def _nan_list(a):

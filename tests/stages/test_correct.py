@@ -100,3 +100,42 @@ def test_image_and_camera_size_must_agree(tmp_path):
     shutil.copy(SAMPLE.with_suffix(".json"), tmp_path / "AS15-M-0297.json")
     with pytest.raises(InputError, match="camera"):
         run_image(img, settings=_settings(), out_dir=tmp_path / "out", stages=[Correct])
+
+
+def test_the_projection_of_one_camera_is_computed_once(tmp_path):
+    """A second image of the same camera block and size reuses the corrected grid's
+    projection (the distortion inversion, 0.45 s of a 1 Mpx Apollo frame): the same maps to
+    the bit; another camera block computes its own."""
+    import stages.correct as sc
+
+    calls = []
+
+    class Counting:
+        def __init__(self, cam):
+            self.cam = cam
+
+        def project(self, rays):
+            calls.append(len(rays))
+            return self.cam.project(rays)
+
+    from pipeline.camera import camera_from_sidecar
+
+    block = json.loads(SAMPLE.with_suffix(".json").read_text())["camera"]
+    cam = Counting(camera_from_sidecar(block))
+    rays = np.random.default_rng(0).normal(size=(50, 3)) * [0.3, 0.3, 0] + [0, 0, 1]
+    sc._LAST_PROJECTION.clear()
+    first = sc._reusing_projection(cam, block, (1012, 1012))(rays)
+    again = sc._reusing_projection(cam, dict(block), (1012, 1012))(rays)
+    assert again is first and len(calls) == 1 and not first.flags.writeable
+    other = {**block, "fx": block["fx"] * 1.01}
+    sc._reusing_projection(cam, other, (1012, 1012))(rays)
+    sc._reusing_projection(cam, block, (1000, 1012))(rays)
+    assert len(calls) == 3
+    # through the stage: two images of one camera, identical maps
+    sc._LAST_PROJECTION.clear()
+    out = [tmp_path / "a", tmp_path / "b"]
+    for o in out:
+        run_image(SAMPLE, settings=_settings(), out_dir=o, stages=[Correct])
+    maps = [np.load(_stage_dir(o) / "mapping.npz", allow_pickle=False) for o in out]
+    for k in ("raw_u", "raw_v"):
+        np.testing.assert_array_equal(maps[0][k], maps[1][k])
