@@ -207,17 +207,20 @@ def in_interval(value: float, text: str) -> bool:
     return (lo < value or (lo_in and value == lo)) and (value < hi or (hi_in and value == hi))
 
 
+def _layer(source: str) -> int:
+    """How late a value's source comes among the layers: defaults file, files, --set."""
+    return 3 if source.startswith("--set") else (1 if source == str(DEFAULT_CONFIG) else 2)
+
+
 def _check_ranges(cls: type, obj: Any, values: Mapping[str, tuple[Any, str]],
                   section: str) -> None:
     """Every number (or item of a tuple of numbers) of ``obj`` inside its ``RANGES`` interval,
     and the first key of each ``ORDERED`` pair not above the second; ConfigError naming the
-    key and where its value came from (the typed default otherwise)."""
-    def source(*keys: str) -> str:  # of the keys' values, the one from the latest layer
-        def layer(src: str) -> int:
-            return 3 if src.startswith("--set") else (1 if src == str(DEFAULT_CONFIG) else 2)
-
-        given = sorted((values[k][1] for k in keys if k in values), key=layer)
-        return given[-1] if given else f"the default of {cls.__name__}"
+    key and where its value came from (the latest layer of the keys; the typed default when
+    none set them)."""
+    def source(*keys: str) -> str:
+        given = [values[k][1] for k in keys if k in values]
+        return max(given, key=_layer) if given else f"the default of {cls.__name__}"
 
     for key, interval in getattr(cls, "RANGES", {}).items():
         value = getattr(obj, key)

@@ -135,7 +135,9 @@ class Heights(Stage):
                     matches[int(r["detection"])] = r["catalogue_id"]
         cat = load_catalogue(ctx.resources["catalogue"])
         dem = open_dem(ctx.resources["dem"])
-        row_of = {cid: i for i, cid in enumerate(cat.column("id").tolist())}
+        matched = list(matches)  # the catalogue row of each matched detection (-1: none)
+        row_of = dict(zip(matched, cat.rows_of_ids([matches[i] for i in matched]).tolist(),
+                          strict=True))
         camera = camera_from_sidecar(ctx.sidecar.camera, path=ctx.meta_path)
         pose = Pose.from_dict(fix)
         points = [i for i in range(len(uv)) if i in matches or cfg.include_new]
@@ -151,7 +153,7 @@ class Heights(Stage):
                         abs(lon[k]) > limits.lon_limit_deg:
                     continue
                 cid = matches.get(i, "")
-                exclude = [row_of[cid]] if cid in row_of else []
+                exclude = [row_of[i]] if row_of.get(i, -1) >= 0 else []
                 try:
                     res = heights_comparison(float(lat[k]), float(lon[k]), cat, dem,
                                              radius_r=cfg.radius_r, shape=cfg.shape,
