@@ -240,7 +240,8 @@ def run_image(
     if not outcome:
         result.status, result.reason = "no_fix", outcome.reason
         _write_fix(image_dir, {"schema": FIX_SCHEMA, "image_id": image_id, "status": "no_fix",
-                               "reason": outcome.reason, "frame": FRAME, "stages": stage_keys})
+                               "reason": outcome.reason, "frame": FRAME, "stages": stage_keys},
+                   None)
     elif len(result.stages) == len(stages) or _fix_in(result):
         fix_dir = _fix_in(result)
         if fix_dir is None:
@@ -249,7 +250,7 @@ def run_image(
         else:
             fix = _read_json(fix_dir / "fix.json")
             fix["stages"] = stage_keys
-            _write_fix(image_dir, fix)
+            _write_fix(image_dir, fix, fix_dir)
             result.status = fix.get("status", "no_fix")
             result.reason = fix.get("reason", "")
     return result
@@ -267,7 +268,15 @@ def _read_json(path: Path) -> dict[str, Any]:
         return json.load(fh)
 
 
-def _write_fix(image_dir: Path, fix: dict[str, Any]) -> None:
+def _write_fix(image_dir: Path, fix: dict[str, Any], fix_dir: Path | None) -> None:
+    """``OUT/<image_id>/fix.json``, and beside it a copy of the fixed camera's ``camera.tsai``
+    (the ASP pinhole model of stage ``resect``) or none: a fix that is not ``fixed`` leaves
+    no camera from an earlier run behind."""
+    tsai = None if fix_dir is None or fix.get("status") != "fixed" else fix_dir / "camera.tsai"
+    if tsai is not None and tsai.is_file():
+        _write_text_atomic(image_dir / "camera.tsai", tsai.read_text(encoding="utf-8"))
+    else:
+        (image_dir / "camera.tsai").unlink(missing_ok=True)
     write_json_atomic(image_dir / "fix.json", fix)
 
 

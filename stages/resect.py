@@ -17,6 +17,8 @@ from typing import ClassVar
 
 import numpy as np
 
+from pipeline.asp_camera import NotRepresentable, asp_pinhole_text
+from pipeline.atomic import atomic_write
 from pipeline.camera import Pose, project_world
 from pipeline.catalogue import load_catalogue
 from pipeline.chisquare import chi2_isf
@@ -202,8 +204,8 @@ class Resect(Stage):
     """Robust resection, covariance, CRLB and integrity: the fix."""
 
     name = "resect"
-    version = 6  # 6: re-association at the refined pose; 5: detection noise grows near the
-    #              image border; 4: re-admission
+    version = 7  # 7: camera.tsai (the fixed camera for ASP); 6: re-association at the
+    #              refined pose; 5: detection noise grows near the image border; 4: re-admission
     needs = ("detect", "identify")
     Config = ResectConfig
     uses = ("meta", "catalogue")
@@ -429,6 +431,15 @@ class Resect(Stage):
             "seed_xi_eta_zeta": _m(xyz_to_seed(C, unit_radius_km=cfg.seed_unit_radius_km)),
             "seed_unit_radius_km": cfg.seed_unit_radius_km,
         })
+        try:  # the fixed camera as an Ames Stereo Pipeline pinhole model
+            tsai = asp_pinhole_text(camera, est.R, C)
+        except NotRepresentable as exc:
+            fix["asp_camera"] = None
+            fix["asp_camera_reason"] = str(exc)
+        else:
+            with atomic_write(ctx.out / "camera.tsai") as fh:
+                fh.write(tsai)
+            fix["asp_camera"] = "camera.tsai"
         fix["config"] = asdict(cfg)
         write_json_atomic(ctx.out / "fix.json", _ordered(fix))
         return None

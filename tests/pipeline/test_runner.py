@@ -112,6 +112,18 @@ def test_no_fix_outcome_stops_and_is_remembered(toy_image, tmp_path):
     assert again.status == "no_fix" and again.stages[1].action == "reused"
 
 
+def test_camera_of_the_fix_is_copied_and_removed_with_it(toy_image, tmp_path):
+    out = tmp_path / "runs"
+    assert run(toy_image, out).status == "fixed"
+    image_dir = out / "TOY-0001"
+    stage_tsai = image_dir / "03_resect" / "latest" / "camera.tsai"
+    assert (image_dir / "camera.tsai").read_text() == stage_tsai.read_text()
+    assert run(toy_image, out, "detect.threshold=2.0").status == "no_fix"
+    assert not (image_dir / "camera.tsai").exists()  # no camera of an earlier fix left behind
+    assert run(toy_image, out).status == "fixed"  # reused: copied again
+    assert (image_dir / "camera.tsai").read_text() == stage_tsai.read_text()
+
+
 def test_failing_stage_leaves_no_stage_directory(toy_image, tmp_path):
     out = tmp_path / "runs"
     with pytest.raises(RuntimeError, match="toy failure"):

@@ -77,6 +77,7 @@ class ToyResect(Stage):
         fix = {"schema": "selenofix.fix/1", "image_id": ctx.image_id, "status": "fixed",
                "frame": "MOON_ME", "position_km": [1800.0, 0.0, float(count)]}
         (ctx.out / "fix.json").write_text(json.dumps(fix))
+        (ctx.out / "camera.tsai").write_text(f"VERSION_4\nPINHOLE\nC = 1800000 0 {count}\n")
 
 
 TOY_STAGES = [ToyCorrect, ToyDetect, ToyResect]

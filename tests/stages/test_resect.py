@@ -145,6 +145,15 @@ def test_real_apollo_frame_end_to_end(tmp_path, repo_root):
         assert fix["reason"].startswith("integrity: position_sigma"), fix["reason"]
         assert "position_km" not in fix
         return
+    # the fixed camera for ASP, beside fix.json in the stage and in OUT/<image_id>
+    assert fix["asp_camera"] == "camera.tsai"
+    tsai = (res.parent / "camera.tsai").read_text()
+    assert (tmp_path / "AS15-M-0297" / "camera.tsai").read_text() == tsai
+    keys = {k.strip(): v for k, v in (x.split("=", 1) for x in tsai.splitlines() if "=" in x)}
+    np.testing.assert_allclose(np.array(keys["C"].split(), float),
+                               np.array(fix["position_km"]) * 1000.0, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(np.array(keys["R"].split(), float).reshape(3, 3),
+                               np.array(fix["cam_from_world_rotation"]).T, atol=1e-12)
     ref = json.loads(ref_path.read_text())
     spice = json.loads(spice_path.read_text())
     C = np.array(fix["position_km"])
