@@ -373,6 +373,22 @@ def isis_time_string(value) -> str:
     return str(value).strip()
 
 
+def isis_serial_number(instrument: dict) -> str | None:
+    """The ISIS serial number of an Apollo Metric cube from its label's ``Instrument`` group.
+
+    ISIS's Apollo translation: ``SpacecraftName`` without its space, ``InstrumentId`` and
+    ``StartTime``, joined by ``/`` (``APOLLO15/METRIC/1971-07-31T14:00:53.547``); control
+    network measures name their cube by it. None for other instruments, whose serial numbers
+    ISIS builds from other keywords.
+    """
+    craft = instrument.get("SpacecraftName")
+    inst = instrument.get("InstrumentId")
+    start = instrument.get("StartTime")
+    if craft is None or start is None or str(inst).strip().upper() != "METRIC":
+        return None
+    return f"{str(craft).replace(' ', '').upper()}/METRIC/{isis_time_string(start)}"
+
+
 def _tuple(v) -> list:
     return list(v) if isinstance(v, list | tuple) else [v]
 
@@ -449,7 +465,8 @@ def read_cube_geometry(path: str | Path, *, time_utc: str | None = None) -> Cube
         raise InputError(path, str(exc)) from None
     return CubeGeometry(et=et, time_utc=start, naif_keywords=naif, alpha_cube=alpha,
                         width=int(dims["Samples"]), height=int(dims["Lines"]), ik_code=ik,
-                        source={"cube": path.name, "table_et": geo.pop("table_et")}, **geo)
+                        source={"cube": path.name, "table_et": geo.pop("table_et"),
+                                "serial_number": isis_serial_number(inst)}, **geo)
 
 
 def _compose(et, pointing, position, body, sun, body_frame_code) -> dict:

@@ -417,7 +417,7 @@ class Resect(Stage):
         _write_residuals(ctx.out / "residuals.csv", camera, rows[inl], cat_ids[inl],
                          det.uv_raw[rows[inl]], X[inl], est.R, est.t, off[inl],
                          sigma_px=np.sqrt(np.trace(cov_px[inl], axis1=1, axis2=2) / 2),
-                         normalised=np.sqrt(m2_all[inl]))
+                         normalised=np.sqrt(m2_all[inl]), sigma_det_px=sig[inl])
         failed = [c for c in checks if not c.passed]
         if failed:
             reason = "integrity: " + "; ".join(_describe(c) for c in failed)
@@ -451,24 +451,28 @@ class Resect(Stage):
 
 
 def _write_residuals(path, camera, det_rows, cat_ids, uv_raw, X, R, t, offset_px, *,
-                     sigma_px, normalised) -> None:
+                     sigma_px, normalised, sigma_det_px) -> None:
     """``residuals.csv``: each inlier, detected minus reprojected (the fix's pose, through the
     camera model, plus the rim-ellipse centre offset) in raw image pixels; the match's noise
     (per axis, RMS of the point covariance's two axes, px) and its residual in that noise
-    (``sqrt(r^T S^-1 r)``, the common nuisances removed)."""
+    (``sqrt(r^T S^-1 r)``, the common nuisances removed); the detection with the rim-ellipse
+    centre offset removed (the image point of the crater's rim-plane centre, the point the
+    pose was fitted to) and the detection noise alone (per axis, px)."""
     proj = project_world(camera, Pose(R, t), X)[0] + offset_px
     d = uv_raw - proj
+    centre = uv_raw - offset_px
     with open(path, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(RESIDUAL_COLUMNS)
         for k in range(len(det_rows)):
             w.writerow([int(det_rows[k]), cat_ids[k], *(f"{v:.4f}" for v in (
                 uv_raw[k, 0], uv_raw[k, 1], d[k, 0], d[k, 1], proj[k, 0], proj[k, 1],
-                sigma_px[k], normalised[k]))])
+                sigma_px[k], normalised[k], centre[k, 0], centre[k, 1], sigma_det_px[k]))])
 
 
 RESIDUAL_COLUMNS = ("detection", "catalogue_id", "u_px", "v_px", "du_px", "dv_px",
-                    "u_proj_px", "v_proj_px", "sigma_px", "normalised")
+                    "u_proj_px", "v_proj_px", "sigma_px", "normalised", "u_centre_px",
+                    "v_centre_px", "sigma_det_px")
 
 _FIRST = ("schema", "image_id", "status", "reason", "frame", "position_km", "position_cov_km2",
           "cam_from_world_rotation", "latitude_deg", "longitude_deg", "altitude_km",

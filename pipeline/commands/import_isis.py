@@ -148,7 +148,8 @@ def main(args: argparse.Namespace) -> int:
     if args.perturb_km or args.perturb_deg:
         prior = perturb_pose(truth, distance_km=args.perturb_km, angle_deg=args.perturb_deg,
                              seed=args.seed)
-    source = {"isis_cube": args.cube.name, "et_tdb_s": geo.et, **rendering,
+    source = {"isis_cube": args.cube.name, "et_tdb_s": geo.et,
+              "isis_serial_number": geo.source.get("serial_number"), **rendering,
               "pose_source": "ISIS SPICE tables (InstrumentPointing, InstrumentPosition, "
                              "BodyRotation), selenofix import-isis",
               "perturbation": {"km": args.perturb_km, "deg": args.perturb_deg,
