@@ -295,6 +295,11 @@ def write_image_report(image_dir: str | Path) -> Path:
              "value": fmt("reprojection_rms_normalised", ".2f"), "1-sigma": ""},
         ]
         parts.append(_table(rows))
+        if (image_dir / "camera.tsai").is_file():
+            parts.append('<p>The fixed camera for Ames Stereo Pipeline: <a href="camera.tsai">'
+                         "<code>camera.tsai</code></a> (<code>--datum D_MOON</code>); for "
+                         "ISIS <code>jigsaw</code>, <code>selenofix export-isis</code> writes "
+                         "the identified craters as a control network.</p>")
     else:
         parts.append(f"<p>No position is claimed{reason}.</p>")
 

@@ -149,6 +149,7 @@ def test_real_apollo_frame_end_to_end(tmp_path, repo_root):
     assert fix["asp_camera"] == "camera.tsai"
     tsai = (res.parent / "camera.tsai").read_text()
     assert (tmp_path / "AS15-M-0297" / "camera.tsai").read_text() == tsai
+    assert '<a href="camera.tsai">' in report
     keys = {k.strip(): v for k, v in (x.split("=", 1) for x in tsai.splitlines() if "=" in x)}
     np.testing.assert_allclose(np.array(keys["C"].split(), float),
                                np.array(fix["position_km"]) * 1000.0, rtol=0, atol=1e-6)
