@@ -117,7 +117,7 @@ def collect_points(image_dirs: list[Path], *, scan: bool = False):
     points: dict[str, ControlPoint] = {}
     used, skipped = [], []
     catalogues: dict[Path, object] = {}
-    cat_path = None
+    cat_path = cat_model = None
     for image_dir in image_dirs:
         fix = _json(image_dir / "fix.json")
         image_id = str(fix.get("image_id", image_dir.name))
@@ -145,6 +145,13 @@ def collect_points(image_dirs: list[Path], *, scan: bool = False):
             skipped.append((image_id, "no inliers"))
             continue
         cfg = ResectConfig(**manifest["config"])
+        model = {k: v for k, v in manifest["config"].items() if k.startswith("cat_")}
+        if cat_model is None:
+            cat_model = model
+        elif model != cat_model:
+            raise InputError(rdir / "manifest.json", "another catalogue error model than the "
+                             "images before it (the points are where the fixes put them: one "
+                             "network, one model)")
         ids = np.array([r["catalogue_id"] for r in rows], dtype=object)
         crow = cat.rows_of_ids(ids)
         if np.any(crow < 0):

@@ -122,6 +122,15 @@ def test_scan_pixels_and_bad_input(runs, tmp_path, repo_root):
     man_path.write_text(json.dumps(man))
     assert cli(["export-isis", str(copy), "--cnet", str(tmp_path / "x.pvl")]) == 2
     assert not (tmp_path / "x.pvl").exists()
+    # two images fixed with different catalogue error models: refused
+    mixed = tmp_path / "mixed"
+    shutil.copytree(runs / "AS15-M-0298", mixed / "AS15-M-0298", symlinks=True)
+    shutil.copytree(runs / "AS15-M-0297", mixed / "AS15-M-0297", symlinks=True)
+    mp = next((mixed / "AS15-M-0298").glob("04_resect/v*/manifest.json"))
+    m2 = json.loads(mp.read_text())
+    m2["config"]["cat_sigma_xy_rel"] = 0.01
+    mp.write_text(json.dumps(m2))
+    assert cli(["export-isis", str(mixed), "--cnet", str(tmp_path / "x.pvl")]) == 2
     # a sidecar changed since the fix
     meta.write_text(json.dumps(side) + " ")
     assert cli(["export-isis", str(copy), "--cnet", str(tmp_path / "x.pvl")]) == 2
