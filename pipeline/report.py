@@ -297,7 +297,7 @@ def write_image_report(image_dir: str | Path) -> Path:
         parts.append(_table(rows))
         if (image_dir / "camera.tsai").is_file():
             parts.append('<p>The fixed camera for Ames Stereo Pipeline: <a href="camera.tsai">'
-                         "<code>camera.tsai</code></a> (<code>--datum D_MOON</code>); for "
+                         "<code>camera.tsai</code></a> (MOON_ME, metres); for "
                          "ISIS <code>jigsaw</code>, <code>selenofix export-isis</code> writes "
                          "the identified craters as a control network.</p>")
     else:
