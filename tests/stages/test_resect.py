@@ -48,6 +48,31 @@ def test_fix_json_is_complete_and_accurate(tmp_path):
     assert all(c["passed"] for c in fix["integrity"].values())
     crlb = np.array(fix["crlb_position_km"])
     assert 0.5 < np.trace(cov) / np.trace(crlb) < 2.0
+    # the OpenCV camera of the scene as ASP's TSAI model, at the fix
+    assert fix["asp_camera"] == "camera.tsai"
+    tsai = (ctx.out / "camera.tsai").read_text().splitlines()
+    assert tsai[:2] == ["VERSION_4", "PINHOLE"] and "TSAI" in tsai
+
+
+def test_a_camera_asp_cannot_hold_is_said_not_faked(tmp_path, monkeypatch):
+    import stages.resect as resect_stage
+    from pipeline.asp_camera import NotRepresentable
+
+    def refuse(*a, **k):
+        raise NotRepresentable("no ASP pinhole equivalent of this camera")
+
+    monkeypatch.setattr(resect_stage, "asp_pinhole_text", refuse)
+    make_scene(tmp_path, seed=4)
+    _identify(tmp_path)
+    ctx = context(tmp_path, Resect, "resect", cat_sigma_xy_rel=0.0, cat_sigma_h_rel=0.0,
+                  cat_sigma_km=1e-6, cat_sigma_h_floor_km=1e-6, bias_sigma_px=0.0,
+                  height_sigma_km=0.0, sigma_px=1.0, sigma_rel=0.0, cat_rim_height_rel=0.0,
+                  rim_centre_correction=False)
+    assert Resect().run(ctx) is None
+    fix = json.loads((ctx.out / "fix.json").read_text())
+    assert fix["status"] == "fixed" and fix["asp_camera"] is None
+    assert "no ASP pinhole equivalent" in fix["asp_camera_reason"]
+    assert not (ctx.out / "camera.tsai").exists()
 
 
 def test_residuals_csv_and_the_systematic_nuisance_model(tmp_path):
