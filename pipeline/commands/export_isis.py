@@ -15,12 +15,12 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 from pathlib import Path
 
 import numpy as np
 
 from pipeline.errors import InputError
+from pipeline.run_folders import checked_input, image_dirs, read_json, resect_dir
 
 __all__ = ["register", "main", "collect_points"]
 
@@ -37,49 +37,6 @@ def register(add) -> None:
                         "full-resolution cube, instead of the image's own")
     p.add_argument("--network-id", default="selenofix", help="NetworkId (default selenofix)")
     p.set_defaults(func=main)
-
-
-def _image_dirs(folders: list[Path]) -> list[Path]:
-    dirs = []
-    for f in folders:
-        if (f / "fix.json").is_file():
-            dirs.append(f)
-        elif f.is_dir():
-            found = sorted(d for d in f.iterdir() if (d / "fix.json").is_file())
-            if not found:
-                raise InputError(f, "no OUT/<image_id> folder with a fix.json in it")
-            dirs += found
-        else:
-            raise InputError(f, "not a folder")
-    return dirs
-
-
-def _json(path: Path) -> dict:
-    try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError) as exc:
-        raise InputError(path, f"cannot read ({type(exc).__name__})") from None
-
-
-def _resect_dir(image_dir: Path, fix: dict) -> Path:
-    vkey = (fix.get("stages") or {}).get("resect")
-    found = sorted(image_dir.glob(f"*_resect/{vkey}")) if vkey else []
-    if not found:
-        raise InputError(image_dir / "fix.json", f"names resect result {vkey!r}, not found")
-    return found[0]
-
-
-def _checked_input(manifest: dict, name: str, where: Path) -> Path:
-    from pipeline.store import sha256_file
-
-    entry = (manifest.get("inputs") or {}).get(name)
-    if not entry:
-        raise InputError(where, f"the manifest has no input '{name}'")
-    path = Path(entry["path"])
-    if not path.is_file() or sha256_file(path) != entry["sha256"]:
-        raise InputError(path, f"changed or missing since the fix of {where.parent.name} "
-                               "(rerun the image)")
-    return path
 
 
 def _residual_rows(path: Path) -> list[dict]:
@@ -119,15 +76,15 @@ def collect_points(image_dirs: list[Path], *, scan: bool = False):
     catalogues: dict[Path, object] = {}
     cat_path = cat_model = None
     for image_dir in image_dirs:
-        fix = _json(image_dir / "fix.json")
+        fix = read_json(image_dir / "fix.json")
         image_id = str(fix.get("image_id", image_dir.name))
         if fix.get("status") != "fixed":
             skipped.append((image_id, fix.get("status", "no status")))
             continue
-        rdir = _resect_dir(image_dir, fix)
-        manifest = _json(rdir / "manifest.json")
-        meta = _checked_input(manifest, "meta", rdir / "manifest.json")
-        path = _checked_input(manifest, "catalogue", rdir / "manifest.json")
+        rdir = resect_dir(image_dir, fix)
+        manifest = read_json(rdir / "manifest.json")
+        meta = checked_input(manifest, "meta", rdir / "manifest.json")
+        path = checked_input(manifest, "catalogue", rdir / "manifest.json")
         if cat_path is not None and path.resolve() != cat_path.resolve():
             raise InputError(path, f"another catalogue than {cat_path} (one network, one "
                                    "catalogue)")
@@ -195,7 +152,7 @@ def main(args: argparse.Namespace) -> int:
 
     if not args.network_id or any(c in args.network_id for c in '"\n'):
         raise InputError(None, "--network-id must be a non-empty string without quotes")
-    points, used, skipped, cat_path = collect_points(_image_dirs(args.folders), scan=args.scan)
+    points, used, skipped, cat_path = collect_points(image_dirs(args.folders), scan=args.scan)
     if not points:
         why = "; ".join(f"{i}: {r}" for i, r in skipped) or "none"
         raise InputError(args.folders[0], f"no fixed image with identified craters ({why})")

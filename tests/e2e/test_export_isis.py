@@ -17,19 +17,6 @@ from pipeline.isis import read_control_network
 from tests.pipeline.test_isis_cnet import check_isis_keywords
 
 
-@pytest.fixture(scope="module")
-def runs(tmp_path_factory, repo_root):
-    """0297 as run by default (fixed); 0298 with the 2 GSD sigma cap lifted (by default it
-    is refused by 26-50 m, docs/real-frames.md), so that two overlapping frames are fixed."""
-    out = tmp_path_factory.mktemp("runs")
-    img = repo_root / "sample_images"
-    assert cli(["run", str(img / "AS15-M-0297.png"), "--out", str(out), "--to", "resect",
-                "--no-report", "--quiet"]) == 0
-    assert cli(["run", str(img / "AS15-M-0298.png"), "--out", str(out), "--to", "resect",
-                "--no-report", "--quiet", "--set", "resect.max_position_sigma_gsd=1000"]) == 0
-    return out
-
-
 def _points(path):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", PendingDeprecationWarning)
@@ -43,7 +30,8 @@ def _value(v):
     return float(v.value if hasattr(v, "value") else v)
 
 
-def test_network_of_two_fixed_frames(runs, tmp_path, repo_root):
+def test_network_of_two_fixed_frames(two_fixed_runs, tmp_path, repo_root):
+    runs = two_fixed_runs
     cnet = tmp_path / "net.pvl"
     assert cli(["export-isis", str(runs), "--cnet", str(cnet)]) == 0
     net, raw = _points(cnet)
@@ -90,7 +78,8 @@ def test_network_of_two_fixed_frames(runs, tmp_path, repo_root):
         assert np.trace(C) - up @ C @ up == pytest.approx(2 * s_xy ** 2, rel=1e-9)
 
 
-def test_scan_pixels_and_bad_input(runs, tmp_path, repo_root):
+def test_scan_pixels_and_bad_input(two_fixed_runs, tmp_path, repo_root):
+    runs = two_fixed_runs
     a, b = tmp_path / "image.pvl", tmp_path / "scan.pvl"
     assert cli(["export-isis", str(runs / "AS15-M-0297"), "--cnet", str(a)]) == 0
     assert cli(["export-isis", str(runs / "AS15-M-0297"), "--cnet", str(b), "--scan"]) == 0
