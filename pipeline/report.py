@@ -176,6 +176,46 @@ def image_footprint(image_dir: Path) -> list[list[float]] | None:
     return latlon.tolist()
 
 
+def _ortho_overlay(ax, image_dir: Path, img: np.ndarray, fix: dict) -> bool:
+    """The image orthorectified with the fix (on the sphere, about 300 cells across) drawn
+    over the mosaic of ``ax`` (lon/lat axes), so a misregistration shows; False when it
+    cannot be drawn (no fix, the footprint across 180 E, a camera the sidecar lacks)."""
+    from pipeline.camera import Pose, camera_from_sidecar
+    from pipeline.ortho import map_grid_for, orthorectify
+    from pipeline.selenography import R_MOON_KM
+    from pipeline.sidecar import load_sidecar
+
+    if fix.get("status") != "fixed" or img.ndim != 2:
+        return False
+    try:
+        run = json.loads((image_dir / "run.json").read_text())
+        cam = camera_from_sidecar(load_sidecar(run["meta"]).camera)
+        pose = Pose.from_center(np.array(fix["cam_from_world_rotation"], float),
+                                np.array(fix["position_km"], float))
+        grid = map_grid_for(cam, pose, cell_m=1.0)
+        width_m = grid.shape[1] * grid.cell_m
+        grid = map_grid_for(cam, pose, cell_m=max(width_m / 300.0,
+                                                  float(fix["gsd_nadir_km"]) * 1000.0))
+    except (OSError, KeyError, ValueError):
+        return False
+    r = R_MOON_KM * 1000.0
+    k = np.degrees(1.0 / (r * np.cos(np.radians(grid.lat_ts_deg))))
+    lon0 = grid.lon0_deg + grid.x0_m * k
+    lon1 = lon0 + grid.shape[1] * grid.cell_m * k
+    if lon0 < -180.0 or lon1 > 180.0:
+        return False
+    ortho = orthorectify(img.astype(np.float32), cam, pose, grid)
+    finite = ortho[np.isfinite(ortho)]
+    if not finite.size:
+        return False
+    lo, hi = np.percentile(finite, [1, 99])
+    lat1 = np.degrees(grid.y0_m / r)
+    lat0 = lat1 - np.degrees(grid.shape[0] * grid.cell_m / r)
+    ax.imshow(np.ma.masked_invalid(ortho), cmap="gray", vmin=lo, vmax=hi, alpha=0.85,
+              extent=(lon0, lon1, lat0, lat1), origin="upper", interpolation="nearest")
+    return True
+
+
 def write_image_report(image_dir: str | Path) -> Path:
     """Write ``OUT/<image_id>/report.html`` from what the stages wrote; return its path."""
     from matplotlib.collections import EllipseCollection
@@ -247,11 +287,13 @@ def write_image_report(image_dir: str | Path) -> Path:
         lat0, lon0 = p[:, 0].mean(), p[:, 1].mean()
         half = max(np.ptp(p[:, 0]), np.ptp(p[:, 1]), 2.0) * 1.5
         _moon_map(zoom, extent=(lon0 - half, lon0 + half, lat0 - half / 2, lat0 + half / 2))
+        drawn = _ortho_overlay(zoom, image_dir, img, fix)
         for a, ms in ((ax, 12), (zoom, 0)):
             a.plot(p[:, 1], p[:, 0], "r-", lw=1.5)
             if ms:
                 a.plot(lon0, lat0, "r+", ms=ms)
-        zoom.set_title("close-up on the WAC mosaic", fontsize=9)
+        zoom.set_title("close-up on the WAC mosaic" + (", the image orthorectified with the "
+                       "fix over it" if drawn else ""), fontsize=9)
     else:
         zoom.set_axis_off()
     map_png = _figure_png(fig)

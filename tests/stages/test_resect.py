@@ -175,6 +175,19 @@ def test_real_apollo_frame_end_to_end(tmp_path, repo_root):
     tsai = (res.parent / "camera.tsai").read_text()
     assert (tmp_path / "AS15-M-0297" / "camera.tsai").read_text() == tsai
     assert '<a href="camera.tsai">' in report
+    # the report's close-up draws the image orthorectified with the fix over the mosaic
+    from matplotlib.figure import Figure
+
+    from pipeline.imageio import read_image
+    from pipeline.report import _ortho_overlay
+
+    ax = Figure().subplots()
+    assert _ortho_overlay(ax, tmp_path / "AS15-M-0297", read_image(img)[0], fix)
+    (x0, x1, y0, y1) = ax.images[0].get_extent()
+    lat, lon = fix["latitude_deg"], fix["longitude_deg"]
+    assert x0 < lon < x1 and y0 < lat < y1  # around the sub-camera point
+    assert not _ortho_overlay(ax, tmp_path / "AS15-M-0297", read_image(img)[0],
+                              {**fix, "status": "no_fix"})
     keys = {k.strip(): v for k, v in (x.split("=", 1) for x in tsai.splitlines() if "=" in x)}
     np.testing.assert_allclose(np.array(keys["C"].split(), float),
                                np.array(fix["position_km"]) * 1000.0, rtol=0, atol=1e-6)
