@@ -27,7 +27,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -37,8 +36,7 @@ from pipeline.camera import Pose, camera_from_sidecar  # noqa: E402
 from pipeline.cli import main as cli  # noqa: E402
 from pipeline.dem import open_dem  # noqa: E402
 from pipeline.imageio import read_image  # noqa: E402
-from pipeline.mosaic_registration import band_pass  # noqa: E402
-from pipeline.ortho import map_grid_for, orthorectify  # noqa: E402
+from pipeline.ortho import map_grid_for, orthorectify, overlap_shift  # noqa: E402
 
 FRAMES = ("AS15-M-0295", "AS15-M-0296", "AS15-M-0297", "AS15-M-0298")
 POSES = ("fix", "spice", "wac_reference", "prior")
@@ -57,18 +55,6 @@ def _pose(iid: str, which: str, runs: Path) -> Pose:
         doc = json.loads((samples / f"{iid}.json").read_text())["prior"]
     return Pose.from_center(np.array(doc["cam_from_world_rotation"], float),
                             np.array(doc["position_km"], float))
-
-
-def shift_cells(a: np.ndarray, b: np.ndarray) -> tuple[float, float, float]:
-    """(dx, dy) of ``b`` against ``a`` in cells, and the response, over their overlap."""
-    both = np.isfinite(a) & np.isfinite(b)
-    ys, xs = np.nonzero(cv2.erode(both.astype(np.uint8), np.ones((41, 41), np.uint8)))
-    box = (slice(ys.min(), ys.max()), slice(xs.min(), xs.max()))
-    fa, fb = (band_pass(np.where(both, x, 0.0)[box], sigma_lo_px=1.0,
-                        sigma_hi_px=8.0).astype(np.float64) for x in (a, b))
-    win = cv2.createHanningWindow(fa.shape[::-1], cv2.CV_64F)
-    (dx, dy), resp = cv2.phaseCorrelate(fa, fb, win)
-    return float(dx), float(dy), float(resp)
 
 
 def _figure(pairs: dict, path: Path) -> None:
@@ -129,7 +115,7 @@ def main(argv=None) -> int:
                                             _pose(iid, which, runs), grid,
                                             height_km=dem.height_km))
                     times.append(time.perf_counter() - t0)
-                dx, dy, resp = shift_cells(*out)
+                dx, dy, resp = overlap_shift(*out)
                 res["pairs"][key][which] = {
                     "dx_cells": dx, "dy_cells": dy, "shift_km": float(np.hypot(dx, dy)) *
                     CELL_M / 1000.0, "response": resp}

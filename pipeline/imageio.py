@@ -102,7 +102,7 @@ def _check_png(path: Path) -> None:
 
 
 def write_tiff(path: str | Path, image: np.ndarray, *, profile: dict | None = None,
-               nodata: float | None = None) -> None:
+               nodata: float | None = None, tags: dict[str, str] | None = None) -> None:
     """Write a single- or multi-band TIFF atomically (LZW-compressed).
 
     Parameters
@@ -115,6 +115,8 @@ def write_tiff(path: str | Path, image: np.ndarray, *, profile: dict | None = No
         A source profile to copy (e.g. its CRS and transform), updated for this array.
     nodata : float, optional
         Nodata value to record.
+    tags : dict of str, optional
+        Dataset metadata (GDAL tags) to record.
     """
     arr = np.asarray(image)
     if arr.ndim == 2:
@@ -126,7 +128,7 @@ def write_tiff(path: str | Path, image: np.ndarray, *, profile: dict | None = No
                width=arr.shape[2], compress="lzw")
     if nodata is not None:
         out["nodata"] = nodata
-    _write_atomic(path, arr, out)
+    _write_atomic(path, arr, out, tags=tags)
 
 
 def stretch_u8(image: np.ndarray, valid: np.ndarray | None = None, *,
@@ -190,7 +192,8 @@ def write_png(path: str | Path, image: np.ndarray) -> None:
         fh.write(buf.tobytes())
 
 
-def _write_atomic(path: str | Path, arr: np.ndarray, profile: dict) -> None:
+def _write_atomic(path: str | Path, arr: np.ndarray, profile: dict, *,
+                  tags: dict[str, str] | None = None) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
@@ -200,6 +203,8 @@ def _write_atomic(path: str | Path, arr: np.ndarray, profile: dict) -> None:
             warnings.simplefilter("ignore", NotGeoreferencedWarning)
             with rasterio.open(tmp, "w", **profile) as dst:
                 dst.write(arr)
+                if tags:
+                    dst.update_tags(**tags)
         Path(tmp + ".aux.xml").unlink(missing_ok=True)
         os.chmod(tmp, 0o644)
         os.replace(tmp, path)

@@ -18,7 +18,7 @@ import numpy as np
 from pipeline.camera import Pose, footprint, project_world
 from pipeline.selenography import R_MOON_KM, latlon_to_xyz, wrap_lon_deg
 
-__all__ = ["MapGrid", "map_grid_for", "orthorectify", "proj4_of", "crs_of"]
+__all__ = ["MapGrid", "map_grid_for", "orthorectify", "proj4_of", "crs_of", "overlap_shift"]
 
 
 @dataclass(frozen=True)
@@ -161,3 +161,43 @@ def orthorectify(image: np.ndarray, camera, pose: Pose, grid: MapGrid, *, height
                                mode="constant", cval=np.nan)
         out[rr[0]:rr[-1] + 1] = vals.reshape(lat.shape)
     return out
+
+
+def overlap_shift(a: np.ndarray, b: np.ndarray, *, band_cells=(1.0, 8.0),
+                  margin_cells: int = 20) -> tuple[float, float, float]:
+    """How far ortho ``b`` lies from ortho ``a`` (same grid) in their overlap.
+
+    Phase correlation (OpenCV ``phaseCorrelate``, Hanning window) of the two band-passed
+    images (:func:`pipeline.mosaic_registration.band_pass`, ``band_cells``) over the largest
+    box of cells that are finite in both, ``margin_cells`` from the overlap's edge.
+
+    Parameters
+    ----------
+    a, b : ndarray, shape (rows, cols)
+        Orthos on one grid, NaN outside their images.
+
+    Returns
+    -------
+    dx, dy : float
+        Shift of ``b`` against ``a``, cells (columns, rows).
+    response : float
+        The correlation peak: about 1 for a clean one, near 0 when there is none.
+    """
+    import cv2
+
+    from pipeline.mosaic_registration import band_pass
+
+    if np.shape(a) != np.shape(b) or np.ndim(a) != 2:
+        raise ValueError(f"a and b must be (rows, cols) of one grid, got {np.shape(a)}, "
+                         f"{np.shape(b)}")
+    both = np.isfinite(a) & np.isfinite(b)
+    k = 2 * margin_cells + 1
+    ys, xs = np.nonzero(cv2.erode(both.astype(np.uint8), np.ones((k, k), np.uint8)))
+    if len(ys) < 4:
+        raise ValueError("the orthos do not overlap")
+    box = (slice(ys.min(), ys.max()), slice(xs.min(), xs.max()))
+    fa, fb = (band_pass(np.where(both, x, 0.0)[box], sigma_lo_px=band_cells[0],
+                        sigma_hi_px=band_cells[1]).astype(np.float64) for x in (a, b))
+    win = cv2.createHanningWindow(fa.shape[::-1], cv2.CV_64F)
+    (dx, dy), resp = cv2.phaseCorrelate(fa, fb, win)
+    return float(dx), float(dy), float(resp)

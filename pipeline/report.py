@@ -181,6 +181,7 @@ def _ortho_overlay(ax, image_dir: Path, img: np.ndarray, fix: dict) -> bool:
     over the mosaic of ``ax`` (lon/lat axes), so a misregistration shows; False when it
     cannot be drawn (no fix, the footprint across 180 E, a camera the sidecar lacks)."""
     from pipeline.camera import Pose, camera_from_sidecar
+    from pipeline.errors import InputError
     from pipeline.ortho import map_grid_for, orthorectify
     from pipeline.selenography import R_MOON_KM
     from pipeline.sidecar import load_sidecar
@@ -190,13 +191,12 @@ def _ortho_overlay(ax, image_dir: Path, img: np.ndarray, fix: dict) -> bool:
     try:
         run = json.loads((image_dir / "run.json").read_text())
         cam = camera_from_sidecar(load_sidecar(run["meta"]).camera)
-        pose = Pose.from_center(np.array(fix["cam_from_world_rotation"], float),
-                                np.array(fix["position_km"], float))
+        pose = Pose.from_dict(fix)
         grid = map_grid_for(cam, pose, cell_m=1.0)
         width_m = grid.shape[1] * grid.cell_m
         grid = map_grid_for(cam, pose, cell_m=max(width_m / 300.0,
                                                   float(fix["gsd_nadir_km"]) * 1000.0))
-    except (OSError, KeyError, ValueError):
+    except (OSError, KeyError, ValueError, InputError):
         return False
     r = R_MOON_KM * 1000.0
     k = np.degrees(1.0 / (r * np.cos(np.radians(grid.lat_ts_deg))))

@@ -51,7 +51,7 @@ def _run_dem(image_dir: Path) -> Path:
 
 def ortho_of(image_dir: Path, *, cell_m: float | None = None, dem: Path | None = None,
              sphere: bool = False):
-    """The ortho of one fixed image: (array, MapGrid, tags), or None with the reason.
+    """The ortho of one fixed image: (array, MapGrid, tags), or why not.
 
     Returns
     -------
@@ -63,6 +63,7 @@ def ortho_of(image_dir: Path, *, cell_m: float | None = None, dem: Path | None =
     from pipeline.dem import open_dem
     from pipeline.imageio import read_image
     from pipeline.ortho import map_grid_for, orthorectify
+    from pipeline.runner import check_image_size
     from pipeline.sidecar import load_sidecar
 
     fix = read_json(image_dir / "fix.json")
@@ -76,11 +77,8 @@ def ortho_of(image_dir: Path, *, cell_m: float | None = None, dem: Path | None =
     run = read_json(image_dir / "run.json")
     image_path = Path(run["image"])
     image, _ = read_image(image_path)
-    if image.shape[:2] != (camera.height, camera.width):
-        raise InputError(image_path, f"is {image.shape[1]} x {image.shape[0]} px, its camera "
-                                     f"{camera.width} x {camera.height}")
-    pose = Pose.from_center(np.array(fix["cam_from_world_rotation"], float),
-                            np.array(fix["position_km"], float))
+    check_image_size(image.shape[:2], side, image_path)
+    pose = Pose.from_dict(fix, path=image_dir / "fix.json")
     cell = float(cell_m) if cell_m is not None else float(fix["gsd_nadir_km"]) * 1000.0
     if not cell > 0:
         raise InputError(None, f"--cell-m must be positive, got {cell}")
@@ -107,34 +105,13 @@ def ortho_of(image_dir: Path, *, cell_m: float | None = None, dem: Path | None =
     return ortho, grid, tags
 
 
-def write_geotiff(path: Path, ortho: np.ndarray, grid, tags: dict) -> None:
-    """A float32 GeoTIFF (NaN nodata, deflate) of the ortho in the grid's lunar CRS, written
-    to a temporary file beside ``path`` and renamed."""
-    import os
-    import tempfile
-
-    import rasterio
-    from rasterio.transform import Affine
-
-    from pipeline.ortho import crs_of
-
-    profile = {"driver": "GTiff", "width": grid.shape[1], "height": grid.shape[0], "count": 1,
-               "dtype": "float32", "nodata": float("nan"), "crs": crs_of(grid),
-               "transform": Affine(*grid.transform), "compress": "deflate", "tiled": True}
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        with rasterio.open(tmp, "w", **profile) as ds:
-            ds.write(ortho, 1)
-            ds.update_tags(**tags)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def main(args: argparse.Namespace) -> int:
     """Run ``ortho``; returns the exit status."""
+    from rasterio.transform import Affine
+
+    from pipeline.imageio import write_tiff
+    from pipeline.ortho import crs_of
+
     if args.sphere and args.dem is not None:
         raise InputError(None, "--sphere and --dem exclude each other")
     done = 0
@@ -145,7 +122,8 @@ def main(args: argparse.Namespace) -> int:
             continue
         ortho, grid, tags = res
         out = image_dir / "ortho.tif"
-        write_geotiff(out, ortho, grid, tags)
+        write_tiff(out, ortho, profile={"crs": crs_of(grid), "transform": Affine(*grid.transform)},
+                   nodata=float("nan"), tags=tags)
         valid = float(np.isfinite(ortho).mean())
         print(f"{out}: {grid.shape[1]} x {grid.shape[0]} cells of {grid.cell_m:.1f} m, "
               f"{valid:.0%} covered")

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 
-import cv2
 import numpy as np
 import rasterio
 
@@ -13,8 +12,7 @@ from pipeline.camera import Pose, camera_from_sidecar
 from pipeline.cli import main as cli
 from pipeline.dem import open_dem
 from pipeline.imageio import read_image
-from pipeline.mosaic_registration import band_pass
-from pipeline.ortho import map_grid_for, orthorectify
+from pipeline.ortho import map_grid_for, orthorectify, overlap_shift
 
 
 def _frame(repo_root, runs, iid, pose_from="fix"):
@@ -25,18 +23,6 @@ def _frame(repo_root, runs, iid, pose_from="fix"):
                             np.array(doc["position_km"], float))
     img, _ = read_image(repo_root / "sample_images" / f"{iid}.png")
     return camera_from_sidecar(side["camera"]), pose, img.astype(np.float32)
-
-
-def _shift_cells(a, b):
-    """Phase-correlation shift (cells) and response of b against a in their common part."""
-    both = np.isfinite(a) & np.isfinite(b)
-    ys, xs = np.nonzero(cv2.erode(both.astype(np.uint8), np.ones((41, 41), np.uint8)))
-    box = (slice(ys.min(), ys.max()), slice(xs.min(), xs.max()))
-    fa, fb = (band_pass(np.where(both, x, 0.0)[box], sigma_lo_px=1.0,
-                        sigma_hi_px=8.0).astype(np.float64) for x in (a, b))
-    (dx, dy), resp = cv2.phaseCorrelate(fa, fb, cv2.createHanningWindow(fa.shape[::-1],
-                                                                        cv2.CV_64F))
-    return float(np.hypot(dx, dy)), float(resp)
 
 
 def test_ortho_geotiff_and_two_frames_line_up(two_fixed_runs, repo_root, tmp_path):
@@ -57,8 +43,9 @@ def test_ortho_geotiff_and_two_frames_line_up(two_fixed_runs, repo_root, tmp_pat
         ca, pa, ia = _frame(repo_root, runs, "AS15-M-0297", pose_from)
         cb, pb, ib = _frame(repo_root, runs, "AS15-M-0298", pose_from)
         grid = map_grid_for(ca, pa, cell_m=176.0)
-        out[pose_from] = _shift_cells(orthorectify(ia, ca, pa, grid, height_km=dem.height_km),
-                                      orthorectify(ib, cb, pb, grid, height_km=dem.height_km))
+        dx, dy, resp = overlap_shift(orthorectify(ia, ca, pa, grid, height_km=dem.height_km),
+                                     orthorectify(ib, cb, pb, grid, height_km=dem.height_km))
+        out[pose_from] = (float(np.hypot(dx, dy)), resp)
     shift, resp = out["fix"]
     assert shift < 0.7 and resp > 0.6, out
     assert out["spice"][0] > 2 * shift, out
