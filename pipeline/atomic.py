@@ -14,6 +14,8 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import IO
 
+from pipeline.errors import InputError
+
 
 @contextlib.contextmanager
 def atomic_write(path: str | Path, mode: str = "w", **open_kwargs) -> Iterator[IO]:
@@ -22,7 +24,9 @@ def atomic_write(path: str | Path, mode: str = "w", **open_kwargs) -> Iterator[I
     Parameters
     ----------
     path : str or Path
-        Destination; its folder is created when missing.
+        Destination; its folder is created when missing. An existing folder there, or a
+        file where a folder of its path should be, raises
+        :class:`~pipeline.errors.InputError` before anything is written.
     mode : {"w", "wb"}
         Text or binary.
     **open_kwargs
@@ -36,7 +40,12 @@ def atomic_write(path: str | Path, mode: str = "w", **open_kwargs) -> Iterator[I
     if mode not in ("w", "wb"):
         raise ValueError(f"mode must be 'w' or 'wb', got {mode!r}")
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.is_dir():
+        raise InputError(path, "is a folder; expected a file to write")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except (FileExistsError, NotADirectoryError):
+        raise InputError(path, "a part of its folder is a file, not a folder") from None
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     if mode == "w":
         open_kwargs.setdefault("encoding", "utf-8")

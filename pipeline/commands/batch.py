@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from pipeline.commands._paths import output_folder
 from pipeline.commands.run import add_config_arguments
 
 
@@ -13,7 +14,7 @@ def register(add) -> None:
     p = add("batch", help="process many images (globs, directories, lists, archives) in "
             "parallel; resumable; index in OUT/index.sqlite")
     p.add_argument("inputs", nargs="+", metavar="INPUT")
-    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--out", required=True, type=output_folder, help="output folder")
     add_config_arguments(p)
     p.add_argument("--jobs", type=int, default=1, help="local worker processes (default 1)")
     p.add_argument("--dask", metavar="local:N|tcp://HOST:PORT",

@@ -7,6 +7,7 @@ import shlex
 from pathlib import Path
 
 from pipeline import catalogue_build as cb
+from pipeline.commands._paths import output_file
 from pipeline.errors import InputError
 
 
@@ -18,7 +19,8 @@ def register(add) -> None:
                    help="folder of the source CSV files (e.g. ../shared/data/catalogues)")
     p.add_argument("--dem", required=True, metavar="FILE",
                    help="DEM sampled at the crater centres (e.g. data/dem/LDEM_4.LBL)")
-    p.add_argument("--out", default="data/catalogue/unified.parquet", metavar="FILE",
+    p.add_argument("--out", default="data/catalogue/unified.parquet", type=output_file,
+                   metavar="FILE",
                    help="output Parquet file (default: %(default)s)")
     p.add_argument("--use", default=",".join(cb.DEFAULT_SOURCES), metavar="LIST",
                    help="comma-separated sources to use, of: " + ", ".join(cb.SOURCE_SPECS)

@@ -6,13 +6,15 @@ import argparse
 import time
 from pathlib import Path
 
+from pipeline.commands._paths import output_file
+
 
 def register(add) -> None:
     p = add(("catalogue", "build-index"),
             help="build the crater-triad invariant index used by identify's lost-in-space mode")
     p.add_argument("--catalogue", default=None,
                    help="catalogue Parquet (default: data/catalogue/unified.parquet)")
-    p.add_argument("--out", required=True, help="index file to write (.npz)")
+    p.add_argument("--out", required=True, type=output_file, help="index file to write (.npz)")
     p.add_argument("--d-min-km", type=float, default=4.0, help="smallest crater diameter (4)")
     p.add_argument("--d-max-km", type=float, default=80.0, help="largest crater diameter (80)")
     p.add_argument("--side-min-km", type=float, default=10.0, help="shortest longest side (10)")

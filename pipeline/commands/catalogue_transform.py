@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.atomic import atomic_write
+from pipeline.commands._paths import output_file
 from pipeline.errors import InputError
 
 MODELS = ("best", "rigid", "similarity", "affine", "poly2", "poly3")
@@ -41,7 +42,7 @@ def register(add) -> None:
                    "(head2010, lroc, iau2015, wang2022, salamuniccar) or a CSV file")
     p.add_argument("--to", dest="reference", required=True, metavar="REFERENCE",
                    help="reference: a source name or a CSV file")
-    p.add_argument("--out", default=None, metavar="FILE",
+    p.add_argument("--out", default=None, type=output_file, metavar="FILE",
                    help="write the transformed source catalogue here (CSV)")
     p.add_argument("--report", default=None, metavar="FILE", help="write the JSON report here")
     p.add_argument("--catalogue", default=None, metavar="FILE",

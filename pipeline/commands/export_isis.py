@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.commands._paths import output_file
 from pipeline.errors import InputError
 from pipeline.run_folders import checked_input, image_dirs, read_json, resect_dir
 
@@ -31,7 +32,8 @@ def register(add) -> None:
             help="write the fixed images' identified craters as an ISIS control network (PVL)")
     p.add_argument("folders", nargs="+", type=Path, metavar="OUT",
                    help="OUT/<image_id> folders of selenofix run, or OUT folders holding them")
-    p.add_argument("--cnet", type=Path, required=True, help="the control network to write (.pvl)")
+    p.add_argument("--cnet", type=output_file, required=True,
+                   help="the control network to write (.pvl)")
     p.add_argument("--scan", action="store_true",
                    help="measures in the full scan's pixels (the image's AlphaCube), for the "
                         "full-resolution cube, instead of the image's own")

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.atomic import atomic_write
+from pipeline.commands._paths import output_file
 from pipeline.errors import InputError
 
 DEFAULT_DEM = Path(__file__).resolve().parents[2] / "data" / "dem" / "LDEM_4.LBL"
@@ -48,7 +49,8 @@ def register(add) -> None:
                    help="refuse points with |lat| above this (the seed uses 84 for Kaguya)")
     p.add_argument("--min-ref", type=int, default=3,
                    help="fewest reference objects for an estimate (default %(default)s)")
-    p.add_argument("--out", default=None, metavar="FILE", help="write the selection (CSV)")
+    p.add_argument("--out", default=None, type=output_file, metavar="FILE",
+                   help="write the selection (CSV)")
     p.add_argument("--format", choices=("text", "json"), default="text")
     p.set_defaults(func=main)
 
@@ -111,7 +113,7 @@ def main(args) -> int:
         out = {k: v for k, v in res.items() if k != "selection"}
         out["dem"] = str(dem_path)
         out["frame"] = "MOON_ME"
-        out["selection_file"] = args.out
+        out["selection_file"] = str(args.out)
         json.dump(out, sys.stdout, indent=1)
         print()
         return 0

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.commands._paths import output_file
 from pipeline.errors import InputError
 
 __all__ = ["register", "main", "build_sidecar", "perturb_pose"]
@@ -28,7 +29,7 @@ def register(add) -> None:
                    help="another rendering of the whole scan (e.g. the full-frame PNG); the "
                         "sidecar then describes that image")
     p.add_argument("--image-id", default=None, help="image_id (default: from the image name)")
-    p.add_argument("--out", type=Path, default=None,
+    p.add_argument("--out", type=output_file, default=None,
                    help="sidecar file (default: IMAGE.json beside --image, else CUBE.json)")
     p.add_argument("--position-sigma-km", type=float, default=2.0,
                    help="1-sigma of the prior position, km (default 2)")

@@ -7,6 +7,7 @@ import sys
 import time
 from pathlib import Path
 
+from pipeline.commands._paths import output_folder
 from pipeline.config import load_settings
 from pipeline.errors import InputError
 from pipeline.inputs import expand_inputs
@@ -21,7 +22,8 @@ def register(add) -> None:
                    help="image files, directories of images, or .txt lists of images")
     p.add_argument("--meta", help="the sidecar (default: IMAGE.json beside the image)")
     add_config_arguments(p)
-    p.add_argument("--out", default="runs", help="output folder (default: runs)")
+    p.add_argument("--out", default="runs", type=output_folder,
+                   help="output folder (default: runs)")
     p.add_argument("--from", dest="from_stage", choices=STAGE_ORDER, metavar="STAGE",
                    help="start at STAGE; the earlier stages must already be computed")
     p.add_argument("--to", dest="to_stage", choices=STAGE_ORDER, metavar="STAGE",

@@ -7,6 +7,7 @@ import sys
 
 import yaml
 
+from pipeline.commands._paths import output_folder
 from pipeline.errors import InputError
 
 
@@ -48,7 +49,7 @@ def register(add) -> None:
     p.add_argument("--id", default="SIM-0000", help="image id (file stem)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="any pipeline.simulate.SimConfig field, e.g. --set fiducials=true")
-    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--out", required=True, type=output_folder, help="output directory")
     p.set_defaults(func=main_render)
 
     q = add(("simulate", "suite"), help="render a reproducible suite of images defined in "
@@ -59,7 +60,7 @@ def register(add) -> None:
     q.add_argument("--suites", default=None, metavar="FILE", help="suites YAML file")
     q.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override a SimConfig field of the suite")
-    q.add_argument("--out", required=True, help="output directory")
+    q.add_argument("--out", required=True, type=output_folder, help="output directory")
     q.set_defaults(func=main_suite)
 
 

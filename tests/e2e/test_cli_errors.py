@@ -101,3 +101,42 @@ def test_bad_options_exit_2(tmp_path, args, message):
 def test_status_of_a_non_result_folder(tmp_path):
     proc = selenofix("status", tmp_path)
     assert proc.returncode == 2 and "not a selenofix image result folder" in proc.stderr
+
+
+# Each command that writes a file (or into a folder) given on the command line, with a folder
+# (or a file) in the way: refused as the arguments are read, before any work.
+OUTPUT_ARGS = {
+    "run --out": (["run", "IMG", "--out", "FILE"], "is a file; give a folder"),
+    "run --out under a file": (["run", "IMG", "--out", "FILE/runs"], "is a file, not a folder"),
+    "batch --out": (["batch", "IMG", "--out", "FILE"], "is a file; give a folder"),
+    "simulate suite --out": (["simulate", "suite", "--name", "x", "--out", "FILE"],
+                             "is a file; give a folder"),
+    "export-isis --cnet": (["export-isis", "DIR", "--cnet", "DIR"], "is a folder; give the file"),
+    "heights --out": (["heights", "--lat", "0", "--lon", "0", "--out", "DIR"], "is a folder"),
+    "import-isis --out": (["import-isis", "DIR/x.cub", "--out", "DIR"], "is a folder"),
+    "catalogue build-index --out": (["catalogue", "build-index", "--out", "FILE/i.npz"],
+                                    "is a file, not a folder"),
+    "catalogue transform --out": (["catalogue", "transform", "--out", "DIR"], "is a folder"),
+    "catalogue build --out": (["catalogue", "build", "--sources", "DIR", "--dem", "DIR",
+                               "--out", "DIR"], "is a folder"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(OUTPUT_ARGS))
+def test_an_output_path_in_the_way_exits_2_before_any_work(tmp_path, case):
+    img = good_image(tmp_path / "in")
+    folder = tmp_path / "a_folder"
+    folder.mkdir()
+    a_file = tmp_path / "a_file"
+    a_file.write_text("keep")
+    args, message = OUTPUT_ARGS[case]
+    sub = {"IMG": str(img), "FILE": str(a_file), "DIR": str(folder)}
+    args = [a.replace("FILE", sub["FILE"]).replace("DIR", sub["DIR"]) if a != "IMG" else sub[a]
+            for a in args]
+    proc = selenofix(*args)
+    assert proc.returncode == 2, proc.stderr
+    lines = [ln for ln in proc.stderr.splitlines() if not ln.startswith("note:")]
+    assert len(lines) == 1 and message in lines[0], proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert a_file.read_text() == "keep" and list(folder.iterdir()) == []
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a_file", "a_folder", "in"]

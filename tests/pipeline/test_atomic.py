@@ -29,3 +29,16 @@ def test_failed_write_leaves_the_old_file(tmp_path):
     with pytest.raises(ValueError):
         with atomic_write(target, "a"):
             pass
+
+
+def test_a_folder_or_a_file_in_the_way_is_an_input_error(tmp_path):
+    from pipeline.errors import InputError
+    (tmp_path / "d").mkdir()
+    (tmp_path / "f").write_text("x")
+    with pytest.raises(InputError, match="is a folder"), atomic_write(tmp_path / "d"):
+        pass
+    with pytest.raises(InputError, match="is a file, not a folder"):
+        with atomic_write(tmp_path / "f" / "a.txt"):
+            pass
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["d", "f"]
+    assert list((tmp_path / "d").iterdir()) == []
