@@ -251,7 +251,10 @@ def _build_section(cls: type, values: Mapping[str, tuple[Any, str]], section: st
     return obj
 
 
-def _read_yaml(path: Path) -> dict[str, Any]:
+def read_config_file(path: str | Path) -> dict[str, Any]:
+    """A configuration YAML file (loaded safely) as ``{section: {key: value}}``; ConfigError
+    naming the file when it is missing, not YAML, or not a mapping of sections."""
+    path = Path(path)
     if not path.is_file():
         raise ConfigError(path, "config file not found")
     try:
@@ -330,7 +333,7 @@ def load_settings(
     files = ([Path(default_file)] if default_file is not None else []) + [
         Path(f) for f in config_files]
     for path in files:
-        for section, body in _read_yaml(path).items():
+        for section, body in read_config_file(path).items():
             for key, value in (body or {}).items():
                 apply(str(section), str(key), value, str(path))
         sources.append(str(path))

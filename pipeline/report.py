@@ -14,13 +14,15 @@ import csv
 import functools
 import html
 import io
-import json
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from pipeline.atomic import atomic_write
 from pipeline.config import PROJECT_ROOT
+from pipeline.run_folders import read_json
+from pipeline.sidecar import write_json_atomic
 
 MOSAIC = PROJECT_ROOT / "data" / "albedo" / "wac_global_2560.jpg"
 _STYLE = """
@@ -160,13 +162,13 @@ def image_footprint(image_dir: Path) -> list[list[float]] | None:
     from pipeline.camera import Pose, camera_from_sidecar, footprint
     from pipeline.sidecar import load_sidecar
 
-    run = json.loads((image_dir / "run.json").read_text())
+    run = read_json(image_dir / "run.json")
     try:
         sidecar = load_sidecar(run["meta"])
     except Exception:
         return None
     fix_path = image_dir / "fix.json"
-    fix = json.loads(fix_path.read_text()) if fix_path.is_file() else {}
+    fix = read_json(fix_path) if fix_path.is_file() else {}
     source = fix if fix.get("status") == "fixed" else sidecar.raw["prior"]
     try:
         cam = camera_from_sidecar(sidecar.camera, path=sidecar.path)
@@ -189,7 +191,7 @@ def _ortho_overlay(ax, image_dir: Path, img: np.ndarray, fix: dict) -> bool:
     if fix.get("status") != "fixed" or img.ndim != 2:
         return False
     try:
-        run = json.loads((image_dir / "run.json").read_text())
+        run = read_json(image_dir / "run.json")
         cam = camera_from_sidecar(load_sidecar(run["meta"]).camera)
         pose = Pose.from_dict(fix)
         grid = map_grid_for(cam, pose, cell_m=1.0)
@@ -223,9 +225,9 @@ def write_image_report(image_dir: str | Path) -> Path:
     from pipeline.imageio import read_image
 
     image_dir = Path(image_dir)
-    run = json.loads((image_dir / "run.json").read_text())
+    run = read_json(image_dir / "run.json")
     fix_path = image_dir / "fix.json"
-    fix = json.loads(fix_path.read_text()) if fix_path.is_file() else {}
+    fix = read_json(fix_path) if fix_path.is_file() else {}
     image_id = run["image_id"]
     parts = [f"<h1>selenofix report: {html.escape(image_id)}</h1>"]
     status = fix.get("status", "partial")
@@ -297,8 +299,7 @@ def write_image_report(image_dir: str | Path) -> Path:
     else:
         zoom.set_axis_off()
     map_png = _figure_png(fig)
-    (image_dir / "footprint.json").write_text(json.dumps({"image_id": image_id,
-                                                           "latlon_deg": poly}))
+    write_json_atomic(image_dir / "footprint.json", {"image_id": image_id, "latlon_deg": poly})
 
     parts.append(f'<div class="row"><div><h2>Image</h2><img alt="image" src="{image_png}">'
                  f'</div><div><h2>Footprint</h2><img alt="footprint" src="{map_png}"></div>'
@@ -387,7 +388,7 @@ def write_batch_report(out_dir: str | Path) -> Path:
     for r in rows:
         fp = out_dir / str(r["image_id"]) / "footprint.json"
         if fp.is_file():
-            poly = json.loads(fp.read_text()).get("latlon_deg")
+            poly = read_json(fp).get("latlon_deg")
             if poly:
                 polys.append((np.array(poly + poly[:1]), r["status"] == "fixed"))
     every = np.concatenate([p for p, _ in polys]) if polys else np.zeros((0, 2))
@@ -442,6 +443,5 @@ def write_batch_report(out_dir: str | Path) -> Path:
 def _write_html(path: Path, title: str, body: str) -> None:
     doc = (f"<!DOCTYPE html><html lang=\"en\"><head><meta charset=\"utf-8\"><title>"
            f"{html.escape(title)}</title><style>{_STYLE}</style></head><body>{body}</body></html>")
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(doc, encoding="utf-8")
-    tmp.replace(path)
+    with atomic_write(path) as fh:
+        fh.write(doc)

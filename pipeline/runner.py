@@ -27,6 +27,8 @@ from pipeline.sidecar import FRAME, Sidecar, load_sidecar, sidecar_path_for, wri
 from pipeline.stage import Outcome, Stage, StageContext
 from pipeline.store import (
     StageStore,
+    changed_outputs,
+    output_digests,
     read_manifest,
     resource_digest,
     stage_key,
@@ -289,13 +291,15 @@ def _run_stage(stage: type[Stage], store: StageStore, key: str, *, prep: Prepare
                settings: Settings, inputs: dict[str, Path], keys: dict[str, str], force: bool,
                show_progress: bool) -> StageReport:
     t0 = time.perf_counter()
-    done = None if force else store.find_complete(stage.version, key)
+    found = None if force else store.find_complete(stage.version, key)
+    done = _intact(stage, found)
     if done is not None:
         return _reused(stage, store, key, done, t0)
     with store.lock():
-        done = None if force else store.find_complete(stage.version, key)
-        if done is not None:  # another process computed it while we waited
-            return _reused(stage, store, key, done, t0)
+        if not force and found is None:  # another process may have computed it meanwhile
+            done = _intact(stage, store.find_complete(stage.version, key))
+            if done is not None:
+                return _reused(stage, store, key, done, t0)
         store.clean_stale()
         tmp = store.new_tmp()
         started = _utc_now()
@@ -323,10 +327,25 @@ def _run_stage(stage: type[Stage], store: StageStore, key: str, *, prep: Prepare
             "elapsed_s": round(elapsed, 6),
             "outcome": {"status": outcome.status, "reason": outcome.reason},
             "files": sorted(str(p.relative_to(tmp)) for p in tmp.rglob("*") if p.is_file()),
+            "file_sha256": output_digests(tmp),
         }
         final = store.commit(tmp, stage.version, key, manifest)
     log.info("%s: computed in %.2f s (%s)", stage.name, elapsed, final.name)
     return StageReport(stage.name, key, "computed", elapsed, outcome.status, outcome.reason, final)
+
+
+def _intact(stage: type[Stage], done: Path | None) -> Path | None:
+    """``done`` when its files are as its manifest recorded them; None (recompute) when one
+    was edited, damaged or removed since, with a warning naming it."""
+    if done is None:
+        return None
+    changed = changed_outputs(done, read_manifest(done))
+    if not changed:
+        return done
+    shown = ", ".join(changed[:3]) + (f" and {len(changed) - 3} more" if len(changed) > 3 else "")
+    log.warning("%s: %s in %s changed since the stage wrote it; recomputing", stage.name,
+                shown, done)
+    return None
 
 
 def _reused(stage: type[Stage], store: StageStore, key: str, done: Path,

@@ -2,16 +2,14 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
-import yaml
-
-from pipeline.config import settings_from_dict
+from pipeline.config import read_config_file, settings_from_dict
 from pipeline.errors import InputError
+from pipeline.run_folders import read_json
 from pipeline.runner import plan_keys, prepare_image
-from pipeline.store import StageStore, read_manifest
+from pipeline.store import StageStore, changed_outputs, read_manifest
 
 
 def image_status(image_dir: str | Path, *, stages=None) -> list[dict[str, Any]]:
@@ -19,7 +17,9 @@ def image_status(image_dir: str | Path, *, stages=None) -> list[dict[str, Any]]:
 
     A stage is current when its ``latest`` key equals the key that the saved configuration
     and the present input files give now (an edited image, sidecar, DEM or catalogue, or a
-    changed upstream stage, makes it stale).
+    changed upstream stage, makes it stale). ``modified`` lists the stage's files that differ
+    from the SHA-256 its manifest recorded (edited, damaged or removed: the next run
+    recomputes the stage).
 
     Parameters
     ----------
@@ -42,8 +42,8 @@ def image_status(image_dir: str | Path, *, stages=None) -> list[dict[str, Any]]:
     run_file, config_file = image_dir / "run.json", image_dir / "config.yaml"
     if not run_file.is_file() or not config_file.is_file():
         raise InputError(image_dir, "not a selenofix image result folder (no run.json)")
-    run = json.loads(run_file.read_text())
-    settings = settings_from_dict(yaml.safe_load(config_file.read_text()) or {},
+    run = read_json(run_file)
+    settings = settings_from_dict(read_config_file(config_file),
                                   source=str(config_file),
                                   stage_configs={s.name: s.Config for s in stages})
     try:
@@ -58,13 +58,15 @@ def image_status(image_dir: str | Path, *, stages=None) -> list[dict[str, Any]]:
         store = StageStore(image_dir, i + 1, stage.name)
         latest = store.latest()
         row: dict[str, Any] = {"stage": stage.name, "key": None, "current": False,
-                               "elapsed_s": None, "finished_utc": None, "outcome": None}
+                               "elapsed_s": None, "finished_utc": None, "outcome": None,
+                               "modified": []}
         if latest is not None:
             m = read_manifest(latest)
             row.update(key=m["key"], version=m["version"], elapsed_s=m.get("elapsed_s"),
                        finished_utc=m.get("finished_utc"),
                        outcome=m.get("outcome", {}).get("status"),
-                       current=planned.get(stage.name) == m["key"])
+                       current=planned.get(stage.name) == m["key"],
+                       modified=changed_outputs(latest, m))
         if problem:
             row["problem"] = problem
         rows.append(row)

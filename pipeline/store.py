@@ -162,6 +162,41 @@ class StageStore:
         return target if (target / MANIFEST).is_file() else None
 
 
+def output_digests(stage_dir: str | Path) -> dict[str, str]:
+    """The SHA-256 of every file of a stage directory but its manifest, by relative path."""
+    stage_dir = Path(stage_dir)
+    return {str(p.relative_to(stage_dir)): sha256_file(p)
+            for p in sorted(stage_dir.rglob("*")) if p.is_file() and p.name != MANIFEST}
+
+
+def changed_outputs(stage_dir: str | Path, manifest: Mapping[str, Any]) -> list[str]:
+    """The files of a complete stage directory that differ from what its manifest recorded.
+
+    Parameters
+    ----------
+    stage_dir : path
+        A ``v<version>-<key>`` directory.
+    manifest : mapping
+        Its manifest; one written before the digests were recorded (no ``file_sha256``)
+        is taken as it is.
+
+    Returns
+    -------
+    list of str
+        Relative paths that are missing or whose SHA-256 changed (empty: intact).
+    """
+    recorded = manifest.get("file_sha256")
+    if not recorded:
+        return []
+    stage_dir = Path(stage_dir)
+    changed = []
+    for name, digest in sorted(recorded.items()):
+        f = stage_dir / name
+        if not f.is_file() or sha256_file(f) != digest:
+            changed.append(name)
+    return changed
+
+
 def write_manifest(path: Path, manifest: Mapping[str, Any]) -> None:
     """Write a manifest (flushed to disk before the directory is renamed)."""
     with open(path, "w", encoding="utf-8") as fh:

@@ -25,9 +25,13 @@ def main(args: argparse.Namespace) -> int:
         if r["key"] is None:
             print(f"{r['stage']:<9} {'-':<12} {'missing':<8}")
             continue
-        state = "current" if r["current"] else "stale"
+        state = "modified" if r["modified"] else "current" if r["current"] else "stale"
         print(f"{r['stage']:<9} {r['key']:<12} {state:<8} {r['outcome'] or '':<8} "
               f"{r['elapsed_s']:8.3f}  {r['finished_utc']}")
+    for r in rows:
+        if r["modified"]:
+            print(f"note: {r['stage']}: {', '.join(r['modified'])} changed since written; "
+                  "the next run recomputes it")
     problem = next((r["problem"] for r in rows if r.get("problem")), None)
     if problem:
         print(f"note: inputs cannot be checked now: {problem}")

@@ -140,3 +140,23 @@ def test_an_output_path_in_the_way_exits_2_before_any_work(tmp_path, case):
     assert "Traceback" not in proc.stderr
     assert a_file.read_text() == "keep" and list(folder.iterdir()) == []
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a_file", "a_folder", "in"]
+
+
+@pytest.mark.parametrize("command, spoilt, text, message", [
+    ("report", "fix.json", "{broken", "fix.json: cannot read (JSONDecodeError)"),
+    ("report", "run.json", "", "run.json: cannot read (JSONDecodeError)"),
+    ("status", "config.yaml", "a: [", "config.yaml: not valid YAML"),
+])
+def test_a_damaged_result_folder_exits_2_naming_the_file(tmp_path, command, spoilt, text,
+                                                         message):
+    folder = tmp_path / "E2E-1"
+    folder.mkdir()
+    (folder / "run.json").write_text(json.dumps({"image_id": "E2E-1", "image": "x.png",
+                                                 "meta": "x.json", "stages": {}}))
+    (folder / "config.yaml").write_text("{}\n")
+    (folder / spoilt).write_text(text)
+    before = sorted(p.name for p in folder.iterdir())
+    proc = selenofix(command, folder)
+    assert proc.returncode == 2, proc.stderr
+    assert message in proc.stderr and "Traceback" not in proc.stderr
+    assert sorted(p.name for p in folder.iterdir()) == before

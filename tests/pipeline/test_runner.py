@@ -215,3 +215,41 @@ def test_status_tells_current_from_stale(toy_image, tmp_path):
     meta = toy_image.with_suffix(".json")
     meta.write_text(meta.read_text().replace("01:25:02.243Z", "01:25:27.443Z"))
     assert not any(r["current"] for r in image_status(out / "TOY-0001", stages=TOY_STAGES))
+
+
+def test_an_edited_or_removed_output_is_recomputed_and_shown(toy_image, tmp_path, caplog):
+    from pipeline.status import image_status
+
+    out = tmp_path / "runs"
+    first = run(toy_image, out)
+    detect_dir = first.stages[1].directory
+    m = read_manifest(detect_dir)
+    assert set(m["file_sha256"]) == set(m["files"]) == {"count.json", "partial.txt"}
+    good = (detect_dir / "count.json").read_text()
+    (detect_dir / "count.json").write_text('{"count": 999}')
+    rows = image_status(out / "TOY-0001", stages=TOY_STAGES)
+    assert [r["modified"] for r in rows] == [[], ["count.json"], []]
+    with caplog.at_level("WARNING", logger="selenofix"):
+        second = run(toy_image, out)
+    assert [r.action for r in second.stages] == ["reused", "computed", "reused"]
+    assert [r.key for r in second.stages] == [r.key for r in first.stages]
+    warnings = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
+    assert len(warnings) == 1 and "count.json" in warnings[0] and "recomputing" in warnings[0]
+    assert (detect_dir / "count.json").read_text() == good
+    assert all(not r["modified"] for r in image_status(out / "TOY-0001", stages=TOY_STAGES))
+    (first.stages[0].directory / "scaled.npy").unlink()
+    third = run(toy_image, out)
+    assert [r.action for r in third.stages] == ["computed", "reused", "reused"]
+    assert [r.action for r in run(toy_image, out).stages] == ["reused"] * 3
+
+
+def test_a_manifest_without_digests_is_reused_as_before(toy_image, tmp_path):
+    from pipeline.store import write_manifest
+
+    out = tmp_path / "runs"
+    first = run(toy_image, out)
+    for report in first.stages:
+        m = read_manifest(report.directory)
+        del m["file_sha256"]
+        write_manifest(report.directory / "manifest.json", m)
+    assert [r.action for r in run(toy_image, out).stages] == ["reused"] * 3
