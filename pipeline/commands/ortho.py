@@ -37,15 +37,13 @@ def register(add) -> None:
 
 
 def _run_dem(image_dir: Path) -> Path:
-    import yaml
-
-    from pipeline.config import resolve_resource
+    from pipeline.config import read_config_file, resolve_resource
 
     path = image_dir / "config.yaml"
+    cfg = read_config_file(path)
     try:
-        cfg = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
         return resolve_resource(cfg["dem"]["path"])
-    except (OSError, yaml.YAMLError, KeyError, TypeError) as exc:
+    except (KeyError, TypeError) as exc:
         raise InputError(path, f"no usable dem.path ({type(exc).__name__}); give --dem") from None
 
 
