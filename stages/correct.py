@@ -124,6 +124,10 @@ class Correct(Stage):
         valid = corr.validity_mask(raw, map_u, map_v, raw_invalid=marks,
                                    border_px=cfg.border_px, saturation=saturation,
                                    dilate_px=cfg.mark_margin_px)
+        saturated = 0.0 if saturation is None else float(np.mean(raw >= saturation))
+        if saturated > 0.5:
+            report["warnings"].append(f"{100 * saturated:.0f} % of the raw pixels are "
+                                      f"saturated (DN {saturation:g})")
 
         # -- photometric geometry from the prior pose and the Sun
         prior = ctx.sidecar.prior
@@ -217,7 +221,7 @@ class Correct(Stage):
             "corrected_camera": ideal.to_dict(),
             "raw_camera": cam.to_dict(),
             "max_displacement_px": dmax,
-            "valid_fraction": float(valid.mean()),
+            "valid_fraction": float(valid.mean()), "saturated_fraction": saturated,
             "sun_azimuth_deg": az, "sun_elevation_deg": el, "gsd_km": gsd,
             "attitude_known": bool(attitude_known),
             "incidence_deg_centre": None if inc is None else float(inc[h // 2, w // 2]),

@@ -147,7 +147,9 @@ class Detect(Stage):
             view["sun_azimuth_deg"] = az
         else:
             view = _detection_view(img, valid, meta, cfg, ctx)
-        if az is None or el is None or not math.isfinite(az):
+        if not valid.any():
+            craters = Craters.empty(_no_valid_pixel(meta))
+        elif az is None or el is None or not math.isfinite(az):
             craters = Craters.empty("the Sun's direction in the image is unknown (prior pose)")
         elif el <= 0:
             craters = Craters.empty(f"the Sun is below the horizon ({el:.1f} deg)")
@@ -183,6 +185,14 @@ class Detect(Stage):
         ctx.log.info("%s: %d craters detected in %.2f s", ctx.image_id, len(rows["u_px"]),
                      t_detect)
         return None
+
+
+def _no_valid_pixel(meta: dict) -> str:
+    """Why no pixel of the corrected image is valid, from what stage ``correct`` recorded."""
+    saturated = meta.get("saturated_fraction") or 0.0
+    if saturated > 0.5:
+        return f"image is saturated ({100 * saturated:.0f} % of the raw pixels at the maximum)"
+    return "no valid pixel after stage correct (masked, saturated or outside the raw frame)"
 
 
 def sun_source(cfg: DetectConfig, meta: dict) -> str:

@@ -65,6 +65,8 @@ def test_bad_image_ends_no_fix(tmp_path, kind):
                     stages=[Correct, Detect])
     assert res.status == "no_fix"
     assert "no craters detected" in res.reason
+    if kind == "saturated":  # the reason says why no pixel is left, not "all NaN"
+        assert "image is saturated (100 % of the raw pixels at the maximum)" in res.reason
     rows, _ = _rows(tmp_path / "out")
     assert rows == []
 
