@@ -19,6 +19,11 @@ import numpy as np
 
 from pipeline.atomic import atomic_write
 from pipeline.errors import InputError
+from pipeline.selenography import R_MOON_KM
+
+#: The smallest distance from the Moon's centre of a camera, km: the lowest lunar ground
+#: (about 9.1 km below the 1737.4 km sphere, in the South Pole-Aitken basin) less 1 km.
+MIN_CAMERA_RADIUS_KM = R_MOON_KM - 10.0
 
 SCHEMA = "selenofix.image/1"
 FRAME = "MOON_ME"
@@ -191,6 +196,11 @@ def validate_sidecar(doc: Any, path: str | Path) -> Sidecar:
         attitude_sigma_deg=_number(prior_doc, "attitude_sigma_deg", "prior.", path, positive=True),
         frame=frame,
     )
+    r_km = float(np.linalg.norm(prior.position_km))
+    if r_km < MIN_CAMERA_RADIUS_KM:
+        raise InputError(path, f"key 'prior.position_km' is {r_km:.6g} km from the Moon's "
+                               f"centre, under its lowest ground ({MIN_CAMERA_RADIUS_KM:g} "
+                               "km): is it in km, in MOON_ME?")
     sun_doc = _block(doc, "sun", path)
     _frame(sun_doc, "sun.", path)
     sun = _array(sun_doc, "direction", "sun.", path, (3,))

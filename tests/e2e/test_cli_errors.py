@@ -63,6 +63,9 @@ CASES = {
                             "missing key 'prior.position_km'"),
     "sidecar wrong type": (lambda p: _sidecar(p, json.dumps(SIDECAR).replace(
         '"fx": 50.0', '"fx": "fifty"')), "key 'camera.fx' must be a number"),
+    "sidecar camera inside the Moon": (lambda p: _sidecar(p, json.dumps(SIDECAR).replace(
+        '"position_km": [1850.0, 0.0, 0.0]', '"position_km": [1.85, 0.0, 0.0]')),
+        "key 'prior.position_km' is 1.85 km from the Moon's centre, under its lowest ground"),
     "sidecar NaN": (lambda p: _sidecar(p, json.dumps(SIDECAR).replace(
         '"position_sigma_km": 5.0', '"position_sigma_km": NaN')), "not a valid JSON sidecar"),
 }
