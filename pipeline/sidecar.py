@@ -24,6 +24,8 @@ from pipeline.selenography import R_MOON_KM
 #: The smallest distance from the Moon's centre of a camera, km: the lowest lunar ground
 #: (about 9.1 km below the 1737.4 km sphere, in the South Pole-Aitken basin) less 1 km.
 MIN_CAMERA_RADIUS_KM = R_MOON_KM - 10.0
+#: The largest, km: 2.6 times the Earth's distance (a position in metres is 1000 times too far).
+MAX_CAMERA_RADIUS_KM = 1.0e6
 
 SCHEMA = "selenofix.image/1"
 FRAME = "MOON_ME"
@@ -201,6 +203,10 @@ def validate_sidecar(doc: Any, path: str | Path) -> Sidecar:
         raise InputError(path, f"key 'prior.position_km' is {r_km:.6g} km from the Moon's "
                                f"centre, under its lowest ground ({MIN_CAMERA_RADIUS_KM:g} "
                                "km): is it in km, in MOON_ME?")
+    if r_km > MAX_CAMERA_RADIUS_KM:
+        raise InputError(path, f"key 'prior.position_km' is {r_km:.6g} km from the Moon's "
+                               f"centre, beyond {MAX_CAMERA_RADIUS_KM:.0e} km: is it in km "
+                               "(not m)?")
     sun_doc = _block(doc, "sun", path)
     _frame(sun_doc, "sun.", path)
     sun = _array(sun_doc, "direction", "sun.", path, (3,))

@@ -66,6 +66,9 @@ CASES = {
     "sidecar camera inside the Moon": (lambda p: _sidecar(p, json.dumps(SIDECAR).replace(
         '"position_km": [1850.0, 0.0, 0.0]', '"position_km": [1.85, 0.0, 0.0]')),
         "key 'prior.position_km' is 1.85 km from the Moon's centre, under its lowest ground"),
+    "sidecar position in metres": (lambda p: _sidecar(p, json.dumps(SIDECAR).replace(
+        '"position_km": [1850.0, 0.0, 0.0]', '"position_km": [1850000.0, 0.0, 0.0]')),
+        "key 'prior.position_km' is 1.85e+06 km from the Moon's centre, beyond 1e+06 km"),
     "sidecar NaN": (lambda p: _sidecar(p, json.dumps(SIDECAR).replace(
         '"position_sigma_km": 5.0', '"position_sigma_km": NaN')), "not a valid JSON sidecar"),
 }
