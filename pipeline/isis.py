@@ -434,6 +434,12 @@ def read_cube_geometry(path: str | Path, *, time_utc: str | None = None) -> Cube
     if cube is None:
         raise InputError(path, "not an ISIS3 cube (no IsisCube object)")
     inst = cube.get("Instrument", {})
+    if str(inst.get("InstrumentId", "")).upper() != "METRIC":
+        craft = " ".join(str(inst.get("SpacecraftName", "")).split())
+        raise InputError(path, f"instrument {craft} {inst.get('InstrumentId', '?')} is not "
+                               "one selenofix models: its ISIS import reads Apollo Metric "
+                               "(frame camera) cubes; line-scan and push-frame cameras "
+                               "(LRO NAC, WAC) are not supported")
     start = time_utc or inst.get("StartTime")
     if start is None:
         raise InputError(path, "label has no Instrument.StartTime")

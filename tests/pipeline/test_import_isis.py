@@ -110,3 +110,18 @@ def test_footprint_contains_the_craters_a_person_sees():
     err = np.linalg.norm(uv - seen, axis=1)
     assert np.all(err < 12.0), dict(zip(SEEN_0297, err.round(1), strict=True))
     assert np.median(err) < 4.0
+
+
+def test_a_camera_other_than_the_apollo_metric_is_refused(tmp_path):
+    from pipeline.errors import InputError
+    from pipeline.isis import read_cube_geometry
+
+    data = CUBE.read_bytes()
+    old = b"InstrumentId     = METRIC"
+    assert data.count(old) == 1
+    cube = tmp_path / "nac.cub"  # the same bytes but the instrument (same length: offsets hold)
+    cube.write_bytes(data.replace(old, b"InstrumentId     = NACL  "))
+    with pytest.raises(InputError, match="APOLLO 15 NACL is not one selenofix models"):
+        read_cube_geometry(cube)
+    assert cli(["import-isis", str(cube), "--out", str(tmp_path / "x.json")]) == 2
+    assert not (tmp_path / "x.json").exists()
