@@ -115,7 +115,7 @@ OUTPUT_ARGS = {
     "run --out": (["run", "IMG", "--out", "FILE"], "is a file; give a folder"),
     "run --out under a file": (["run", "IMG", "--out", "FILE/runs"], "is a file, not a folder"),
     "batch --out": (["batch", "IMG", "--out", "FILE"], "is a file; give a folder"),
-    "simulate suite --out": (["simulate", "suite", "--name", "x", "--out", "FILE"],
+    "simulate suite --out": (["simulate", "suite", "trn", "--out", "FILE"],
                              "is a file; give a folder"),
     "export-isis --cnet": (["export-isis", "DIR", "--cnet", "DIR"], "is a folder; give the file"),
     "heights --out": (["heights", "--lat", "0", "--lon", "0", "--out", "DIR"], "is a folder"),
