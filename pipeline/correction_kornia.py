@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["available", "device_for", "correct_batch"]
+__all__ = ["available", "cuda_available", "device_for", "correct_batch"]
 
 
 def available() -> bool:
@@ -25,6 +25,13 @@ def available() -> bool:
     except ImportError:
         return False
     return True
+
+
+def cuda_available() -> bool:
+    """Whether torch (imported) finds a CUDA device."""
+    import torch
+
+    return bool(torch.cuda.is_available())
 
 
 def device_for(name: str = "auto"):

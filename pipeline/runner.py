@@ -215,6 +215,11 @@ def run_image(
                 store.root, f"--from {from_stage}: stage '{stage.name}' has no current result "
                 f"(key {keys[stage.name]}); run without --from to compute it")
 
+    for stage, store in zip(stages[first:last + 1], stores[first:last + 1], strict=True):
+        # the stages to compute: what this machine or the data cannot do, before any output
+        if force or store.find_complete(stage.version, keys[stage.name]) is None:
+            stage.preflight(settings.section(stage.name))
+
     image_dir.mkdir(parents=True, exist_ok=True)
     _write_text_atomic(image_dir / "config.yaml", dump_settings(settings))
     result = ImageResult(image_id=image_id, status="partial", image_dir=image_dir)

@@ -129,6 +129,14 @@ class Stage(abc.ABC):
     Config: ClassVar[type] = type(None)
     uses: ClassVar[tuple[str, ...]] = ("image", "meta")
 
+    @classmethod
+    def preflight(cls, config: Any) -> None:
+        """Check, before anything is written, what the config section alone cannot say is
+        wrong on this machine or with this data (a backend that is not installed, a table
+        entry that does not exist); raise :class:`~pipeline.errors.ConfigError`. The runner
+        calls it for each stage it will compute; by default nothing is checked."""
+        return None
+
     @abc.abstractmethod
     def run(self, ctx: StageContext) -> Outcome | None:
         """Compute the stage's outputs into ``ctx.out``; return an :class:`Outcome` or None."""

@@ -27,7 +27,7 @@ from typing import ClassVar, Literal
 import numpy as np
 
 from pipeline import correction as corr
-from pipeline.errors import InputError, StageError
+from pipeline.errors import ConfigError, InputError, StageError
 from pipeline.stage import Stage, StageContext
 
 #: Nominal fiducial layout of the Apollo 15 Metric camera SML scans (see scripts/).
@@ -74,6 +74,30 @@ class Correct(Stage):
     needs = ()
     Config = CorrectConfig
     uses = ("image", "meta")
+
+    @classmethod
+    def preflight(cls, config: CorrectConfig) -> None:
+        """The kornia backend installed and its device present, the Hapke band tabulated."""
+        if config.photometry == "hapke":
+            from pipeline import photometry
+
+            try:
+                photometry.wac_hapke_params(band_nm=config.hapke_band_nm)
+            except InputError as exc:
+                raise ConfigError(None, f"correct.hapke_band_nm: {exc}") from None
+        if config.backend != "kornia":
+            return
+        from pipeline import correction_kornia as ck
+
+        if not ck.available():
+            raise ConfigError(None, "correct.backend=kornia needs torch and kornia "
+                              "(pip install selenofix[gpu])")
+        if config.contrast == "clahe" or config.interpolation != "linear":
+            raise ConfigError(None, "correct.backend=kornia supports contrast "
+                              "local/global/none and linear interpolation")
+        if config.device == "cuda" and not ck.cuda_available():
+            raise ConfigError(None, "correct.device=cuda, but torch finds no CUDA device "
+                              "here; use auto (CUDA when present) or cpu")
 
     def run(self, ctx: StageContext):
         from pipeline.camera import Pose, camera_from_sidecar, ground_sample_distance_km
@@ -165,12 +189,6 @@ class Correct(Stage):
         if cfg.backend == "kornia":
             from pipeline import correction_kornia as ck
 
-            if not ck.available():
-                raise InputError(None, "correct.backend=kornia needs torch and kornia "
-                                 "(pip install selenofix[gpu])")
-            if cfg.contrast == "clahe" or cfg.interpolation != "linear":
-                raise InputError(None, "correct.backend=kornia supports contrast "
-                                 "local/global/none and linear interpolation")
             geo_valid = valid & (np.isfinite(factor) if factor is not None else True)
             resampled, normed = ck.correct_batch(raw, map_u, map_v, factor=factor,
                                                  valid=geo_valid, contrast=cfg.contrast,

@@ -253,3 +253,24 @@ def test_a_manifest_without_digests_is_reused_as_before(toy_image, tmp_path):
         del m["file_sha256"]
         write_manifest(report.directory / "manifest.json", m)
     assert [r.action for r in run(toy_image, out).stages] == ["reused"] * 3
+
+
+def test_preflight_runs_for_the_stages_to_compute_only(toy_image, tmp_path, monkeypatch):
+    from pipeline.errors import ConfigError
+
+    detect = TOY_STAGES[1]
+    out = tmp_path / "runs"
+    run(toy_image, out)
+
+    def refuse(config):
+        raise ConfigError(None, "this machine cannot")
+
+    monkeypatch.setattr(detect, "preflight", staticmethod(refuse))
+    assert [r.action for r in run(toy_image, out).stages] == ["reused"] * 3  # nothing to do
+    before = sorted(p.relative_to(out) for p in out.rglob("*"))
+    with pytest.raises(ConfigError, match="this machine cannot"):
+        run(toy_image, out, force=True)
+    with pytest.raises(ConfigError):
+        run(toy_image, tmp_path / "fresh")
+    assert not (tmp_path / "fresh").exists()
+    assert sorted(p.relative_to(out) for p in out.rglob("*")) == before

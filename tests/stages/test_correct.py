@@ -88,6 +88,24 @@ def test_kornia_refuses_clahe(tmp_path):
     with pytest.raises(InputError, match="kornia"):
         run_image(SAMPLE, settings=_settings("correct.backend=kornia", "correct.contrast=clahe"),
                   out_dir=tmp_path, stages=[Correct])
+    assert list(tmp_path.iterdir()) == []  # refused before any output
+
+
+def test_what_this_machine_or_the_data_cannot_do_is_refused_before_any_output(tmp_path):
+    from pipeline import correction_kornia as ck
+    from pipeline.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="correct.hapke_band_nm: .*no WAC band 500 nm"):
+        run_image(SAMPLE, settings=_settings("correct.photometry=hapke",
+                                             "correct.hapke_band_nm=500"),
+                  out_dir=tmp_path, stages=[Correct])
+    assert list(tmp_path.iterdir()) == []
+    if not ck.available() or ck.cuda_available():
+        pytest.skip("needs torch/kornia on a machine without CUDA")
+    with pytest.raises(ConfigError, match="correct.device=cuda, but torch finds no CUDA"):
+        run_image(SAMPLE, settings=_settings("correct.backend=kornia", "correct.device=cuda"),
+                  out_dir=tmp_path, stages=[Correct])
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_image_and_camera_size_must_agree(tmp_path):
