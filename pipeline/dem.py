@@ -399,6 +399,34 @@ def _crs_params(crs: CRS, transform: Affine, shape, path: Path):
     return "projected", {}
 
 
+def check_dem(path) -> None:
+    """What :func:`open_dem` can refuse without reading a pixel: the file missing, a header
+    GDAL cannot read, no coordinate reference system, fewer than 2 x 2 pixels.
+
+    Parameters
+    ----------
+    path : path-like
+        As for :func:`open_dem`.
+
+    Raises
+    ------
+    InputError
+        Naming the file and the problem.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "DEM file not found")
+    try:
+        with rasterio.open(_resolve_path(path)) as ds:
+            crs, shape = ds.crs, (ds.height, ds.width)
+    except rasterio.errors.RasterioError as exc:
+        raise InputError(path, f"not a readable raster ({exc})") from None
+    if crs is None:
+        raise InputError(path, "raster has no coordinate reference system")
+    if min(shape) < 2:
+        raise InputError(path, f"DEM too small ({shape[0]} x {shape[1]} pixels)")
+
+
 def open_dem(path, *, kind: str = "auto") -> Dem:
     """Open a lunar DEM (PDS3 label, GeoTIFF, ISIS3 cube, any GDAL raster with a lunar CRS).
 
@@ -425,13 +453,10 @@ def open_dem(path, *, kind: str = "auto") -> Dem:
     if kind not in ("auto", "height", "radius"):
         raise ValueError(f"kind must be 'auto', 'height' or 'radius', got {kind!r}")
     path = Path(path)
-    if not path.is_file():
-        raise InputError(path, "DEM file not found")
+    check_dem(path)
     source = _resolve_path(path)
     try:
         with rasterio.open(source) as ds:
-            if ds.crs is None:
-                raise InputError(path, "raster has no coordinate reference system")
             band = ds.read(1, masked=True)
             scale = ds.scales[0] if ds.scales[0] is not None else 1.0
             offset = ds.offsets[0] if ds.offsets[0] is not None else 0.0
@@ -441,8 +466,6 @@ def open_dem(path, *, kind: str = "auto") -> Dem:
             files = tuple(Path(f) for f in (ds.files or [source]))
     except rasterio.errors.RasterioError as exc:
         raise InputError(path, f"not a readable raster ({exc})") from None
-    if min(band.shape) < 2:
-        raise InputError(path, f"DEM too small ({band.shape[0]} x {band.shape[1]} pixels)")
     values = np.ma.filled(band.astype(np.float64) * scale + offset, np.nan)
     values[~np.isfinite(values)] = np.nan
     if np.isnan(values).all():

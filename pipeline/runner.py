@@ -215,10 +215,14 @@ def run_image(
                 store.root, f"--from {from_stage}: stage '{stage.name}' has no current result "
                 f"(key {keys[stage.name]}); run without --from to compute it")
 
+    checked: set[str] = set()
     for stage, store in zip(stages[first:last + 1], stores[first:last + 1], strict=True):
         # the stages to compute: what this machine or the data cannot do, before any output
         if force or store.find_complete(stage.version, keys[stage.name]) is None:
             stage.preflight(settings.section(stage.name))
+            for name in set(stage.uses) - checked:
+                _check_resource(name, prep.resources[name])
+                checked.add(name)
 
     image_dir.mkdir(parents=True, exist_ok=True)
     _write_text_atomic(image_dir / "config.yaml", dump_settings(settings))
@@ -261,6 +265,19 @@ def run_image(
             result.status = fix.get("status", "no_fix")
             result.reason = fix.get("reason", "")
     return result
+
+
+def _check_resource(name: str, path: Path) -> None:
+    """A DEM or catalogue a stage to compute will read, refused now if unreadable (the image
+    and sidecar are read by :func:`prepare_image`)."""
+    if name == "dem":
+        from pipeline.dem import check_dem
+
+        check_dem(path)
+    elif name == "catalogue":
+        from pipeline.catalogue import load_catalogue
+
+        load_catalogue(path)  # kept in memory for the stage
 
 
 def _fix_in(result: ImageResult) -> Path | None:

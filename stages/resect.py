@@ -13,7 +13,7 @@ from __future__ import annotations
 import csv
 import json
 from dataclasses import asdict, dataclass, replace
-from typing import ClassVar
+from typing import ClassVar, Literal
 
 import numpy as np
 
@@ -142,7 +142,8 @@ def _describe(check) -> str:
 class ResectConfig:
     """Options of the resect stage (config section ``resect``)."""
 
-    method: str = "pycolmap"          # pycolmap | opencv-usac_magsac | opencv-ransac
+    method: Literal["pycolmap", "opencv-usac_magsac", "opencv-usac_default",
+                    "opencv-ransac"] = "pycolmap"  # the OpenCV ones: the baseline
     sigma_px: float = 0.55            # detection centre noise floor per coordinate, px
     sigma_rel: float = 0.011          # ... plus this fraction of the detected diameter
     sigma_border_rel: float = 0.17    # ... times 1 + this x max(0, radii - m)^2, m the centre's

@@ -95,6 +95,9 @@ def test_bad_input_exits_2_with_one_line(tmp_path, case):
     (["--set", "nonsense"], "expected section.key=value"),
     (["--config", "missing.yaml"], "missing.yaml: config file not found"),
     (["--to", "nowhere"], "invalid choice"),
+    (["--set", "resect.method=opencv"], "key 'resect.method' must be 'pycolmap' | "),
+    (["--set", f"dem.path={Path(__file__).resolve()}"], "not a readable raster"),
+    (["--set", f"catalogue.path={Path(__file__).resolve()}"], "not a readable Parquet"),
 ])
 def test_bad_options_exit_2(tmp_path, args, message):
     img = good_image(tmp_path / "in")
