@@ -27,7 +27,7 @@ from typing import ClassVar, Literal
 import numpy as np
 
 from pipeline import correction as corr
-from pipeline.errors import ConfigError, InputError, StageError
+from pipeline.errors import ConfigError, InputError
 from pipeline.stage import Stage, StageContext
 
 #: Nominal fiducial layout of the Apollo 15 Metric camera SML scans (see scripts/).
@@ -66,6 +66,21 @@ class CorrectConfig:
         "max_attitude_sigma_deg": "[0, inf]"}
 
 
+def _read_layout(name: str) -> tuple[list, float]:
+    """The marks of a fiducial layout file and the scan's width, mm; InputError naming it."""
+    from pipeline.config import resolve_resource
+
+    path = resolve_resource(name)
+    try:
+        doc = json.loads(Path(path).read_text())
+        marks, scan_mm = doc["marks"], float(doc["scan_pitch_mm"]) * float(doc["scan_size_px"])
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise InputError(path, f"unreadable fiducial layout ({exc})") from None
+    if len(marks) < 3:
+        raise InputError(path, "a fiducial layout needs 3 marks or more")
+    return marks, scan_mm
+
+
 class Correct(Stage):
     """Geometric and photometric correction of the raw image."""
 
@@ -77,7 +92,10 @@ class Correct(Stage):
 
     @classmethod
     def preflight(cls, config: CorrectConfig) -> None:
-        """The kornia backend installed and its device present, the Hapke band tabulated."""
+        """The fiducial layout readable, the kornia backend installed and its device present,
+        the Hapke band tabulated."""
+        if config.interior != "none":
+            _read_layout(config.fiducial_layout)
         if config.photometry == "hapke":
             from pipeline import photometry
 
@@ -259,8 +277,6 @@ class Correct(Stage):
     @staticmethod
     def _layout(cfg: CorrectConfig, cam, ctx):
         """Expected fiducial polygons and nominal points (raw px), or None."""
-        from pipeline.config import resolve_resource
-
         if cfg.interior == "none":
             return None
         is_apollo = type(cam).__name__ == "ApolloMetricCamera"
@@ -271,19 +287,11 @@ class Correct(Stage):
                                float(alpha.get("AlphaSamples", 1)))
         if cfg.interior == "auto" and not (is_apollo and full and cam.width == cam.height):
             return None
-        path = resolve_resource(cfg.fiducial_layout)
-        try:
-            doc = json.loads(Path(path).read_text())
-            marks = doc["marks"]
-            scan_mm = float(doc["scan_pitch_mm"]) * float(doc["scan_size_px"])
-        except (OSError, ValueError, KeyError, TypeError) as exc:
-            raise InputError(path, f"unreadable fiducial layout ({exc})") from None
+        marks, scan_mm = _read_layout(cfg.fiducial_layout)
         pitch = scan_mm / cam.width
         ctr = np.array([cam.width / 2.0, cam.height / 2.0])
         polys = [np.asarray(m["polygon_mm"], float) / pitch + ctr for m in marks]
         nominal = np.array([corr._polygon_centroid(p) for p in polys])
-        if len(polys) < 3:
-            raise StageError(f"{path}: a fiducial layout needs 3 marks or more")
         return polys, nominal
 
 

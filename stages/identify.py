@@ -20,7 +20,7 @@ import hashlib
 import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import ClassVar
+from typing import ClassVar, Literal
 
 import numpy as np
 
@@ -56,7 +56,7 @@ from stages._fix_inputs import (
 class IdentifyConfig:
     """Options of the identify stage (config section ``identify``)."""
 
-    mode: str = "auto"                 # auto | tracking | lost
+    mode: Literal["auto", "tracking", "lost"] = "auto"
     max_shift_fraction: float = 0.25   # auto: tracking while 3-sigma prior shift < this x width
     sigma_px: float = 1.0              # detection centre noise floor per coordinate, px
     max_error_px: float | None = None  # RANSAC / guided matching threshold, px (None: 4 sigma_px)
@@ -68,7 +68,8 @@ class IdentifyConfig:
     size_gate_sigma: float = 3.5       # size gate in those sigmas
     min_inliers: int = 8
     min_diameter_km: float = 0.0       # catalogue craters smaller than this are ignored
-    method: str = "pycolmap"           # pycolmap | opencv-usac_magsac | opencv-ransac
+    method: Literal["pycolmap", "opencv-usac_magsac", "opencv-usac_default",
+                    "opencv-ransac"] = "pycolmap"  # RANSAC over poses (OpenCV: the baseline)
     seed: int = 0
     index_path: str = ""               # lost: a prebuilt index; "" = built and cached in OUT
     index_d_min_km: float = 4.0
@@ -170,6 +171,14 @@ class Identify(Stage):
     Config = IdentifyConfig
     uses = ("image", "meta", "catalogue")
 
+    @classmethod
+    def preflight(cls, config: IdentifyConfig) -> None:
+        """A prebuilt triad index named by ``index_path`` exists."""
+        if config.index_path and not Path(config.index_path).is_file():
+            from pipeline.errors import ConfigError
+
+            raise ConfigError(config.index_path, "identify.index_path: triad index not found")
+
     def run(self, ctx: StageContext) -> Outcome | None:
         cfg: IdentifyConfig = ctx.config
         if not cfg.sigma_px > 0 or cfg.match_sigma_rel < 0:
@@ -190,10 +199,6 @@ class Identify(Stage):
             mode = choose_mode(prior.position_sigma_km, prior.attitude_sigma_deg,
                                altitude_km=alt, f_px=K[0, 0], width=W,
                                max_shift_fraction=cfg.max_shift_fraction)
-        if mode not in ("tracking", "lost"):
-            from pipeline.errors import ConfigError
-
-            raise ConfigError(None, f"identify.mode must be auto, tracking or lost, got {mode!r}")
         cat = load_catalogue(ctx.resources["catalogue"])
         ids = cat.column("id")
         # (tracking: the footprint at the prior's attitude, whose far side reaches beyond a

@@ -96,6 +96,9 @@ def test_bad_input_exits_2_with_one_line(tmp_path, case):
     (["--config", "missing.yaml"], "missing.yaml: config file not found"),
     (["--to", "nowhere"], "invalid choice"),
     (["--set", "resect.method=opencv"], "key 'resect.method' must be 'pycolmap' | "),
+    (["--set", "identify.mode=lsot"], "key 'identify.mode' must be 'auto' | 'tracking' | "),
+    (["--set", "identify.index_path=nowhere.npz"], "nowhere.npz: identify.index_path: triad"),
+    (["--set", "correct.fiducial_layout=nowhere.json"], "unreadable fiducial layout"),
     (["--set", f"dem.path={Path(__file__).resolve()}"], "not a readable raster"),
     (["--set", f"catalogue.path={Path(__file__).resolve()}"], "not a readable Parquet"),
 ])

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import re
 
 import numpy as np
 import pytest
@@ -73,14 +74,14 @@ def test_no_detections_is_no_fix(tmp_path):
     assert out is not None and out.status == "no_fix" and "detected" in out.reason
 
 
-def test_bad_mode_is_a_config_error(tmp_path):
+def test_bad_mode_is_a_config_error():
+    from pipeline.config import load_settings
     from pipeline.errors import ConfigError
 
-    make_scene(tmp_path, seed=3)
-    ctx = context(tmp_path, Identify, "identify", mode="guess", debug_picture=False)
-    with pytest.raises(ConfigError):
-        Identify().run(ctx)
-    assert np.isfinite(1.0)
+    message = "key 'identify.mode' must be 'auto' | 'tracking' | 'lost', got 'guess'"
+    with pytest.raises(ConfigError, match=re.escape(message)):
+        load_settings([], ["identify.mode=guess"], stage_configs={"identify": Identify.Config},
+                      default_file=None)
 
 
 def test_inlier_threshold_defaults_to_four_sigma():
