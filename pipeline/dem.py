@@ -401,7 +401,8 @@ def _crs_params(crs: CRS, transform: Affine, shape, path: Path):
 
 def check_dem(path) -> None:
     """What :func:`open_dem` can refuse without reading a pixel: the file missing, a header
-    GDAL cannot read, no coordinate reference system, fewer than 2 x 2 pixels.
+    GDAL cannot read, no coordinate reference system or not a spherical lunar one, a rotated
+    geotransform, fewer than 2 x 2 pixels.
 
     Parameters
     ----------
@@ -418,13 +419,14 @@ def check_dem(path) -> None:
         raise InputError(path, "DEM file not found")
     try:
         with rasterio.open(_resolve_path(path)) as ds:
-            crs, shape = ds.crs, (ds.height, ds.width)
+            crs, shape, transform = ds.crs, (ds.height, ds.width), ds.transform
     except rasterio.errors.RasterioError as exc:
         raise InputError(path, f"not a readable raster ({exc})") from None
     if crs is None:
         raise InputError(path, "raster has no coordinate reference system")
     if min(shape) < 2:
         raise InputError(path, f"DEM too small ({shape[0]} x {shape[1]} pixels)")
+    _crs_params(crs, transform, shape, path)
 
 
 def open_dem(path, *, kind: str = "auto") -> Dem:

@@ -221,7 +221,7 @@ def run_image(
         if force or store.find_complete(stage.version, keys[stage.name]) is None:
             stage.preflight(settings.section(stage.name))
             for name in set(stage.uses) - checked:
-                _check_resource(name, prep.resources[name])
+                _check_resource(name, prep.resources[name], prep.digests[name])
                 checked.add(name)
 
     image_dir.mkdir(parents=True, exist_ok=True)
@@ -267,9 +267,11 @@ def run_image(
     return result
 
 
-def _check_resource(name: str, path: Path) -> None:
+def _check_resource(name: str, path: Path, digest: str) -> None:
     """A DEM or catalogue a stage to compute will read, refused now if unreadable (the image
-    and sidecar are read by :func:`prepare_image`)."""
+    and sidecar are read by :func:`prepare_image`); once per file content and process."""
+    if (name, digest) in _RESOURCES_CHECKED:
+        return
     if name == "dem":
         from pipeline.dem import check_dem
 
@@ -278,6 +280,10 @@ def _check_resource(name: str, path: Path) -> None:
         from pipeline.catalogue import load_catalogue
 
         load_catalogue(path)  # kept in memory for the stage
+    _RESOURCES_CHECKED.add((name, digest))
+
+
+_RESOURCES_CHECKED: set[tuple[str, str]] = set()  # (resource, SHA-256) found readable
 
 
 def _fix_in(result: ImageResult) -> Path | None:

@@ -172,3 +172,17 @@ def test_a_damaged_result_folder_exits_2_naming_the_file(tmp_path, command, spoi
     assert proc.returncode == 2, proc.stderr
     assert message in proc.stderr and "Traceback" not in proc.stderr
     assert sorted(p.name for p in folder.iterdir()) == before
+
+
+def test_a_dem_that_is_not_lunar_is_refused_before_any_output(tmp_path):
+    import rasterio
+    from rasterio.transform import Affine
+
+    dem = tmp_path / "earth.tif"
+    with rasterio.open(dem, "w", driver="GTiff", height=8, width=8, count=1, dtype="float32",
+                       crs="EPSG:4326", transform=Affine(1, 0, 0, 0, -1, 8)) as ds:
+        ds.write(np.zeros((1, 8, 8), np.float32))
+    img = good_image(tmp_path / "in")
+    proc = selenofix("run", img, "--out", tmp_path / "runs", "--set", f"dem.path={dem}")
+    assert proc.returncode == 2 and "CRS is not lunar" in proc.stderr, proc.stderr
+    assert not (tmp_path / "runs").exists()
