@@ -38,11 +38,22 @@ def read_json(path: Path) -> dict:
 
 
 def resect_dir(image_dir: Path, fix: dict) -> Path:
-    """The resect stage folder that produced ``fix`` (its ``stages.resect`` version-key)."""
+    """The resect stage folder that produced ``fix`` (its ``stages.resect`` version-key),
+    refused when a file in it changed since the stage wrote it."""
+    from pipeline.store import changed_outputs, read_manifest
+
     vkey = (fix.get("stages") or {}).get("resect")
     found = sorted(image_dir.glob(f"*_resect/{vkey}")) if vkey else []
     if not found:
         raise InputError(image_dir / "fix.json", f"names resect result {vkey!r}, not found")
+    try:
+        changed = changed_outputs(found[0], read_manifest(found[0]))
+    except (OSError, ValueError) as exc:
+        raise InputError(found[0] / "manifest.json", f"cannot read ({type(exc).__name__})") \
+            from None
+    if changed:
+        raise InputError(found[0] / changed[0], "changed since stage resect wrote it (rerun "
+                                                "the image)")
     return found[0]
 
 

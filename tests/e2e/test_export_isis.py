@@ -123,3 +123,13 @@ def test_scan_pixels_and_bad_input(two_fixed_runs, tmp_path, repo_root):
     # a sidecar changed since the fix
     meta.write_text(json.dumps(side) + " ")
     assert cli(["export-isis", str(copy), "--cnet", str(tmp_path / "x.pvl")]) == 2
+    # a resect file edited since the stage wrote it (its SHA-256 in the manifest): refused,
+    # by ortho too
+    edited = tmp_path / "edited" / "AS15-M-0297"
+    shutil.copytree(runs / "AS15-M-0297", edited, symlinks=True)
+    residuals = next(edited.glob("04_resect/v*/residuals.csv"))
+    residuals.write_text(residuals.read_text() + "x\n")
+    assert cli(["export-isis", str(edited), "--cnet", str(tmp_path / "e.pvl")]) == 2
+    assert not (tmp_path / "e.pvl").exists()
+    assert cli(["ortho", str(edited)]) == 2
+    assert not (edited / "ortho.tif").exists()
