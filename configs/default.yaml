@@ -23,6 +23,7 @@ correct:
   clahe_clip: 2.0
   mapping_step_px: 8           # grid step of mapping.npz, px
   max_attitude_sigma_deg: 10.0 # a larger prior attitude sigma = attitude unknown: no photometric angles, Sun from the image
+  max_megapixels: 64.0         # larger images are refused before any work (about 0.27 GB per Mpx)
 
 detect:
   min_diameter_px: 6.0

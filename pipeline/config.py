@@ -11,6 +11,7 @@ section or key, a value of the wrong type, a number outside the interval that th
 from __future__ import annotations
 
 import dataclasses
+import math
 import types
 import typing
 from collections.abc import Mapping, Sequence
@@ -95,15 +96,24 @@ class Settings:
         return self.sections[name]
 
     def section_dict(self, name: str) -> dict[str, Any]:
-        """A section as plain JSON-able data (what enters a stage key)."""
-        return _plain(dataclasses.asdict(self.sections[name]))
+        """A section as plain JSON-able data (:func:`plain_config`: what enters a stage key)."""
+        return plain_config(self.sections[name])
 
     def to_dict(self) -> dict[str, dict[str, Any]]:
         """Every section as plain data, in a fixed order (what is saved with a run)."""
         return {name: self.section_dict(name) for name in self.sections}
 
 
+def plain_config(section: Any) -> dict[str, Any]:
+    """A typed config section as plain JSON-able data: tuples as lists, an infinite number as
+    the string ``"inf"`` or ``"-inf"`` (JSON has no infinity; the loader reads them back as
+    numbers). What stages write as their ``config`` and what enters a stage key."""
+    return _plain(dataclasses.asdict(section))
+
+
 def _plain(value: Any) -> Any:
+    if isinstance(value, float) and not math.isfinite(value):  # JSON has no infinity
+        return "inf" if value > 0 else "-inf"
     if isinstance(value, dict):
         return {k: _plain(v) for k, v in value.items()}
     if isinstance(value, list | tuple):
@@ -176,6 +186,8 @@ def _coerce(value: Any, tp: Any, key: str, source: str) -> Any:
             raise bad()
         return value
     if tp is float:
+        if isinstance(value, str) and value.strip().lower() in ("inf", "+inf", "-inf"):
+            value = float(value)  # YAML writes infinity .inf; "inf" is what people type
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise bad()
         value = float(value)

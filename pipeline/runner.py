@@ -210,16 +210,22 @@ def run_image(
     stores = [StageStore(image_dir, i + 1, s.name) for i, s in enumerate(stages)]
 
     for stage, store in zip(stages[:first], stores[:first], strict=True):
-        if store.find_complete(stage.version, keys[stage.name]) is None:
+        done = store.find_complete(stage.version, keys[stage.name])
+        if done is None:
             raise InputError(
                 store.root, f"--from {from_stage}: stage '{stage.name}' has no current result "
                 f"(key {keys[stage.name]}); run without --from to compute it")
+        changed = changed_outputs(done, read_manifest(done))
+        if changed:
+            raise InputError(
+                done, f"--from {from_stage}: stage '{stage.name}' has files changed since it "
+                f"wrote them ({', '.join(changed)}); run without --from to recompute it")
 
     checked: set[str] = set()
     for stage, store in zip(stages[first:last + 1], stores[first:last + 1], strict=True):
         # the stages to compute: what this machine or the data cannot do, before any output
         if force or store.find_complete(stage.version, keys[stage.name]) is None:
-            stage.preflight(settings.section(stage.name))
+            stage.preflight(settings.section(stage.name), prep.sidecar)
             for name in set(stage.uses) - checked:
                 _check_resource(name, prep.resources[name], prep.digests[name])
                 checked.add(name)

@@ -130,11 +130,13 @@ class Stage(abc.ABC):
     uses: ClassVar[tuple[str, ...]] = ("image", "meta")
 
     @classmethod
-    def preflight(cls, config: Any) -> None:
+    def preflight(cls, config: Any, sidecar: Sidecar) -> None:
         """Check, before anything is written, what the config section alone cannot say is
-        wrong on this machine or with this data (a backend that is not installed, a table
-        entry that does not exist); raise :class:`~pipeline.errors.ConfigError`. The runner
-        calls it for each stage it will compute; by default nothing is checked."""
+        wrong on this machine or with this image (a backend that is not installed, a table
+        entry that does not exist, an image too large); raise
+        :class:`~pipeline.errors.InputError` (a ``ConfigError`` for a setting). The runner
+        calls it, with the image's validated sidecar, for each stage it will compute; by
+        default nothing is checked."""
         return None
 
     @abc.abstractmethod

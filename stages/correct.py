@@ -20,15 +20,20 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 from typing import ClassVar, Literal
 
 import numpy as np
 
 from pipeline import correction as corr
+from pipeline.config import plain_config
 from pipeline.errors import ConfigError, InputError
 from pipeline.stage import Stage, StageContext
+
+#: Peak memory of a run per megapixel of the image, GB (measured: 1.46 GB at 4.1 Mpx, 4.67 GB
+#: at 16.4 Mpx, the sample frame upsampled 2x and 4x; docs/correct.md, "Known limits").
+GB_PER_MPX = 0.27
 
 #: Nominal fiducial layout of the Apollo 15 Metric camera SML scans (see scripts/).
 APOLLO_LAYOUT = "data/correct/apollo15_metric_fiducials.json"
@@ -56,6 +61,7 @@ class CorrectConfig:
     clahe_clip: float = 2.0
     mapping_step_px: int = 8
     max_attitude_sigma_deg: float = 10.0
+    max_megapixels: float = 64.0  # larger images are refused before any work (memory)
 
     #: the interval each number must lie in (pipeline.config: checked when loaded)
     RANGES: ClassVar[dict[str, str]] = {
@@ -63,7 +69,7 @@ class CorrectConfig:
         "border_px": "[0, inf)", "mark_margin_px": "[0, inf)", "hapke_band_nm": "(0, inf)",
         "reference_angles_deg": "[0, 180]", "contrast_sigma_px": "(0, inf)",
         "clahe_clip": "(0, inf)", "mapping_step_px": "[1, inf)",
-        "max_attitude_sigma_deg": "[0, inf]"}
+        "max_attitude_sigma_deg": "[0, inf]", "max_megapixels": "(0, inf]"}
 
 
 def _read_layout(name: str) -> tuple[list, float]:
@@ -91,9 +97,18 @@ class Correct(Stage):
     uses = ("image", "meta")
 
     @classmethod
-    def preflight(cls, config: CorrectConfig) -> None:
-        """The fiducial layout readable, the kornia backend installed and its device present,
-        the Hapke band tabulated."""
+    def preflight(cls, config: CorrectConfig, sidecar) -> None:
+        """The image within ``max_megapixels``, the fiducial layout readable, the kornia
+        backend installed and its device present, the Hapke band tabulated."""
+        w, h = int(sidecar.camera["width"]), int(sidecar.camera["height"])
+        mpx = w * h / 1e6
+        if mpx > config.max_megapixels:
+            raise InputError(sidecar.path, f"the image is {w} x {h} px ({mpx:.0f} Mpx), over "
+                             f"correct.max_megapixels ({config.max_megapixels:g}): the "
+                             f"pipeline needs about {GB_PER_MPX:g} GB per Mpx (here "
+                             f"{GB_PER_MPX * mpx:.0f} GB); reduce the image (gdal_translate "
+                             "-outsize, ISIS reduce) and make its sidecar for that size "
+                             "(import-isis --image), or raise the limit")
         if config.interior != "none":
             _read_layout(config.fiducial_layout)
         if config.photometry == "hapke":
@@ -263,7 +278,7 @@ class Correct(Stage):
             "incidence_deg_centre": None if inc is None else float(inc[h // 2, w // 2]),
             "emission_deg_centre": None if emi is None else float(emi[h // 2, w // 2]),
             "photometry": cfg.photometry, "contrast": cfg.contrast, "backend": cfg.backend,
-            "config": asdict(cfg),
+            "config": plain_config(ctx.config),
         })
         (out / "mapping.json").write_text(json.dumps(_jsonable(report), indent=1) + "\n")
         write_png(out / "debug.png", _debug_picture(raw, normed, valid, fid_meas))

@@ -21,11 +21,12 @@ import csv
 import json
 import math
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from typing import ClassVar, Literal
 
 import numpy as np
 
+from pipeline.config import plain_config
 from pipeline.crater_detection import COLUMNS, Craters, detect_craters, estimate_sun_azimuth
 from pipeline.errors import StageError
 from pipeline.stage import Outcome, Stage, StageContext
@@ -174,7 +175,7 @@ class Detect(Stage):
                   **sun_info,
                   "rectified": view["H"] is not None, "tilt_deg": view["tilt_deg"],
                   "detection_view_shape": list(view["image"].shape),
-                  "detect_s": round(t_detect, 3), "config": asdict(cfg)}
+                  "detect_s": round(t_detect, 3), "config": plain_config(ctx.config)}
         (ctx.out / "detect.json").write_text(json.dumps(report, indent=1) + "\n")
         if len(rows["u_px"]) == 0:
             why = "; ".join(craters.warnings) or "nothing crater-like found"

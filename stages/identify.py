@@ -25,6 +25,7 @@ from typing import ClassVar, Literal
 import numpy as np
 
 from pipeline.catalogue import load_catalogue
+from pipeline.config import plain_config
 from pipeline.identification import (
     choose_mode,
     identify_lost,
@@ -172,7 +173,7 @@ class Identify(Stage):
     uses = ("image", "meta", "catalogue")
 
     @classmethod
-    def preflight(cls, config: IdentifyConfig) -> None:
+    def preflight(cls, config: IdentifyConfig, sidecar) -> None:
         """A prebuilt triad index named by ``index_path`` exists."""
         if config.index_path and not Path(config.index_path).is_file():
             from pipeline.errors import ConfigError
@@ -212,7 +213,8 @@ class Identify(Stage):
         xyz = cat.xyz_km[rows]
         dkm = np.asarray(cat.column("diameter_km"), float)[rows]
         summary = {"mode": mode, "n_detected": len(det), "n_catalogue_near": int(len(rows)),
-                   "inlier_px": cfg.inlier_px, "gate_rel": cfg.gate_rel, "config": asdict(cfg)}
+                   "inlier_px": cfg.inlier_px, "gate_rel": cfg.gate_rel,
+                   "config": plain_config(ctx.config)}
         if len(det) < cfg.min_inliers:
             res = None
             reason = f"only {len(det)} craters detected (< {cfg.min_inliers})"

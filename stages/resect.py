@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import csv
 import json
-from dataclasses import asdict, dataclass, replace
+from dataclasses import dataclass, replace
 from typing import ClassVar, Literal
 
 import numpy as np
@@ -22,6 +22,7 @@ from pipeline.atomic import atomic_write
 from pipeline.camera import Pose, project_world
 from pipeline.catalogue import load_catalogue
 from pipeline.chisquare import chi2_isf
+from pipeline.config import plain_config
 from pipeline.resection import (
     bias_check,
     crlb_pose,
@@ -441,12 +442,13 @@ class Resect(Stage):
             with atomic_write(ctx.out / "camera.tsai") as fh:
                 fh.write(tsai)
             fix["asp_camera"] = "camera.tsai"
-        fix["config"] = asdict(cfg)
+        fix["config"] = plain_config(ctx.config)
         write_json_atomic(ctx.out / "fix.json", _ordered(fix))
         return None
 
     def _no_fix(self, ctx, fix: dict, reason: str) -> Outcome:
-        fix.update({"status": "no_fix", "reason": reason, "config": asdict(ctx.config)})
+        fix.update({"status": "no_fix", "reason": reason,
+                    "config": plain_config(ctx.config)})
         write_json_atomic(ctx.out / "fix.json", _ordered(fix))
         return Outcome.no_fix(reason)
 

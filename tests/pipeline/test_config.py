@@ -129,6 +129,11 @@ def test_numbers_outside_their_range_name_the_key_and_source(tmp_path):
 
     ok = ranged(overrides=["detect.threshold=.inf", "detect.cap=10", "detect.scales=1"])
     assert ok.section("detect").threshold == float("inf") and ok.section("detect").cap == 10
+    for typed in ("inf", "INF", "+inf"):  # what people type for YAML's .inf
+        assert ranged(overrides=[f"detect.threshold={typed}"]).section("detect").threshold \
+            == float("inf")
+    with pytest.raises(ConfigError, match="must be float, got 'infinite'"):
+        ranged(overrides=["detect.threshold=infinite"])
     assert ranged().section("detect").cap is None
     for override, interval in (("detect.min_diameter_px=-5", "(0, inf)"),
                                ("detect.min_diameter_px=0", "(0, inf)"),

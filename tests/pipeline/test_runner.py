@@ -238,6 +238,9 @@ def test_an_edited_or_removed_output_is_recomputed_and_shown(toy_image, tmp_path
     assert (detect_dir / "count.json").read_text() == good
     assert all(not r["modified"] for r in image_status(out / "TOY-0001", stages=TOY_STAGES))
     (first.stages[0].directory / "scaled.npy").unlink()
+    with pytest.raises(InputError, match="--from detect: stage 'correct' has files changed "
+                                         r"since it wrote them \(scaled.npy\)"):
+        run(toy_image, out, from_stage="detect")
     third = run(toy_image, out)
     assert [r.action for r in third.stages] == ["computed", "reused", "reused"]
     assert [r.action for r in run(toy_image, out).stages] == ["reused"] * 3
@@ -262,7 +265,7 @@ def test_preflight_runs_for_the_stages_to_compute_only(toy_image, tmp_path, monk
     out = tmp_path / "runs"
     run(toy_image, out)
 
-    def refuse(config):
+    def refuse(config, sidecar):
         raise ConfigError(None, "this machine cannot")
 
     monkeypatch.setattr(detect, "preflight", staticmethod(refuse))
@@ -274,3 +277,20 @@ def test_preflight_runs_for_the_stages_to_compute_only(toy_image, tmp_path, monk
         run(toy_image, tmp_path / "fresh")
     assert not (tmp_path / "fresh").exists()
     assert sorted(p.relative_to(out) for p in out.rglob("*")) == before
+
+
+def test_an_infinite_setting_is_written_as_inf_and_reused(toy_image, tmp_path):
+    """JSON has no infinity: keys, manifests and config.yaml carry "inf", read back as the
+    number (before, any .inf setting stopped the run with a ValueError traceback)."""
+    from pipeline.status import image_status
+
+    out = tmp_path / "runs"
+    first = run(toy_image, out, "detect.sleep_s=0", "detect.threshold=.inf")
+    assert first.status in ("fixed", "no_fix")
+    m = read_manifest(first.stages[1].directory)
+    assert m["config"]["threshold"] == "inf"
+    assert "threshold: inf" in (out / "TOY-0001" / "config.yaml").read_text()
+    again = run(toy_image, out, "detect.threshold=inf")  # typed as people type it
+    assert [r.action for r in again.stages][:2] == ["reused", "reused"]
+    assert all(r["current"] for r in image_status(out / "TOY-0001", stages=TOY_STAGES)
+               if r["key"] is not None)

@@ -93,12 +93,17 @@ def test_kornia_refuses_clahe(tmp_path):
 
 def test_what_this_machine_or_the_data_cannot_do_is_refused_before_any_output(tmp_path):
     from pipeline import correction_kornia as ck
-    from pipeline.errors import ConfigError
+    from pipeline.errors import ConfigError, InputError
 
     with pytest.raises(ConfigError, match="correct.hapke_band_nm: .*no WAC band 500 nm"):
         run_image(SAMPLE, settings=_settings("correct.photometry=hapke",
                                              "correct.hapke_band_nm=500"),
                   out_dir=tmp_path, stages=[Correct])
+    assert list(tmp_path.iterdir()) == []
+    with pytest.raises(InputError, match=r"the image is 1012 x 1012 px \(1 Mpx\), over "
+                                         r"correct.max_megapixels \(0.5\)"):
+        run_image(SAMPLE, settings=_settings("correct.max_megapixels=0.5"), out_dir=tmp_path,
+                  stages=[Correct])
     assert list(tmp_path.iterdir()) == []
     if not ck.available() or ck.cuda_available():
         pytest.skip("needs torch/kornia on a machine without CUDA")
