@@ -16,12 +16,37 @@ def register(add) -> None:
     p.add_argument("inputs", nargs="+", metavar="INPUT")
     p.add_argument("--out", required=True, type=output_folder, help="output folder")
     add_config_arguments(p)
-    p.add_argument("--jobs", type=int, default=1, help="local worker processes (default 1)")
-    p.add_argument("--dask", metavar="local:N|tcp://HOST:PORT",
+    p.add_argument("--jobs", type=_positive_int, default=1,
+                   help="local worker processes (default 1)")
+    p.add_argument("--dask", metavar="local:N|tcp://HOST:PORT", type=_dask_address,
                    help="run on a Dask LocalCluster of N workers or on a running scheduler")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-report", action="store_true", help="no HTML reports")
     p.set_defaults(func=main)
+
+
+def _positive_int(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
+    return n
+
+
+def _dask_address(text: str) -> str:
+    """``local:N`` (N >= 1) or a scheduler address with its protocol (``tcp://HOST:PORT``)."""
+    if text.startswith("local:"):
+        try:
+            _positive_int(text.split(":", 1)[1])
+        except argparse.ArgumentTypeError:
+            raise argparse.ArgumentTypeError(f"expected local:N with N >= 1, got {text!r}") \
+                from None
+    elif "://" not in text:
+        raise argparse.ArgumentTypeError(f"expected local:N or a scheduler address such as "
+                                         f"tcp://HOST:PORT, got {text!r}")
+    return text
 
 
 def main(args: argparse.Namespace) -> int:

@@ -186,3 +186,15 @@ def test_a_dem_that_is_not_lunar_is_refused_before_any_output(tmp_path):
     proc = selenofix("run", img, "--out", tmp_path / "runs", "--set", f"dem.path={dem}")
     assert proc.returncode == 2 and "CRS is not lunar" in proc.stderr, proc.stderr
     assert not (tmp_path / "runs").exists()
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--jobs", "0"], "argument --jobs: expected a whole number >= 1, got '0'"),
+    (["--dask", "nonsense"], "argument --dask: expected local:N or a scheduler address"),
+    (["--dask", "local:0"], "argument --dask: expected local:N with N >= 1, got 'local:0'"),
+])
+def test_bad_batch_options_exit_2_before_any_work(tmp_path, args, message):
+    img = good_image(tmp_path / "in")
+    proc = selenofix("batch", img, "--out", tmp_path / "runs", *args)
+    assert proc.returncode == 2 and message in proc.stderr, proc.stderr
+    assert not (tmp_path / "runs").exists()
