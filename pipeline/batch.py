@@ -271,6 +271,9 @@ def run_batch(
     settings_text = dump_settings(load_settings(
         config_files, overrides, stage_configs=configs,
         default_file=None if stages is not None else DEFAULT_CONFIG))
+    if dask is not None and not dask.startswith("local:"):
+        with make_executor(jobs, dask):  # a scheduler that does not answer: nothing written
+            pass
     con = open_index(out / INDEX_NAME)
     done = {r[0]: r[1] for r in con.execute(
         "SELECT input_path, input_key FROM images WHERE status IN (?, ?, ?)", TERMINAL)}

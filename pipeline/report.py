@@ -21,6 +21,7 @@ import numpy as np
 
 from pipeline.atomic import atomic_write
 from pipeline.config import PROJECT_ROOT
+from pipeline.errors import InputError
 from pipeline.run_folders import read_json
 from pipeline.sidecar import write_json_atomic
 
@@ -183,7 +184,6 @@ def _ortho_overlay(ax, image_dir: Path, img: np.ndarray, fix: dict) -> bool:
     over the mosaic of ``ax`` (lon/lat axes), so a misregistration shows; False when it
     cannot be drawn (no fix, the footprint across 180 E, a camera the sidecar lacks)."""
     from pipeline.camera import Pose, camera_from_sidecar
-    from pipeline.errors import InputError
     from pipeline.ortho import map_grid_for, orthorectify
     from pipeline.selenography import R_MOON_KM
     from pipeline.sidecar import load_sidecar
@@ -388,7 +388,10 @@ def write_batch_report(out_dir: str | Path) -> Path:
     for r in rows:
         fp = out_dir / str(r["image_id"]) / "footprint.json"
         if fp.is_file():
-            poly = read_json(fp).get("latlon_deg")
+            try:
+                poly = read_json(fp).get("latlon_deg")
+            except InputError:  # a damaged footprint: that image is left off the map
+                poly = None
             if poly:
                 polys.append((np.array(poly + poly[:1]), r["status"] == "fixed"))
     every = np.concatenate([p for p, _ in polys]) if polys else np.zeros((0, 2))

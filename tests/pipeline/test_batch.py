@@ -143,3 +143,30 @@ def test_dask_local_cluster_survives_a_killed_worker(tmp_path):
     rows = read_index(out / "index.sqlite")
     assert len(rows) == 4 and {r["attempts"] for r in rows} == {1}
     shutil.rmtree(out)
+
+
+def test_a_damaged_footprint_leaves_that_image_off_the_batch_map(tmp_path):
+    from pipeline.report import write_batch_report
+
+    images = make_archive(tmp_path / "in", 2)
+    out = tmp_path / "out"
+    run_batch(images, out=out, jobs=1, stages_ref=STAGES, show_progress=False)
+    (out / "IMG-000" / "footprint.json").write_text("{broken")
+    page = write_batch_report(out)
+    assert page == out / "index.html" and "IMG-000" in page.read_text()
+
+
+def test_a_dask_scheduler_that_does_not_answer_writes_nothing(tmp_path, monkeypatch):
+    from pipeline import batch
+    from pipeline.errors import InputError
+
+    class NoScheduler:
+        def __init__(self, address, timeout):
+            raise OSError(f"Timed out trying to connect to {address}")
+
+    monkeypatch.setattr("distributed.Client", NoScheduler)
+    images = make_archive(tmp_path / "in", 1)
+    with pytest.raises(InputError, match="no scheduler answers"):
+        batch.run_batch(images, out=tmp_path / "out", dask="tcp://127.0.0.1:1",
+                        stages_ref=STAGES, show_progress=False)
+    assert not (tmp_path / "out").exists()
