@@ -326,14 +326,15 @@ def _run_stage(stage: type[Stage], store: StageStore, key: str, *, prep: Prepare
                show_progress: bool) -> StageReport:
     t0 = time.perf_counter()
     found = None if force else store.find_complete(stage.version, key)
-    done = _intact(stage, found)
-    if done is not None:
-        return _reused(stage, store, key, done, t0)
+    manifest = _intact(stage, found)
+    if manifest is not None:
+        return _reused(stage, store, key, found, manifest, t0)
     with store.lock():
         if not force and found is None:  # another process may have computed it meanwhile
-            done = _intact(stage, store.find_complete(stage.version, key))
-            if done is not None:
-                return _reused(stage, store, key, done, t0)
+            found = store.find_complete(stage.version, key)
+            manifest = _intact(stage, found)
+            if manifest is not None:
+                return _reused(stage, store, key, found, manifest, t0)
         store.clean_stale()
         tmp = store.new_tmp()
         started = _utc_now()
@@ -368,14 +369,15 @@ def _run_stage(stage: type[Stage], store: StageStore, key: str, *, prep: Prepare
     return StageReport(stage.name, key, "computed", elapsed, outcome.status, outcome.reason, final)
 
 
-def _intact(stage: type[Stage], done: Path | None) -> Path | None:
-    """``done`` when its files are as its manifest recorded them; None (recompute) when one
-    was edited, damaged or removed since, with a warning naming it."""
+def _intact(stage: type[Stage], done: Path | None) -> dict[str, Any] | None:
+    """The manifest of ``done`` when its files are as it recorded them; None (recompute) when
+    there is none or a file was edited, damaged or removed since (a warning names it)."""
     if done is None:
         return None
-    changed = changed_outputs(done, read_manifest(done))
+    manifest = read_manifest(done)
+    changed = changed_outputs(done, manifest)
     if not changed:
-        return done
+        return manifest
     shown = ", ".join(changed[:3]) + (f" and {len(changed) - 3} more" if len(changed) > 3 else "")
     log.warning("%s: %s in %s changed since the stage wrote it; recomputing", stage.name,
                 shown, done)
@@ -383,8 +385,7 @@ def _intact(stage: type[Stage], done: Path | None) -> Path | None:
 
 
 def _reused(stage: type[Stage], store: StageStore, key: str, done: Path,
-            t0: float) -> StageReport:
-    manifest = read_manifest(done)
+            manifest: dict[str, Any], t0: float) -> StageReport:
     if store.latest() != done.resolve():
         store.set_latest(done)
     outcome = manifest.get("outcome", {})

@@ -25,11 +25,16 @@ def register(add) -> None:
     p.set_defaults(func=main)
 
 
-def _positive_int(text: str) -> int:
+def _count(text: str) -> int:
+    """``text`` as a whole number, 0 when it is not one."""
     try:
-        n = int(text)
+        return int(text)
     except ValueError:
-        n = 0
+        return 0
+
+
+def _positive_int(text: str) -> int:
+    n = _count(text)
     if n < 1:
         raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
     return n
@@ -38,11 +43,8 @@ def _positive_int(text: str) -> int:
 def _dask_address(text: str) -> str:
     """``local:N`` (N >= 1) or a scheduler address with its protocol (``tcp://HOST:PORT``)."""
     if text.startswith("local:"):
-        try:
-            _positive_int(text.split(":", 1)[1])
-        except argparse.ArgumentTypeError:
-            raise argparse.ArgumentTypeError(f"expected local:N with N >= 1, got {text!r}") \
-                from None
+        if _count(text.split(":", 1)[1]) < 1:
+            raise argparse.ArgumentTypeError(f"expected local:N with N >= 1, got {text!r}")
     elif "://" not in text:
         raise argparse.ArgumentTypeError(f"expected local:N or a scheduler address such as "
                                          f"tcp://HOST:PORT, got {text!r}")

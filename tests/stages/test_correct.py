@@ -91,8 +91,7 @@ def test_kornia_refuses_clahe(tmp_path):
     assert list(tmp_path.iterdir()) == []  # refused before any output
 
 
-def test_what_this_machine_or_the_data_cannot_do_is_refused_before_any_output(tmp_path):
-    from pipeline import correction_kornia as ck
+def test_what_the_data_or_the_size_limit_cannot_do_is_refused_before_any_output(tmp_path):
     from pipeline.errors import ConfigError, InputError
 
     with pytest.raises(ConfigError, match="correct.hapke_band_nm: .*no WAC band 500 nm"):
@@ -105,6 +104,12 @@ def test_what_this_machine_or_the_data_cannot_do_is_refused_before_any_output(tm
         run_image(SAMPLE, settings=_settings("correct.max_megapixels=0.5"), out_dir=tmp_path,
                   stages=[Correct])
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_cuda_device_that_torch_cannot_find_is_refused_before_any_output(tmp_path):
+    from pipeline import correction_kornia as ck
+    from pipeline.errors import ConfigError
+
     if not ck.available() or ck.cuda_available():
         pytest.skip("needs torch/kornia on a machine without CUDA")
     with pytest.raises(ConfigError, match="correct.device=cuda, but torch finds no CUDA"):
