@@ -21,13 +21,14 @@ class InputError(SelenofixError, ValueError):
     path : str or Path or None
         The file at fault (None when the fault is on the command line).
     problem : str
-        What is wrong, in a few words.
+        What is wrong, in a few words; a message of several lines (a library's) is joined
+        into one, since the command line prints one line.
     """
 
     def __init__(self, path: str | Path | None, problem: str):
         self.path = None if path is None else str(path)
-        self.problem = problem
-        super().__init__(f"{self.path}: {problem}" if self.path else problem)
+        self.problem = " ".join(str(problem).split())
+        super().__init__(f"{self.path}: {self.problem}" if self.path else self.problem)
 
 
 class ConfigError(InputError):

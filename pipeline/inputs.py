@@ -49,6 +49,11 @@ def unpack_archive(path: Path, into: Path) -> Path:
         else:
             with tarfile.open(path) as tf:
                 tf.extractall(tmp, filter="data")
+    except tarfile.ReadError:
+        # tarfile's own message lists every compression it tried, over several lines
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise InputError(path, "unreadable archive (not a tar file, plain or gzip/bz2/xz, "
+                               "or truncated)") from None
     except (tarfile.TarError, zipfile.BadZipFile, OSError, EOFError) as exc:
         shutil.rmtree(tmp, ignore_errors=True)
         raise InputError(path, f"unreadable archive ({exc})") from None

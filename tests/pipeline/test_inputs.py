@@ -59,3 +59,9 @@ def test_archives_unpack_once(folder, tmp_path):
     bad.write_bytes(b"not a tar")
     with pytest.raises(InputError, match="unreadable archive"):
         expand_inputs([bad], unpack_dir=unpack)
+    # a .tar.gz that is not one: tarfile's message names each compression on its own line
+    bad_gz = tmp_path / "bad.tar.gz"
+    bad_gz.write_bytes(b"hi\n")
+    with pytest.raises(InputError, match=r"unreadable archive \(not a tar file") as info:
+        expand_inputs([bad_gz], unpack_dir=unpack)
+    assert "\n" not in str(info.value)
