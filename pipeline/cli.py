@@ -24,7 +24,9 @@ class _Parser(argparse.ArgumentParser):
     """An argument parser whose usage errors are one line and exit status 2."""
 
     def error(self, message: str) -> None:  # type: ignore[override]
-        raise InputError(None, f"{self.prog}: {message}")
+        # the command line prints "selenofix: error: " before it: name the sub-command only
+        command = self.prog.removeprefix(PROG).strip()
+        raise InputError(None, f"{command}: {message}" if command else message)
 
 
 def build_parser() -> argparse.ArgumentParser:

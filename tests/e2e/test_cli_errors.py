@@ -110,6 +110,18 @@ def test_bad_options_exit_2(tmp_path, args, message):
     assert not (tmp_path / "runs").exists()
 
 
+@pytest.mark.parametrize("args, line", [
+    (["run"], "selenofix: error: run: the following arguments are required: IMAGE"),
+    (["catalogue", "transform", "--out"],
+     "selenofix: error: catalogue transform: argument --out: expected one argument"),
+    (["--nonsense"], "selenofix: error: unrecognized arguments: --nonsense"),
+])
+def test_a_usage_error_is_one_line_naming_the_command_once(args, line):
+    proc = selenofix(*args)
+    assert proc.returncode == 2
+    assert proc.stderr.strip() == line
+
+
 def test_status_of_a_non_result_folder(tmp_path):
     proc = selenofix("status", tmp_path)
     assert proc.returncode == 2 and "not a selenofix image result folder" in proc.stderr
