@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import types
 import typing
 from collections.abc import Mapping, Sequence
@@ -139,6 +140,10 @@ def _type_name(tp: Any) -> str:
     return getattr(tp, "__name__", str(tp))
 
 
+#: Text a float key takes as a number: a decimal with an exponent, or inf.
+_FLOAT_TEXT = re.compile(r"[-+]?((\d+\.?\d*|\.\d+)([eE][-+]?\d+)?|inf)", re.IGNORECASE)
+
+
 def _coerce(value: Any, tp: Any, key: str, source: str) -> Any:
     """Check ``value`` against the annotation ``tp``; convert ints to floats and lists to tuples."""
 
@@ -186,8 +191,10 @@ def _coerce(value: Any, tp: Any, key: str, source: str) -> Any:
             raise bad()
         return value
     if tp is float:
-        if isinstance(value, str) and value.strip().lower() in ("inf", "+inf", "-inf"):
-            value = float(value)  # YAML writes infinity .inf; "inf" is what people type
+        if isinstance(value, str) and _FLOAT_TEXT.fullmatch(value.strip()):
+            # YAML 1.1 (PyYAML) reads 1e-9 and 1e6 as text (it wants 1.0e-9, 1.0e+6) and
+            # writes infinity .inf, where people type inf
+            value = float(value)
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise bad()
         value = float(value)

@@ -28,6 +28,8 @@ __all__ = [
     "IdwEstimate",
     "PChoice",
     "DEFAULT_P_GRID",
+    "MAX_POWERS",
+    "power_grid",
     "select_reference",
     "idw_weights",
     "idw_height",
@@ -38,6 +40,42 @@ __all__ = [
 
 #: Default powers tried by :func:`choose_p_loo`.
 DEFAULT_P_GRID = np.round(np.arange(0.5, 6.01, 0.25), 2)
+#: Most powers :func:`power_grid` makes (each is one leave-one-out pass per point).
+MAX_POWERS = 10_000
+
+
+def power_grid(p_min: float, p_max: float, p_step: float, *,
+               max_powers: int = MAX_POWERS) -> np.ndarray:
+    """The powers ``p_min, p_min + p_step, ..., p_max`` for :func:`choose_p_loo`.
+
+    Parameters
+    ----------
+    p_min, p_max : float
+        First and last power, ``0 <= p_min <= p_max``, finite.
+    p_step : float
+        Step, > 0.
+    max_powers : int, optional
+        Most powers the grid may hold.
+
+    Returns
+    -------
+    ndarray, shape (K,)
+        The powers, rounded to 1e-6 (so 0.1 steps give 0.3, not 0.30000000000000004).
+
+    Raises
+    ------
+    ValueError
+        When the limits are out of order or not finite, the step is not positive, or the
+        grid would hold more than ``max_powers`` powers.
+    """
+    a, b, c = float(p_min), float(p_max), float(p_step)
+    if not (0 <= a <= b < np.inf and 0 < c < np.inf):
+        raise ValueError(f"the powers need 0 <= start <= stop (finite) and step > 0, got "
+                         f"{a:g}:{b:g}:{c:g}")
+    n = int(np.floor((b - a) / c + 0.5)) + 1
+    if n > max_powers:
+        raise ValueError(f"{a:g}:{b:g}:{c:g} makes {n} powers, over {max_powers}")
+    return np.round(np.arange(a, b + c / 2, c), 6)
 
 
 class IdwEstimate(NamedTuple):

@@ -24,8 +24,9 @@ from pipeline.atomic import atomic_write
 from pipeline.camera import Pose, camera_from_sidecar, intersect_dem, rays_world
 from pipeline.catalogue import load_catalogue
 from pipeline.dem import open_dem
-from pipeline.errors import InputError
+from pipeline.errors import ConfigError, InputError
 from pipeline.heights_comparison import heights_comparison
+from pipeline.idw import power_grid
 from pipeline.selenography import octant, xyz_to_latlon
 from pipeline.stage import Stage, StageContext
 from stages._fix_inputs import read_craters
@@ -120,6 +121,15 @@ class Heights(Stage):
     Config = HeightsConfig
     uses = ("image", "meta", "dem", "catalogue")
 
+    @classmethod
+    def preflight(cls, config: HeightsConfig, sidecar) -> None:
+        """The powers ``p_min..p_max`` step ``p_step`` finite and at most
+        :data:`pipeline.idw.MAX_POWERS`."""
+        try:
+            power_grid(config.p_min, config.p_max, config.p_step)
+        except ValueError as exc:
+            raise ConfigError(None, f"heights.p_min/p_max/p_step: {exc}") from None
+
     def run(self, ctx: StageContext):
         cfg: HeightsConfig = ctx.config
         fix = json.loads((ctx.inputs["resect"] / "fix.json").read_text())
@@ -146,7 +156,7 @@ class Heights(Stage):
             o, d = rays_world(camera, pose, uv[points])
             X = intersect_dem(o, d, dem)
             lat, lon, _ = xyz_to_latlon(X)
-            grid = np.round(np.arange(cfg.p_min, cfg.p_max + cfg.p_step / 2, cfg.p_step), 6)
+            grid = power_grid(cfg.p_min, cfg.p_max, cfg.p_step)
             limits = ctx.settings.dem
             for k, i in enumerate(ctx.progress(points, desc="heights")):
                 if not np.isfinite(lat[k]) or abs(lat[k]) > limits.lat_limit_deg or \

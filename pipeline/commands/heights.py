@@ -56,13 +56,16 @@ def register(add) -> None:
 
 
 def _p_grid(text: str) -> np.ndarray:
+    from pipeline.idw import power_grid
+
     try:
         a, b, c = (float(t) for t in text.split(":"))
     except ValueError:
         raise InputError(None, f"--p-grid must be START:STOP:STEP, got {text!r}") from None
-    if not (0 <= a <= b and c > 0):
-        raise InputError(None, f"--p-grid needs 0 <= START <= STOP and STEP > 0, got {text!r}")
-    return np.round(np.arange(a, b + c / 2, c), 6)
+    try:
+        return power_grid(a, b, c)
+    except ValueError as exc:
+        raise InputError(None, f"--p-grid {text!r}: {exc}") from None
 
 
 def _write_selection(path: Path, cat, res: dict) -> None:
@@ -102,11 +105,12 @@ def main(args) -> int:
             raise InputError(None, f"--p must be 'auto' or a number, got {power!r}") from None
         if not power >= 0:
             raise InputError(None, "--p must be >= 0")
+    grid = _p_grid(args.p_grid)
     cat = load_catalogue(args.catalogue)
     dem_path = Path(args.dem) if args.dem else DEFAULT_DEM
     dem = open_dem(dem_path)
     res = heights_comparison(lat, lon, cat, dem, radius_r=args.radius, shape=args.shape,
-                             power=power, p_grid=_p_grid(args.p_grid), min_ref=args.min_ref)
+                             power=power, p_grid=grid, min_ref=args.min_ref)
     if args.out:
         _write_selection(Path(args.out), cat, res)
     if args.format == "json":

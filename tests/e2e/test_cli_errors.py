@@ -101,6 +101,7 @@ def test_bad_input_exits_2_with_one_line(tmp_path, case):
     (["--set", "correct.fiducial_layout=nowhere.json"], "unreadable fiducial layout"),
     (["--set", f"dem.path={Path(__file__).resolve()}"], "not a readable raster"),
     (["--set", f"catalogue.path={Path(__file__).resolve()}"], "not a readable Parquet"),
+    (["--set", "heights.p_step=1e-9"], "makes 5500000001 powers, over 10000"),
 ])
 def test_bad_options_exit_2(tmp_path, args, message):
     img = good_image(tmp_path / "in")
@@ -120,6 +121,18 @@ def test_a_usage_error_is_one_line_naming_the_command_once(args, line):
     proc = selenofix(*args)
     assert proc.returncode == 2
     assert proc.stderr.strip() == line
+
+
+@pytest.mark.parametrize("grid, message", [
+    ("0:1e9:1", "makes 1000000001 powers, over 10000"),
+    ("0:inf:1", "need 0 <= start <= stop (finite)"),
+    ("1:2", "must be START:STOP:STEP"),
+])
+def test_heights_power_grid_is_checked_before_the_data_are_read(grid, message):
+    proc = selenofix("heights", "--lat", "0", "--lon", "0", "--p-grid", grid,
+                     "--catalogue", "no_such_catalogue.parquet")
+    assert proc.returncode == 2
+    assert message in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
 
 
 def test_status_of_a_non_result_folder(tmp_path):

@@ -134,6 +134,17 @@ def test_numbers_outside_their_range_name_the_key_and_source(tmp_path):
             == float("inf")
     with pytest.raises(ConfigError, match="must be float, got 'infinite'"):
         ranged(overrides=["detect.threshold=infinite"])
+    # PyYAML reads 1e1 and 2E-1 as text (YAML 1.1 wants 1.0e+1): a float key takes them
+    got = ranged(overrides=["detect.threshold=1e1", "detect.ratios=[2E-1, .5e0]"])
+    assert got.section("detect").threshold == 10.0
+    assert got.section("detect").ratios == (0.2, 0.5)
+    cfg = tmp_path / "exp.yaml"
+    cfg.write_text("detect:\n  min_diameter_px: 5e0\n")
+    assert ranged(files=[cfg]).section("detect").min_diameter_px == 5.0
+    with pytest.raises(ConfigError, match="must be int, got '1e1'"):
+        ranged(overrides=["detect.scales=1e1"])
+    with pytest.raises(ConfigError, match="must be float, got '1e'"):
+        ranged(overrides=["detect.threshold=1e"])
     assert ranged().section("detect").cap is None
     for override, interval in (("detect.min_diameter_px=-5", "(0, inf)"),
                                ("detect.min_diameter_px=0", "(0, inf)"),

@@ -13,6 +13,7 @@ from pipeline.idw import (
     idw_height,
     idw_weights,
     loo_rms,
+    power_grid,
     select_reference,
 )
 from pipeline.selenography import latlon_to_xyz
@@ -179,3 +180,16 @@ def test_loo_curve_equals_idw_height_left_one_out():
     for q, r in zip(grid, curve, strict=True):
         err = h - idw_height(ref, ref, h, p=q, exclude_self=True).h_km
         assert r == np.sqrt(np.mean(err[np.isfinite(err)] ** 2))
+
+
+def test_power_grid_is_rounded_inclusive_and_bounded():
+    assert power_grid(0.5, 6.0, 0.25).tolist() == np.round(np.arange(0.5, 6.01, 0.25), 2).tolist()
+    assert power_grid(0.0, 0.3, 0.1).tolist() == [0.0, 0.1, 0.2, 0.3]  # not 0.30000000000000004
+    assert power_grid(2.0, 2.0, 1.0).tolist() == [2.0]
+    assert power_grid(0.0, 9.999, 0.001).size == 10_000
+    for bad in ((3.0, 1.0, 1.0), (-1.0, 2.0, 1.0), (0.0, np.inf, 1.0), (0.0, 1.0, 0.0),
+                (0.0, 1.0, np.nan)):
+        with pytest.raises(ValueError, match="need 0 <= start <= stop"):
+            power_grid(*bad)
+    with pytest.raises(ValueError, match="makes 1000000001 powers, over 10000"):
+        power_grid(0.0, 1e9, 1.0)  # refused before the 8 GB array is made

@@ -14,6 +14,7 @@ from pipeline.camera import Pose, camera_from_sidecar, project_world
 from pipeline.catalogue import load_catalogue
 from pipeline.config import load_settings, resolve_resource
 from pipeline.dem import open_dem
+from pipeline.errors import ConfigError
 from pipeline.heights_comparison import heights_comparison
 from pipeline.selenography import latlon_to_xyz
 from pipeline.sidecar import load_sidecar
@@ -127,3 +128,9 @@ def test_no_fix_gives_empty_tables(scene):
     finally:
         fix_path.write_text(saved)
     assert _read(out / "heights.csv") == [] and _read(out / "octants.csv") == []
+
+
+def test_preflight_refuses_a_power_grid_that_cannot_be_made():
+    Heights.preflight(HeightsConfig(), None)  # the defaults: 23 powers
+    with pytest.raises(ConfigError, match="heights.p_min/p_max/p_step: .* makes 5500000001 powers"):
+        Heights.preflight(HeightsConfig(p_step=1e-9), None)
