@@ -292,7 +292,8 @@ def run_batch(
     bar = tqdm(total=len(todo), disable=not show_progress, unit="image", desc="batch")
     pending = list(todo)
     while pending:  # a local pool broken by a dead worker is replaced; Dask reschedules itself
-        with make_executor(jobs, dask) as executor:
+        # no more local workers than images: each holds the catalogue and the DEM
+        with make_executor(min(jobs, len(pending)), dask) as executor:
             futures = {executor.submit(process_image, str(p), str(out), list(config_files),
                                        list(overrides), stages_ref, reports): p
                        for p in pending}

@@ -3,11 +3,15 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
 from pipeline.commands._paths import output_folder
 from pipeline.commands.run import add_config_arguments
+
+#: Memory of one batch worker on the sample's catalogue and DEM, MiB (docs/batch.md)
+WORKER_MIB = 465
 
 
 def register(add) -> None:
@@ -55,6 +59,10 @@ def main(args: argparse.Namespace) -> int:
     from pipeline.batch import run_batch
     from pipeline.inputs import expand_inputs
 
+    cpus = os.cpu_count() or 1
+    if args.dask is None and args.jobs > cpus:
+        print(f"selenofix batch: warning: --jobs {args.jobs} is more than this machine's {cpus} "
+              f"CPUs; each worker holds about {WORKER_MIB} MiB", file=sys.stderr)
     images = expand_inputs(args.inputs, unpack_dir=Path(args.out) / ".inputs")
     summary = run_batch(images, out=args.out, config_files=args.config,
                         overrides=args.overrides, jobs=args.jobs, dask=args.dask,

@@ -170,3 +170,20 @@ def test_a_dask_scheduler_that_does_not_answer_writes_nothing(tmp_path, monkeypa
         batch.run_batch(images, out=tmp_path / "out", dask="tcp://127.0.0.1:1",
                         stages_ref=STAGES, show_progress=False)
     assert not (tmp_path / "out").exists()
+
+
+def test_no_more_local_workers_than_images(tmp_path, monkeypatch):
+    from pipeline import batch
+
+    asked = []
+    real = batch.make_executor
+
+    def recording(jobs, dask):
+        asked.append(jobs)
+        return real(jobs, dask)
+
+    monkeypatch.setattr(batch, "make_executor", recording)
+    images = make_archive(tmp_path / "in", 2)
+    summary = batch.run_batch(images, out=tmp_path / "out", jobs=64, stages_ref=STAGES,
+                              show_progress=False, reports=False)
+    assert summary.counts == {"fixed": 2} and asked == [2]
