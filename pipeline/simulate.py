@@ -52,6 +52,11 @@ ALBEDO_FILES = {
     "wac_full": SHARED / "mosaics" / "wac_global.jpg",
 }
 DEFAULT_DEM = DATA / "dem" / "LDEM_4.LBL"
+#: Most rays (pixels x supersample^2) one rendering casts: a 4096 x 4096 frame. Memory grows
+#: about 0.85 GB per million rays (a 2048 x 2048 frame: 3.5 GB peak, measured): about 14 GB.
+MAX_RAYS = 4096 * 4096
+#: Smallest image side the simulator renders, px.
+MIN_SIDE_PX = 8
 TRUTH_SCHEMA = "selenofix.truth/1"
 HIDDEN_COLUMNS = ("lat_deg", "lon_deg", "diameter_km", "u_px", "v_px", "a_px", "b_px",
                   "diameter_px")
@@ -678,6 +683,28 @@ def _pixel_gsd_km(camera, pose: Pose, uv: np.ndarray, radius_km: float) -> np.nd
 
 
 # ----------------------------------------------------------------------------- render
+def check_render_size(width: int, height: int, *, supersample: int = 1) -> None:
+    """Refuse, before any work, an image the simulator cannot render on a workstation.
+
+    Raises
+    ------
+    InputError
+        When a side is under :data:`MIN_SIDE_PX`, the supersampling is under 1, or the rays
+        (``width x height x supersample^2``) are over :data:`MAX_RAYS`.
+    """
+    if int(supersample) < 1:
+        raise InputError(None, f"supersample must be >= 1, got {supersample}")
+    if min(width, height) < MIN_SIDE_PX:
+        raise InputError(None, f"a {width} x {height} px image: the simulator renders sides of "
+                               f"{MIN_SIDE_PX} px or more")
+    rays = width * height * int(supersample) ** 2
+    if rays > MAX_RAYS:
+        raise InputError(None, f"a {width} x {height} px image at supersample {supersample} casts "
+                               f"{rays / 1e6:.0f} M rays, over the simulator's "
+                               f"{MAX_RAYS / 1e6:.1f} M (4096 x 4096; it would need about "
+                               f"{0.85 * rays / 1e6:.0f} GB of memory)")
+
+
 def render_scene(scene: Scene, cfg: SimConfig | None = None, *, camera=None,
                  pose: Pose | None = None, sun: np.ndarray | None = None) -> Rendering:
     """Render one scene.
@@ -711,6 +738,7 @@ def render_scene(scene: Scene, cfg: SimConfig | None = None, *, camera=None,
         tick = now
 
     camera = camera if camera is not None else make_camera(cfg)
+    check_render_size(camera.width, camera.height, supersample=cfg.supersample)
     pose = pose if pose is not None else scene_pose(scene)
     s = np.asarray(sun, dtype=float) if sun is not None else sun_direction(
         scene.lat_deg, scene.lon_deg, scene.sun_elevation_deg, scene.sun_azimuth_deg)
@@ -841,8 +869,6 @@ def render_scene(scene: Scene, cfg: SimConfig | None = None, *, camera=None,
     # --- cast one ray per pixel (or ss x ss per pixel, averaged: anti-aliasing)
     W, H = camera.width, camera.height
     ss = int(cfg.supersample)
-    if ss < 1:
-        raise InputError(None, f"supersample must be >= 1, got {cfg.supersample}")
     sub = (np.arange(ss) + 0.5) / ss
     uu, vv = np.meshgrid((np.arange(W)[:, None] + sub[None, :]).ravel(),
                          (np.arange(H)[:, None] + sub[None, :]).ravel())

@@ -140,6 +140,20 @@ def test_config_and_suite_errors(tmp_path):
         sim.load_suites(bad)
 
 
+def test_an_image_too_large_or_too_small_is_refused_before_any_work():
+    sim.check_render_size(4096, 4096)  # at the limit
+    with pytest.raises(InputError, match="4097 x 4096 px image at supersample 1 casts 17 M"):
+        sim.check_render_size(4097, 4096)
+    sim.check_render_size(8, 8)
+    scene = sim.Scene(lat_deg=0.0, lon_deg=0.0, alt_km=100.0)
+    for cfg, message in ((sim.SimConfig(width=100_000), "casts 102 M rays, over .* 16.8 M"),
+                         (sim.SimConfig(width=2048, height=2048, supersample=3), "38 M rays"),
+                         (sim.SimConfig(width=5), "sides of 8 px or more"),
+                         (sim.SimConfig(supersample=0), "supersample must be >= 1")):
+        with pytest.raises(InputError, match=message):
+            sim.render_scene(scene, cfg)
+
+
 def test_suite_scenes_are_reproducible_and_prefix_stable():
     a, cfg = sim.suite_scenes("oblique", n=3, seed=4)
     b, _ = sim.suite_scenes("oblique", n=5, seed=4)
