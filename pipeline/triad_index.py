@@ -53,6 +53,20 @@ class IndexParams:
     min_ratio_gap: float = 0.03
     max_neighbours: int = 20
 
+    def __post_init__(self):
+        if not 0 <= self.d_min_km <= self.d_max_km:
+            raise ValueError(f"the diameters need 0 <= d_min_km <= d_max_km, got "
+                             f"{self.d_min_km:g}, {self.d_max_km:g}")
+        if not 0 <= self.side_min_km <= self.side_max_km or not self.side_max_km > 0:
+            raise ValueError(f"the sides need 0 <= side_min_km <= side_max_km and side_max_km "
+                             f"> 0, got {self.side_min_km:g}, {self.side_max_km:g}")
+        if not (self.bin_width > 0 and self.min_ratio_gap >= 0):
+            raise ValueError(f"bin_width must be > 0 and min_ratio_gap >= 0, got "
+                             f"{self.bin_width:g}, {self.min_ratio_gap:g}")
+        if self.max_neighbours < 2:
+            raise ValueError(f"max_neighbours must be >= 2 (a triad is a crater and two "
+                             f"neighbours), got {self.max_neighbours}")
+
 
 def triad_invariants(p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Similarity invariants of 2D triangles.
@@ -251,6 +265,9 @@ def build_triad_index(xyz_km, diameter_km, ids=None, *, params: IndexParams = In
     if D.shape != (len(X),):
         raise ValueError(f"diameter_km must be ({len(X)},), got {D.shape}")
     sel = np.flatnonzero((D >= params.d_min_km) & (D <= params.d_max_km))
+    if len(sel) < 3:
+        raise ValueError(f"{len(sel)} craters of {params.d_min_km:g}-{params.d_max_km:g} km: a "
+                         "triad needs 3")
     tree = cKDTree(X[sel])
     # each crater pairs with at most max_neighbours nearest others within side_max_km (this
     # bounds the index where a catalogue is dense; a pair is kept if either end keeps it)
@@ -272,6 +289,9 @@ def build_triad_index(xyz_km, diameter_km, ids=None, *, params: IndexParams = In
     keep = side >= params.side_min_km
     shortest = np.min(np.linalg.norm(p2 - np.roll(p2, 1, axis=1), axis=2), axis=1)
     keep &= shortest >= 0.1 * params.side_min_km
+    if not keep.any():
+        raise ValueError(f"no triad of {len(sel)} craters has a longest side of "
+                         f"{params.side_min_km:g}-{params.side_max_km:g} km")
     tri = np.take_along_axis(tri, order, axis=1)[keep]
     ratios, orient = ratios[keep], orient[keep]
     key = _keys(ratios, orient, params.bin_width)

@@ -26,6 +26,7 @@ import numpy as np
 
 from pipeline.catalogue import load_catalogue
 from pipeline.config import plain_config
+from pipeline.errors import ConfigError
 from pipeline.identification import (
     choose_mode,
     identify_lost,
@@ -150,8 +151,11 @@ def get_index(cfg: IdentifyConfig, cat, cat_path: Path, cache_root: Path, log):
     if path.is_file():
         return load_index(path)
     log.info("building the triad index of %s into %s", cat_path, path)
-    index = build_triad_index(cat.xyz_km, cat.column("diameter_km"), cat.column("id"),
-                              params=params, catalogue_digest=digest)
+    try:
+        index = build_triad_index(cat.xyz_km, cat.column("diameter_km"), cat.column("id"),
+                                  params=params, catalogue_digest=digest)
+    except ValueError as exc:  # the settings select no triads from this catalogue
+        raise ConfigError(cat_path, f"identify.index_*: {exc}") from None
     save_index(index, path)
     return index
 

@@ -32,14 +32,20 @@ def main(args: argparse.Namespace) -> int:
 
     if not str(args.out).endswith(".npz"):
         raise InputError(args.out, "the index file name must end in .npz")
+    try:
+        params = IndexParams(d_min_km=args.d_min_km, d_max_km=args.d_max_km,
+                             side_min_km=args.side_min_km, side_max_km=args.side_max_km,
+                             max_neighbours=args.max_neighbours)
+    except ValueError as exc:
+        raise InputError(None, str(exc)) from None
     cat = load_catalogue(args.catalogue)
-    params = IndexParams(d_min_km=args.d_min_km, d_max_km=args.d_max_km,
-                         side_min_km=args.side_min_km, side_max_km=args.side_max_km,
-                         max_neighbours=args.max_neighbours)
     t0 = time.perf_counter()
     digest = resource_digest(cat.path) if cat.path is not None else ""
-    index = build_triad_index(cat.xyz_km, cat.column("diameter_km"), cat.column("id"),
-                              params=params, catalogue_digest=digest)
+    try:
+        index = build_triad_index(cat.xyz_km, cat.column("diameter_km"), cat.column("id"),
+                                  params=params, catalogue_digest=digest)
+    except ValueError as exc:
+        raise InputError(cat.path, str(exc)) from None
     save_index(index, args.out)
     size = Path(args.out).stat().st_size
     print(f"{len(index)} triads of {index.meta['n_craters']} craters -> {args.out} "

@@ -135,6 +135,18 @@ def test_heights_power_grid_is_checked_before_the_data_are_read(grid, message):
     assert message in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
 
 
+@pytest.mark.parametrize("args, message", [
+    (["--d-min-km", "10", "--d-max-km", "5"], "the diameters need 0 <= d_min_km <= d_max_km"),
+    (["--max-neighbours", "0"], "max_neighbours must be >= 2"),
+    (["--d-min-km", "5000", "--d-max-km", "6000"], "0 craters of 5000-6000 km: a triad needs 3"),
+])
+def test_a_triad_index_that_cannot_be_built_is_refused(tmp_path, args, message):
+    proc = selenofix("catalogue", "build-index", "--out", tmp_path / "i.npz", *args)
+    assert proc.returncode == 2, proc.stderr
+    assert message in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    assert not list(tmp_path.iterdir())
+
+
 def test_status_of_a_non_result_folder(tmp_path):
     proc = selenofix("status", tmp_path)
     assert proc.returncode == 2 and "not a selenofix image result folder" in proc.stderr

@@ -20,6 +20,7 @@ from pipeline.identification import (
     predict_catalogue,
     tilt_hypotheses,
 )
+from pipeline.selenography import latlon_to_xyz
 from pipeline.synthetic_views import (
     intrinsics,
     perturb_pose,
@@ -362,6 +363,22 @@ def test_index_roundtrip_and_version(field, tmp_path):
     (tmp_path / "bad.npz").write_bytes(b"nope")
     with pytest.raises(InputError):
         load_index(tmp_path / "bad.npz")
+
+
+def test_index_parameters_and_catalogues_that_make_no_triads_are_refused(field):
+    xyz, d = field
+    for bad, message in (({"d_min_km": 10.0, "d_max_km": 5.0}, "d_min_km <= d_max_km"),
+                         ({"side_max_km": -5.0}, "side_max_km > 0"),
+                         ({"side_min_km": 80.0}, "side_min_km <= side_max_km"),
+                         ({"max_neighbours": 1}, "max_neighbours must be >= 2"),
+                         ({"bin_width": 0.0}, "bin_width must be > 0")):
+        with pytest.raises(ValueError, match=message):
+            IndexParams(**bad)
+    with pytest.raises(ValueError, match="a triad needs 3"):
+        build_triad_index(xyz, d, params=IndexParams(d_min_km=1e4, d_max_km=1e5))
+    small = latlon_to_xyz(np.array([0.0, 0.1, 0.05]), np.array([0.0, 0.0, 0.12]))  # 3-4 km sides
+    with pytest.raises(ValueError, match="no triad of 3 craters has a longest side of 10-70 km"):
+        build_triad_index(small, np.full(3, 5.0), params=IndexParams())
 
 
 def test_lost_in_space(field):

@@ -65,6 +65,19 @@ def test_lost_mode_is_chosen_and_works(tmp_path):
     assert list((tmp_path / "OUT" / "_cache" / "triad_index").glob("v1-*.npz"))
 
 
+def test_index_settings_that_select_no_triads_are_a_config_error(tmp_path):
+    from pipeline.errors import ConfigError
+
+    make_scene(tmp_path, seed=2, position_sigma_km=100.0, attitude_sigma_deg=180.0,
+               prior_offset_km=[80.0, -60.0, 40.0])
+    ctx = context(tmp_path, Identify, "identify", debug_picture=False, index_d_min_km=1e4,
+                  index_d_max_km=1e5)
+    with pytest.raises(ConfigError, match=r"identify.index_\*: 0 craters of 10000-100000 km"):
+        Identify().run(ctx)
+    assert not (tmp_path / "OUT" / "_cache" / "triad_index").exists() or not list(
+        (tmp_path / "OUT" / "_cache" / "triad_index").glob("*.npz"))
+
+
 def test_no_detections_is_no_fix(tmp_path):
     make_scene(tmp_path, seed=3)
     (tmp_path / "detect" / "craters.csv").write_text(
