@@ -329,4 +329,8 @@ def load_index(path: str | Path) -> TriadIndex:
     if meta.get("version") != INDEX_VERSION:
         raise InputError(path, f"triad index version {meta.get('version')}, "
                                f"expected {INDEX_VERSION}: rebuild it")
-    return TriadIndex(params=IndexParams(**meta["params"]), meta=meta, **arrays)
+    try:
+        params = IndexParams(**meta["params"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise InputError(path, f"triad index with bad parameters ({exc})") from None
+    return TriadIndex(params=params, meta=meta, **arrays)
