@@ -198,6 +198,10 @@ def naive_subset_rss(phi, z, masks, *, weights=None) -> np.ndarray:
 
 
 def fold_ids(n: int, k: int, seed: int) -> np.ndarray:
+    """The fold (0..k-1) of each of ``n`` points, shuffled with ``seed``; ValueError unless
+    ``2 <= k <= n``."""
+    if not 2 <= k <= n:
+        raise ValueError(f"cross-validation needs 2 <= folds <= {n} (the points), got {k}")
     rng = np.random.default_rng(seed)
     return rng.permutation(np.arange(n) % k)
 

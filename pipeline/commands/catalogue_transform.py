@@ -287,14 +287,23 @@ def main(args) -> int:
         raise InputError(None, "--degrees takes 2 and/or 3")
     if not (args.sigma_frac > 0 and math.isfinite(args.sigma_frac)):
         raise InputError(None, "--sigma-frac must be > 0")
+    if args.folds < 2:
+        raise InputError(None, f"--folds must be >= 2, got {args.folds}")
+    if not (args.max_sep > 0 and math.isfinite(args.max_sep)):
+        raise InputError(None, f"--max-sep must be > 0, got {args.max_sep}")
+    if args.min_pairs < 1:
+        raise InputError(None, f"--min-pairs must be >= 1, got {args.min_pairs}")
     need_cat = not (Path(args.source).is_file() and Path(args.reference).is_file())
     cat = load_catalogue(args.catalogue) if need_cat else None
     src = load_positions(args.source, catalogue=cat)
     ref = load_positions(args.reference, catalogue=cat)
-    report, models, (i_src, _) = run_transform(
-        src, ref, how=args.match, max_sep=args.max_sep, sigma_frac=args.sigma_frac,
-        robust=args.robust, degrees=degrees, criterion=args.criterion, folds=args.folds,
-        seed=args.seed, min_pairs=args.min_pairs)
+    try:
+        report, models, (i_src, _) = run_transform(
+            src, ref, how=args.match, max_sep=args.max_sep, sigma_frac=args.sigma_frac,
+            robust=args.robust, degrees=degrees, criterion=args.criterion, folds=args.folds,
+            seed=args.seed, min_pairs=args.min_pairs)
+    except ValueError as exc:  # what these pairs cannot give (more folds than pairs, ...)
+        raise InputError(None, f"{src['name']} -> {ref['name']}: {exc}") from None
     if args.format == "json":
         json.dump(report, sys.stdout, indent=1)
         print()

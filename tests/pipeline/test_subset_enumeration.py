@@ -10,6 +10,7 @@ from pipeline.subset_enumeration import (
     choose_subsets,
     cv_subset_rms,
     enumerate_subsets,
+    fold_ids,
     naive_subset_rss,
 )
 from pipeline.transform import poly_features, poly_terms
@@ -90,3 +91,12 @@ def test_choose_subsets_criteria():
     assert all(len(c) == 6 for c in full)
     with pytest.raises(ValueError):
         choose_subsets(sc, phi, z, np.ones(n), criterion="adjr2")
+
+
+def test_fold_ids_are_balanced_seeded_and_need_two_to_n_folds():
+    f = fold_ids(10, 3, 0)
+    assert sorted(np.bincount(f).tolist()) == [3, 3, 4]
+    np.testing.assert_array_equal(f, fold_ids(10, 3, 0))
+    for k in (0, 1, 11):
+        with pytest.raises(ValueError, match="needs 2 <= folds <= 10"):
+            fold_ids(10, k, 0)

@@ -236,6 +236,10 @@ def test_cli_input_errors(tmp_path):
         assert main(["catalogue", "transform", "nosuchsource", "--to", "lroc"]) == 2
         assert main(["catalogue", "transform", "lroc", "--to", "iau2015",
                      "--degrees", "5"]) == 2
+        for bad_option in (["--folds", "1"], ["--folds", "1000000"], ["--max-sep", "-1"],
+                           ["--min-pairs", "0"]):
+            assert main(["catalogue", "transform", "lroc", "--to", "iau2015",
+                         *bad_option]) == 2, bad_option
 
 
 def test_cli_csv_sources(tmp_path):
