@@ -11,6 +11,7 @@ samples) and ``--truth FILE`` keeps the unperturbed pose beside it.
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 
 import numpy as np
@@ -125,12 +126,16 @@ def main(args: argparse.Namespace) -> int:
     from pipeline.isis import read_cube_geometry
     from pipeline.sidecar import write_json_atomic, write_sidecar
 
-    geo = read_cube_geometry(args.cube)
-    if geo.sun_direction_me is None:
-        raise InputError(args.cube, "cube has no SunPosition table")
     for name in ("position_sigma_km", "attitude_sigma_deg"):
         if not getattr(args, name) > 0:
             raise InputError(None, f"--{name.replace('_', '-')} must be positive")
+    for name in ("perturb_km", "perturb_deg"):
+        if not 0 <= getattr(args, name) < math.inf:
+            raise InputError(None, f"--{name.replace('_', '-')} must be a finite number >= 0, "
+                                   f"got {getattr(args, name)}")
+    geo = read_cube_geometry(args.cube)
+    if geo.sun_direction_me is None:
+        raise InputError(args.cube, "cube has no SunPosition table")
     if args.image is not None:
         w, h = _image_size(args.image)
         camera = geo.camera(width=w, height=h)

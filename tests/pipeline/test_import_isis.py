@@ -74,6 +74,11 @@ def test_import_errors(tmp_path):
     bad.write_text("Object = IsisCube\nEnd_Object\nEnd\n")
     assert cli(["import-isis", str(bad), "--out", str(tmp_path / "x.json")]) == 2
     assert cli(["import-isis", str(CUBE), "--image", str(tmp_path / "no.png")]) == 2
+    for bad_option in (["--perturb-km", "-3"], ["--perturb-deg", "nan"],
+                       ["--perturb-km", "inf"], ["--position-sigma-km", "0"]):
+        out = tmp_path / "p.json"
+        assert cli(["import-isis", str(CUBE), "--out", str(out), *bad_option]) == 2, bad_option
+        assert not out.exists()
 
 
 @pytest.mark.parametrize("n", ["0295", "0296", "0297", "0298"])
