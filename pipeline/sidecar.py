@@ -282,7 +282,33 @@ def write_sidecar(path: str | Path, doc: dict) -> Sidecar:
     Sidecar
         The validated sidecar.
     """
-    plain = json.loads(json.dumps(doc, default=_to_jsonable, allow_nan=False))
-    sidecar = validate_sidecar(plain, path)
+    plain, sidecar = check_sidecar(doc, path)
     write_json_atomic(path, plain)
     return sidecar
+
+
+def check_sidecar(doc: dict, path: str | Path) -> tuple[dict, Sidecar]:
+    """A sidecar document as plain JSON values, validated, without writing it.
+
+    Parameters
+    ----------
+    doc : dict
+        The document (numpy arrays are converted to lists).
+    path : str or Path
+        The file it is for (named in errors).
+
+    Returns
+    -------
+    plain : dict
+    sidecar : Sidecar
+
+    Raises
+    ------
+    InputError
+        When a value is NaN or infinite, or the document is not a valid sidecar.
+    """
+    try:
+        plain = json.loads(json.dumps(doc, default=_to_jsonable, allow_nan=False))
+    except ValueError:
+        raise InputError(path, "a value of the sidecar is NaN or infinite") from None
+    return plain, validate_sidecar(plain, path)

@@ -55,6 +55,9 @@ DEFAULT_DEM = DATA / "dem" / "LDEM_4.LBL"
 #: Most rays (pixels x supersample^2) one rendering casts: a 4096 x 4096 frame. Memory grows
 #: about 0.85 GB per million rays (a 2048 x 2048 frame: 3.5 GB peak, measured): about 14 GB.
 MAX_RAYS = 4096 * 4096
+#: Highest camera altitude the simulator renders, km (the sidecar takes up to 10^6 km from the
+#: centre; from 10^5 km the Moon is a few per cent of a 30 deg field).
+MAX_ALT_KM = 1e5
 #: Smallest image side the simulator renders, px.
 MIN_SIDE_PX = 8
 TRUTH_SCHEMA = "selenofix.truth/1"
@@ -229,8 +232,16 @@ def sun_direction(lat_deg: float, lon_deg: float, elevation_deg: float,
 
 def scene_pose(scene: Scene) -> Pose:
     """True camera pose of a scene: at ``alt_km``, boresight on the target, north up."""
-    if scene.alt_km <= 0:
-        raise InputError(None, f"altitude must be positive, got {scene.alt_km} km")
+    for name in ("lat_deg", "lon_deg", "alt_km", "off_nadir_deg", "look_azimuth_deg",
+                 "roll_deg", "sun_elevation_deg", "sun_azimuth_deg"):
+        if not math.isfinite(getattr(scene, name)):
+            raise InputError(None, f"scene {name} must be a finite number, got "
+                                   f"{getattr(scene, name)}")
+    if not 0 < scene.alt_km <= MAX_ALT_KM:
+        raise InputError(None, f"altitude must be in (0, {MAX_ALT_KM:g}] km, got {scene.alt_km} km")
+    if abs(scene.lat_deg) > 90 or abs(scene.sun_elevation_deg) > 90:
+        raise InputError(None, f"latitude and Sun elevation must be in [-90, 90] deg, got "
+                               f"{scene.lat_deg}, {scene.sun_elevation_deg}")
     if not 0 <= scene.off_nadir_deg < 80:
         raise InputError(None, f"off-nadir angle must be in [0, 80) deg, got {scene.off_nadir_deg}")
     up, north, east = local_axes(scene.lat_deg, scene.lon_deg)
@@ -260,6 +271,10 @@ def scene_pose(scene: Scene) -> Pose:
 
 def make_camera(cfg: SimConfig) -> FrameCamera:
     """The simulated frame camera (square pixels, principal point at the centre)."""
+    if cfg.f_px is not None and not 0 < cfg.f_px < math.inf:
+        raise InputError(None, f"f_px must be a positive focal length, px, got {cfg.f_px}")
+    if not cfg.f_px and not 0 < cfg.fov_deg < 180:
+        raise InputError(None, f"the field of view must be in (0, 180) deg, got {cfg.fov_deg}")
     f = cfg.f_px if cfg.f_px else 0.5 * cfg.width / math.tan(math.radians(0.5 * cfg.fov_deg))
     return FrameCamera(cfg.width, cfg.height, f, f, cfg.width / 2.0, cfg.height / 2.0,
                        k1=cfg.k1, k2=cfg.k2, p1=cfg.p1, p2=cfg.p2)
@@ -1216,11 +1231,13 @@ def write_rendering(r: Rendering, out_dir: str | Path) -> dict:
     ``<id>.truth.json``, ``<id>.truth_craters.csv`` and ``<id>.hidden_craters.csv``; returns
     the paths."""
     from pipeline.imageio import write_png, write_tiff
-    from pipeline.sidecar import write_sidecar
+    from pipeline.sidecar import check_sidecar, write_sidecar
 
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     iid = r.sidecar["image_id"]
+    # the sidecar is checked before any file is written: no image without its sidecar
+    check_sidecar(r.sidecar, out / f"{iid}.json")
+    out.mkdir(parents=True, exist_ok=True)
     if r.image.dtype == np.uint8:
         img_path = out / f"{iid}.png"
         write_png(img_path, r.image)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -138,6 +139,29 @@ def test_config_and_suite_errors(tmp_path):
     bad.write_text("[unclosed\n")
     with pytest.raises(InputError):
         sim.load_suites(bad)
+
+
+def test_a_scene_or_camera_that_cannot_be_rendered_is_refused(rendered, tmp_path):
+    base = {"lat_deg": 0.0, "lon_deg": 0.0, "alt_km": 100.0}
+    for bad, message in (({"alt_km": float("nan")}, "alt_km must be a finite number"),
+                         ({"roll_deg": float("nan")}, "roll_deg must be a finite number"),
+                         ({"alt_km": 1e9}, r"altitude must be in \(0, 100000\] km"),
+                         ({"alt_km": 0.0}, "altitude must be in"),
+                         ({"lat_deg": 95.0}, "latitude and Sun elevation must be in")):
+        with pytest.raises(InputError, match=message):
+            sim.scene_pose(sim.Scene(**{**base, **bad}))
+    for bad, message in (({"fov_deg": 0.0}, "field of view must be in"),
+                         ({"fov_deg": 200.0}, "field of view must be in"),
+                         ({"f_px": -5.0}, "f_px must be a positive")):
+        with pytest.raises(InputError, match=message):
+            sim.make_camera(sim.SimConfig(**bad))
+    # a rendering whose sidecar is refused leaves no file behind (no image without sidecar)
+    _, _, r = rendered
+    bad = dataclasses.replace(r, sidecar={**r.sidecar, "prior": {**r.sidecar["prior"],
+                                                                  "position_km": [1e9, 0, 0]}})
+    with pytest.raises(InputError, match="beyond"):
+        sim.write_rendering(bad, tmp_path / "out")
+    assert not (tmp_path / "out").exists()
 
 
 def test_an_image_too_large_or_too_small_is_refused_before_any_work():
