@@ -171,6 +171,8 @@ class Heights(Stage):
                                              exclude=exclude)
                 except InputError:  # too few reference objects around this point
                     continue
+                except ValueError as exc:  # too many: the radius is too large
+                    raise ConfigError(None, f"heights.radius_r: {exc}") from None
                 if not np.isfinite(res["H_km"]):
                     continue
                 rows.append({

@@ -92,6 +92,11 @@ def main(args) -> int:
     if not (math.isfinite(lat) and math.isfinite(lon)) or abs(lat) > 90:
         raise InputError(None, f"--lat must be in [-90, 90] and --lon finite, got {lat}, {lon}")
     lon = ((lon + 180.0) % 360.0) - 180.0
+    if not (0 < args.lon_limit <= 180 and 0 < args.lat_limit <= 90):
+        raise InputError(None, f"--lon-limit must be in (0, 180] and --lat-limit in (0, 90], got "
+                               f"{args.lon_limit}, {args.lat_limit}")
+    if args.min_ref < 1:
+        raise InputError(None, f"--min-ref must be >= 1, got {args.min_ref}")
     if abs(lon) > args.lon_limit or abs(lat) > args.lat_limit:
         raise InputError(None, f"the point {lat}, {lon} is outside the limits "
                          f"|lat| <= {args.lat_limit}, |lon| <= {args.lon_limit}")
@@ -109,8 +114,11 @@ def main(args) -> int:
     cat = load_catalogue(args.catalogue)
     dem_path = Path(args.dem) if args.dem else DEFAULT_DEM
     dem = open_dem(dem_path)
-    res = heights_comparison(lat, lon, cat, dem, radius_r=args.radius, shape=args.shape,
-                             power=power, p_grid=grid, min_ref=args.min_ref)
+    try:
+        res = heights_comparison(lat, lon, cat, dem, radius_r=args.radius, shape=args.shape,
+                                 power=power, p_grid=grid, min_ref=args.min_ref)
+    except ValueError as exc:  # a selection too large
+        raise InputError(None, f"--radius {args.radius:g}: {exc}") from None
     if args.out:
         _write_selection(Path(args.out), cat, res)
     if args.format == "json":

@@ -123,6 +123,18 @@ def test_a_usage_error_is_one_line_naming_the_command_once(args, line):
     assert proc.stderr.strip() == line
 
 
+@pytest.mark.parametrize("args, message", [
+    (["--radius", "inf"], "51012 catalogue objects within inf R (sphere) of 0.0, 0.0, over 4000"),
+    (["--min-ref", "0"], "--min-ref must be >= 1"),
+    (["--lat-limit", "nan"], "--lat-limit in (0, 90]"),
+])
+def test_heights_options_out_of_range_exit_2(tmp_path, args, message):
+    proc = selenofix("heights", "--lat", "0", "--lon", "0", "--out", tmp_path / "sel.csv", *args)
+    assert proc.returncode == 2, proc.stderr
+    assert message in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "sel.csv").exists()
+
+
 @pytest.mark.parametrize("grid, message", [
     ("0:1e9:1", "makes 1000000001 powers, over 10000"),
     ("0:inf:1", "need 0 <= start <= stop (finite)"),

@@ -134,3 +134,8 @@ def test_preflight_refuses_a_power_grid_that_cannot_be_made():
     Heights.preflight(HeightsConfig(), None)  # the defaults: 23 powers
     with pytest.raises(ConfigError, match="heights.p_min/p_max/p_step: .* makes 5500000001 powers"):
         Heights.preflight(HeightsConfig(p_step=1e-9), None)
+
+
+def test_a_radius_that_selects_too_many_objects_is_a_config_error(scene):
+    with pytest.raises(ConfigError, match="heights.radius_r: .* over 4000"):
+        _run(scene, radius_r=1.5)
