@@ -81,8 +81,9 @@ def cof_from_catalogue(path=None, *, degree: int = 4, bin_deg: float = 5.0) -> d
     from pipeline.harmonics import cell_area_weights, cof_offset, fit_sh_points
     from pipeline.selenography import R_MOON_KM
 
-    if not (0 < bin_deg <= 30) or (180 / bin_deg) % 1:
-        raise InputError(None, f"--bin-deg must divide 180 (e.g. 1, 2, 5), got {bin_deg}")
+    if not (0.1 <= bin_deg <= 30) or (180 / bin_deg) % 1:  # 0.1 deg: 6.5 M cells
+        raise InputError(None, f"--bin-deg must be 0.1..30 and divide 180 (e.g. 1, 2, 5), "
+                               f"got {bin_deg}")
     cat = load_catalogue(path or None)
     lat = cat.column("lat_deg").astype(float)
     lon = cat.column("lon_deg").astype(float)

@@ -142,6 +142,8 @@ def test_cli_cof_json(capsys):
     assert out["method"] == "quadrature"
     assert main(["catalogue", "cof", "--dem", str(REPO / "nope.lbl")]) == 2
     assert main(["catalogue", "cof", "--degree", "0"]) == 2
+    for bad_bin in ("0", "1e-4", "7", "nan"):  # 1e-4 deg bins: a 47 TiB array
+        assert main(["catalogue", "cof", "--catalogue", "--bin-deg", bad_bin]) == 2, bad_bin
 
 
 def test_cli_cof_catalogue(capsys):
