@@ -16,6 +16,10 @@ from pipeline.errors import InputError
 MAX_REF = 4000
 
 
+class SelectionTooLarge(ValueError):
+    """More reference objects around a point than :func:`heights_comparison` takes."""
+
+
 def heights_comparison(lat_deg: float, lon_deg: float, cat, dem, *, radius_r: float = 0.05,
                        shape: str = "sphere", power="auto", p_grid=None, min_ref: int = 3,
                        exclude=(), max_ref: int = MAX_REF):
@@ -48,6 +52,13 @@ def heights_comparison(lat_deg: float, lon_deg: float, cat, dem, *, radius_r: fl
     dict
         ``P, RMS_km, H_N_km, H_km, delta_km, sigma_km, n_ref, octant`` and ``selection``
         (per object: index, distance_km, weight, h_km, h_loo_km), ``p_curve``.
+
+    Raises
+    ------
+    InputError
+        Fewer than ``min_ref`` reference objects around the point.
+    SelectionTooLarge
+        More than ``max_ref``.
     """
     from pipeline.idw import DEFAULT_P_GRID, choose_p_loo, idw_height, idw_weights, loo_rms
     from pipeline.selenography import latlon_to_xyz, octant
@@ -60,7 +71,7 @@ def heights_comparison(lat_deg: float, lon_deg: float, cat, dem, *, radius_r: fl
         raise InputError(None, f"only {len(idx)} catalogue objects within {radius_r} R "
                          f"({shape}) of {lat_deg}, {lon_deg}: need {min_ref}; enlarge --radius")
     if len(idx) > max_ref:
-        raise ValueError(f"{len(idx)} catalogue objects within {radius_r:g} R ({shape}) of "
+        raise SelectionTooLarge(f"{len(idx)} catalogue objects within {radius_r:g} R ({shape}) of "
                          f"{lat_deg}, {lon_deg}, over {max_ref} (the leave-one-out holds every "
                          f"pair): reduce the radius")
     ref = latlon_to_xyz(cat.column("lat_deg")[idx].astype(float),

@@ -25,7 +25,7 @@ from pipeline.camera import Pose, camera_from_sidecar, intersect_dem, rays_world
 from pipeline.catalogue import load_catalogue
 from pipeline.dem import open_dem
 from pipeline.errors import ConfigError, InputError
-from pipeline.heights_comparison import heights_comparison
+from pipeline.heights_comparison import SelectionTooLarge, heights_comparison
 from pipeline.idw import power_grid
 from pipeline.selenography import octant, xyz_to_latlon
 from pipeline.stage import Stage, StageContext
@@ -171,7 +171,7 @@ class Heights(Stage):
                                              exclude=exclude)
                 except InputError:  # too few reference objects around this point
                     continue
-                except ValueError as exc:  # too many: the radius is too large
+                except SelectionTooLarge as exc:  # the radius is too large
                     raise ConfigError(None, f"heights.radius_r: {exc}") from None
                 if not np.isfinite(res["H_km"]):
                     continue

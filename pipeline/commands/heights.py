@@ -86,7 +86,7 @@ def main(args) -> int:
     """Run ``heights``; return 0."""
     from pipeline.catalogue import load_catalogue
     from pipeline.dem import open_dem
-    from pipeline.heights_comparison import heights_comparison
+    from pipeline.heights_comparison import SelectionTooLarge, heights_comparison
 
     lat, lon = args.lat, args.lon
     if not (math.isfinite(lat) and math.isfinite(lon)) or abs(lat) > 90:
@@ -117,7 +117,7 @@ def main(args) -> int:
     try:
         res = heights_comparison(lat, lon, cat, dem, radius_r=args.radius, shape=args.shape,
                                  power=power, p_grid=grid, min_ref=args.min_ref)
-    except ValueError as exc:  # a selection too large
+    except SelectionTooLarge as exc:
         raise InputError(None, f"--radius {args.radius:g}: {exc}") from None
     if args.out:
         _write_selection(Path(args.out), cat, res)

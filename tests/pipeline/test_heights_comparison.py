@@ -7,7 +7,7 @@ import pytest
 from pipeline.catalogue import DEFAULT_CATALOGUE, load_catalogue
 from pipeline.dem import open_dem
 from pipeline.errors import InputError
-from pipeline.heights_comparison import heights_comparison
+from pipeline.heights_comparison import SelectionTooLarge, heights_comparison
 from tests.conftest import REPO
 
 
@@ -23,7 +23,7 @@ def test_a_selection_too_small_or_too_large_is_refused(cat_dem):
     with pytest.raises(InputError, match="need 500; enlarge --radius"):
         heights_comparison(10.0, 20.0, cat, dem, radius_r=0.05, min_ref=500)
     # refused before the leave-one-out's N^2 x 3 array (51,012 objects: 58 GiB) is made
-    with pytest.raises(ValueError, match="51012 catalogue objects within inf R .* over 4000"):
+    with pytest.raises(SelectionTooLarge, match="51012 catalogue objects within inf R .* 4000"):
         heights_comparison(10.0, 20.0, cat, dem, radius_r=float("inf"))
-    with pytest.raises(ValueError, match="over 100"):
+    with pytest.raises(SelectionTooLarge, match="over 100"):
         heights_comparison(10.0, 20.0, cat, dem, radius_r=0.3, max_ref=100)
