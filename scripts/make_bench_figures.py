@@ -65,8 +65,10 @@ def detect_figure(res: dict, path: Path) -> Path:
         if not dd:
             continue
         xs = np.arange(len(dd))
-        a2.plot(xs, [b["recall"] for b in dd], m, label=name)
+        a2.plot(xs, [np.nan if b["recall"] is None else b["recall"] for b in dd], m, label=name)
         for xi, b in zip(xs, dd, strict=True):
+            if b["recall"] is None:  # no truth crater in the bin (a --quick run)
+                continue
             a2.annotate(f"n={b['n_true']}", (xi, b["recall"]), textcoords="offset points",
                         xytext=(4, -12 if key == "lowsun" else 6), fontsize=7)
         a2.set_xticks(xs, [_bin_label(b["dd_min"], b["dd_max"]) for b in dd])

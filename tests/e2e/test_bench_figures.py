@@ -25,3 +25,13 @@ def test_figures_from_the_committed_results(tmp_path):
                  mod.fix_figure(fix, tmp_path / "f.png")):
         data = path.read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000
+
+
+def test_detect_figure_with_an_empty_bin(tmp_path):
+    """A --quick run leaves bins without truth craters: recall null, drawn as a gap."""
+    mod = _module()
+    det = json.loads((REPO / "bench" / "results" / "detect.json").read_text())
+    det["summary"]["lowsun"]["by_depth_ratio"][3].update(n_true=0, recall=None)
+    det["summary"]["simulated"]["bins"][-1].update(n_true=0, recall=None, precision=None)
+    data = mod.detect_figure(det, tmp_path / "d.png").read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n"
