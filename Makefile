@@ -32,13 +32,17 @@ run: $(STAMP)
 test: $(STAMP_TEST)
 	$(BIN)/python -m pytest -q $(PYTEST_ARGS)
 
+# a --quick run writes beside the documented results, not over them
+BENCH_OUT = $(if $(findstring --quick,$(BENCH_ARGS)),bench/results/tmp/quick,bench/results)
+BENCH_FIGURES = $(if $(findstring --quick,$(BENCH_ARGS)),$(BENCH_OUT)/img,docs/img)
+
 bench: $(STAMP_TEST)
-	mkdir -p bench/results
+	mkdir -p $(BENCH_OUT)
 	set -e; for f in bench/bench_*.py; do \
 		name=$$(basename $$f .py); name=$${name#bench_}; \
-		echo "== $$name"; $(BIN)/python $$f --out bench/results/$$name.json $(BENCH_ARGS); \
+		echo "== $$name"; $(BIN)/python $$f --out $(BENCH_OUT)/$$name.json $(BENCH_ARGS); \
 	done
-	$(BIN)/python scripts/make_bench_figures.py
+	$(BIN)/python scripts/make_bench_figures.py --results $(BENCH_OUT) --out $(BENCH_FIGURES)
 
 lint: $(STAMP_TEST)
 	$(BIN)/ruff check .

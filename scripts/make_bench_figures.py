@@ -10,10 +10,12 @@
   wrong-fix criteria (10 GSD, 5 sigma), from ``bench/results/fix.json``.
 
     python scripts/make_bench_figures.py     # after make bench (or its two benchmarks)
+    python scripts/make_bench_figures.py --results DIR --out DIR   # e.g. a --quick run's
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 from pathlib import Path
@@ -122,20 +124,25 @@ def fix_figure(res: dict, path: Path) -> Path:
     return path
 
 
-def main() -> int:
-    OUT.mkdir(parents=True, exist_ok=True)
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--results", type=Path, default=RESULTS, help="folder of the results files")
+    ap.add_argument("--out", type=Path, default=OUT, help="folder of the figures")
+    args = ap.parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
     made = []
-    det = RESULTS / "detect.json"
+    det = args.results / "detect.json"
     if det.is_file():
-        made.append(detect_figure(json.loads(det.read_text()), OUT / "detect_recall.png"))
-    fix = RESULTS / "fix.json"
+        made.append(detect_figure(json.loads(det.read_text()), args.out / "detect_recall.png"))
+    fix = args.results / "fix.json"
     if fix.is_file():
-        made.append(fix_figure(json.loads(fix.read_text()), OUT / "fix_sigma_vs_error.png"))
+        made.append(fix_figure(json.loads(fix.read_text()), args.out / "fix_sigma_vs_error.png"))
     if not made:
-        print(f"{RESULTS}: no detect.json or fix.json (run make bench first)", file=sys.stderr)
+        print(f"{args.results}: no detect.json or fix.json (run make bench first)",
+              file=sys.stderr)
         return 2
     for p in made:
-        print(p.relative_to(REPO))
+        print(p)
     return 0
 
 
