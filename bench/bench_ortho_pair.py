@@ -86,8 +86,13 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default=str(ROOT / "bench" / "results" / "ortho_pair.json"))
     ap.add_argument("--quick", action="store_true", help="the 0297/0298 pair only")
-    ap.add_argument("--figure", default=str(ROOT / "docs" / "img" / "ortho_pair.png"))
+    ap.add_argument("--figure", default=None,
+                    help="the overlap figure (default docs/img/ortho_pair.png; with --quick "
+                         "beside --out)")
     args = ap.parse_args(argv)
+    if args.figure is None:
+        args.figure = (Path(args.out).with_suffix(".png") if args.quick
+                       else ROOT / "docs" / "img" / "ortho_pair.png")
     frames = FRAMES[2:] if args.quick else FRAMES
     dem = open_dem(ROOT / "data" / "dem" / "LDEM_4.LBL")
     res = {"cell_m": CELL_M, "frames": list(frames), "pairs": {}}
