@@ -94,12 +94,13 @@ def _read_csv(path: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(fh))
 
 
-def _latest(image_dir: Path, stage: str) -> Path | None:
-    for d in sorted(image_dir.glob(f"[0-9][0-9]_{stage}")):
-        link = d / "latest"
-        if link.exists():
-            return link.resolve()
-    return None
+def _run_stage(image_dir: Path, run: dict, stage: str) -> Path | None:
+    """The folder of ``stage`` that the last run used (``run.json``'s ``stages``), None when
+    that run did not reach it; not the stage's ``latest``, which may be an earlier run's (a
+    run stopped at detect leaves the last full run's identify and resect as latest)."""
+    vkey = (run.get("stages") or {}).get(stage)
+    found = sorted(image_dir.glob(f"[0-9][0-9]_{stage}/{vkey}")) if vkey else []
+    return found[0] if found and found[0].is_dir() else None
 
 
 def _table(rows: list[dict[str, Any]], columns: list[str] | None = None) -> str:
@@ -237,9 +238,9 @@ def write_image_report(image_dir: str | Path) -> Path:
 
     # the image with detections, matches and residuals
     img, _ = read_image(run["image"])
-    detect = _latest(image_dir, "detect")
-    identify = _latest(image_dir, "identify")
-    resect = _latest(image_dir, "resect")
+    detect = _run_stage(image_dir, run, "detect")
+    identify = _run_stage(image_dir, run, "identify")
+    resect = _run_stage(image_dir, run, "resect")
     craters = _read_csv(detect / "craters.csv") if detect else []
     matches = _read_csv(identify / "matches.csv") if identify else []
     residuals = _read_csv(resect / "residuals.csv") if resect else []
@@ -347,7 +348,7 @@ def write_image_report(image_dir: str | Path) -> Path:
         parts.append(f"<p>No position is claimed{reason}.</p>")
 
     # heights
-    heights = _latest(image_dir, "heights")
+    heights = _run_stage(image_dir, run, "heights")
     octants = _read_csv(heights / "octants.csv") if heights else []
     points = _read_csv(heights / "heights.csv") if heights else []
     parts.append("<h2>Heights (seed Table 2, per octant)</h2>")
