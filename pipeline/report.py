@@ -94,11 +94,28 @@ def _read_csv(path: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(fh))
 
 
-def _run_stage(image_dir: Path, run: dict, stage: str) -> Path | None:
-    """The folder of ``stage`` that the last run used (``run.json``'s ``stages``), None when
-    that run did not reach it; not the stage's ``latest``, which may be an earlier run's (a
-    run stopped at detect leaves the last full run's identify and resect as latest)."""
-    vkey = (run.get("stages") or {}).get(stage)
+def _shown_stages(run: dict, fix: dict) -> tuple[dict, str | None]:
+    """The stage folders (``{stage: "v<version>-<key>"}``) a report shows, and why the fix is
+    not shown (None when it is).
+
+    The last run's stages (``run.json``), completed by those of ``fix.json`` when the fix
+    agrees with every stage that run computed (a run stopped at detect with the same
+    settings keeps the fix); when it does not, the fix is an earlier run's and is not shown.
+    Not the stages' ``latest`` folders, which may be an earlier run's.
+    """
+    run_stages = run.get("stages") or {}
+    fix_stages = fix.get("stages") or {}
+    differ = [k for k, v in run_stages.items() if k in fix_stages and fix_stages[k] != v]
+    if differ:
+        k = differ[0]
+        return dict(run_stages), (f"fix.json is an earlier run's (its {k} {fix_stages[k]}, this "
+                                  f"run's {run_stages[k]}): run the image through resect")
+    return {**fix_stages, **run_stages}, None
+
+
+def _run_stage(image_dir: Path, stages: dict, stage: str) -> Path | None:
+    """The folder ``stages[stage]`` of ``stage``, None when absent."""
+    vkey = stages.get(stage)
     found = sorted(image_dir.glob(f"[0-9][0-9]_{stage}/{vkey}")) if vkey else []
     return found[0] if found and found[0].is_dir() else None
 
@@ -229,6 +246,9 @@ def write_image_report(image_dir: str | Path) -> Path:
     run = read_json(image_dir / "run.json")
     fix_path = image_dir / "fix.json"
     fix = read_json(fix_path) if fix_path.is_file() else {}
+    stages, stale = _shown_stages(run, fix)
+    if stale:
+        fix = {"reason": stale}
     image_id = run["image_id"]
     parts = [f"<h1>selenofix report: {html.escape(image_id)}</h1>"]
     status = fix.get("status", "partial")
@@ -238,9 +258,9 @@ def write_image_report(image_dir: str | Path) -> Path:
 
     # the image with detections, matches and residuals
     img, _ = read_image(run["image"])
-    detect = _run_stage(image_dir, run, "detect")
-    identify = _run_stage(image_dir, run, "identify")
-    resect = _run_stage(image_dir, run, "resect")
+    detect = _run_stage(image_dir, stages, "detect")
+    identify = _run_stage(image_dir, stages, "identify")
+    resect = _run_stage(image_dir, stages, "resect")
     craters = _read_csv(detect / "craters.csv") if detect else []
     matches = _read_csv(identify / "matches.csv") if identify else []
     residuals = _read_csv(resect / "residuals.csv") if resect else []
@@ -348,7 +368,7 @@ def write_image_report(image_dir: str | Path) -> Path:
         parts.append(f"<p>No position is claimed{reason}.</p>")
 
     # heights
-    heights = _run_stage(image_dir, run, "heights")
+    heights = _run_stage(image_dir, stages, "heights")
     octants = _read_csv(heights / "octants.csv") if heights else []
     points = _read_csv(heights / "heights.csv") if heights else []
     parts.append("<h2>Heights (seed Table 2, per octant)</h2>")
