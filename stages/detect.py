@@ -148,7 +148,10 @@ class Detect(Stage):
             view["sun_azimuth_deg"] = az
         else:
             view = _detection_view(img, valid, meta, cfg, ctx)
-        if not valid.any():
+        if min(img.shape) < max(16, 2 * cfg.min_diameter_px):  # (the detector's own limit)
+            craters = Craters.empty(f"image too small ({img.shape[1]} x {img.shape[0]} px) "
+                                    f"for craters of {cfg.min_diameter_px:g} px and more")
+        elif not valid.any():
             craters = Craters.empty(_no_valid_pixel(meta))
         elif az is None or el is None or not math.isfinite(az):
             craters = Craters.empty("the Sun's direction in the image is unknown (prior pose)")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import shutil
 from pathlib import Path
 
@@ -69,6 +70,24 @@ def test_bad_image_ends_no_fix(tmp_path, kind):
         assert "image is saturated (100 % of the raw pixels at the maximum)" in res.reason
     rows, _ = _rows(tmp_path / "out")
     assert rows == []
+
+
+def test_tiny_image_ends_no_fix_naming_its_size(tmp_path):
+    path = tmp_path / "TINY.png"
+    cv2.imwrite(str(path), (np.random.default_rng(2).random((8, 8)) * 255).astype(np.uint8))
+    sidecar = {
+        "schema": "selenofix.image/1", "image_id": "TINY", "time_utc": "2020-01-01T00:00:00Z",
+        "camera": {"model": "pinhole", "width": 8, "height": 8, "fx": 50.0, "fy": 50.0,
+                   "cx": 4.0, "cy": 4.0},
+        "prior": {"frame": "MOON_ME", "position_km": [1850.0, 0.0, 0.0],
+                  "position_sigma_km": 5.0, "attitude_sigma_deg": 1.0,
+                  "cam_from_world_rotation": [[0, 1, 0], [0, 0, -1], [-1, 0, 0]]},
+        "sun": {"frame": "MOON_ME", "direction": [1, 0, 0]}}
+    path.with_suffix(".json").write_text(json.dumps(sidecar))
+    res = run_image(path, settings=_settings(), out_dir=tmp_path / "out",
+                    stages=[Correct, Detect])
+    assert res.status == "no_fix"
+    assert "image too small (8 x 8 px) for craters of 6 px and more" in res.reason
 
 
 def test_oblique_simulated_frame_is_rectified(tmp_path):
