@@ -71,9 +71,9 @@ def heights_comparison(lat_deg: float, lon_deg: float, cat, dem, *, radius_r: fl
         raise InputError(None, f"only {len(idx)} catalogue objects within {radius_r} R "
                          f"({shape}) of {lat_deg}, {lon_deg}: need {min_ref}; enlarge --radius")
     if len(idx) > max_ref:
-        raise SelectionTooLarge(f"{len(idx)} catalogue objects within {radius_r:g} R ({shape}) of "
-                         f"{lat_deg}, {lon_deg}, over {max_ref} (the leave-one-out holds every "
-                         f"pair): reduce the radius")
+        raise SelectionTooLarge(f"{len(idx)} catalogue objects within {radius_r:g} R ({shape}) "
+                                f"of {lat_deg}, {lon_deg}, over {max_ref} (the leave-one-out "
+                                "holds every pair): reduce the radius")
     ref = latlon_to_xyz(cat.column("lat_deg")[idx].astype(float),
                         cat.column("lon_deg")[idx].astype(float))
     h = h_all[idx]

@@ -22,7 +22,7 @@ import numpy as np
 from pipeline.atomic import atomic_write
 from pipeline.config import PROJECT_ROOT
 from pipeline.errors import InputError
-from pipeline.run_folders import read_json
+from pipeline.run_folders import read_json, stage_dir
 from pipeline.sidecar import write_json_atomic
 
 MOSAIC = PROJECT_ROOT / "data" / "albedo" / "wac_global_2560.jpg"
@@ -111,13 +111,6 @@ def _shown_stages(run: dict, fix: dict) -> tuple[dict, str | None]:
         return dict(run_stages), (f"fix.json is an earlier run's (its {k} {fix_stages[k]}, this "
                                   f"run's {run_stages[k]}): run the image through resect")
     return {**fix_stages, **run_stages}, None
-
-
-def _run_stage(image_dir: Path, stages: dict, stage: str) -> Path | None:
-    """The folder ``stages[stage]`` of ``stage``, None when absent."""
-    vkey = stages.get(stage)
-    found = sorted(image_dir.glob(f"[0-9][0-9]_{stage}/{vkey}")) if vkey else []
-    return found[0] if found and found[0].is_dir() else None
 
 
 def _table(rows: list[dict[str, Any]], columns: list[str] | None = None) -> str:
@@ -258,9 +251,9 @@ def write_image_report(image_dir: str | Path) -> Path:
 
     # the image with detections, matches and residuals
     img, _ = read_image(run["image"])
-    detect = _run_stage(image_dir, stages, "detect")
-    identify = _run_stage(image_dir, stages, "identify")
-    resect = _run_stage(image_dir, stages, "resect")
+    detect = stage_dir(image_dir, "detect", stages.get("detect"))
+    identify = stage_dir(image_dir, "identify", stages.get("identify"))
+    resect = stage_dir(image_dir, "resect", stages.get("resect"))
     craters = _read_csv(detect / "craters.csv") if detect else []
     matches = _read_csv(identify / "matches.csv") if identify else []
     residuals = _read_csv(resect / "residuals.csv") if resect else []
@@ -368,7 +361,7 @@ def write_image_report(image_dir: str | Path) -> Path:
         parts.append(f"<p>No position is claimed{reason}.</p>")
 
     # heights
-    heights = _run_stage(image_dir, stages, "heights")
+    heights = stage_dir(image_dir, "heights", stages.get("heights"))
     octants = _read_csv(heights / "octants.csv") if heights else []
     points = _read_csv(heights / "heights.csv") if heights else []
     parts.append("<h2>Heights (seed Table 2, per octant)</h2>")

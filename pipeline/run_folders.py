@@ -37,24 +37,31 @@ def read_json(path: Path) -> dict:
         raise InputError(path, f"cannot read ({type(exc).__name__})") from None
 
 
+def stage_dir(image_dir: Path, stage: str, vkey: str | None) -> Path | None:
+    """The folder ``OUT/<image_id>/NN_<stage>/<vkey>`` (``vkey``: ``v<version>-<key>``, as
+    ``run.json`` and ``fix.json`` name it), None when there is none."""
+    found = sorted(image_dir.glob(f"[0-9][0-9]_{stage}/{vkey}")) if vkey else []
+    return found[0] if found and found[0].is_dir() else None
+
+
 def resect_dir(image_dir: Path, fix: dict) -> Path:
     """The resect stage folder that produced ``fix`` (its ``stages.resect`` version-key),
     refused when a file in it changed since the stage wrote it."""
     from pipeline.store import changed_outputs, read_manifest
 
     vkey = (fix.get("stages") or {}).get("resect")
-    found = sorted(image_dir.glob(f"*_resect/{vkey}")) if vkey else []
-    if not found:
+    found = stage_dir(image_dir, "resect", vkey)
+    if found is None:
         raise InputError(image_dir / "fix.json", f"names resect result {vkey!r}, not found")
     try:
-        changed = changed_outputs(found[0], read_manifest(found[0]))
+        changed = changed_outputs(found, read_manifest(found))
     except (OSError, ValueError) as exc:
-        raise InputError(found[0] / "manifest.json", f"cannot read ({type(exc).__name__})") \
+        raise InputError(found / "manifest.json", f"cannot read ({type(exc).__name__})") \
             from None
     if changed:
-        raise InputError(found[0] / changed[0], "changed since stage resect wrote it (rerun "
-                                                "the image)")
-    return found[0]
+        raise InputError(found / changed[0], "changed since stage resect wrote it (rerun "
+                                             "the image)")
+    return found
 
 
 def checked_input(manifest: dict, name: str, manifest_path: Path) -> Path:

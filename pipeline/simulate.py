@@ -1231,12 +1231,13 @@ def write_rendering(r: Rendering, out_dir: str | Path) -> dict:
     ``<id>.truth.json``, ``<id>.truth_craters.csv`` and ``<id>.hidden_craters.csv``; returns
     the paths."""
     from pipeline.imageio import write_png, write_tiff
-    from pipeline.sidecar import check_sidecar, write_sidecar
+    from pipeline.sidecar import check_sidecar, write_json_atomic
 
     out = Path(out_dir)
     iid = r.sidecar["image_id"]
     # the sidecar is checked before any file is written: no image without its sidecar
-    check_sidecar(r.sidecar, out / f"{iid}.json")
+    side = out / f"{iid}.json"
+    plain_sidecar, _ = check_sidecar(r.sidecar, side)
     out.mkdir(parents=True, exist_ok=True)
     if r.image.dtype == np.uint8:
         img_path = out / f"{iid}.png"
@@ -1244,8 +1245,7 @@ def write_rendering(r: Rendering, out_dir: str | Path) -> dict:
     else:
         img_path = out / f"{iid}.tif"
         write_tiff(img_path, r.image)
-    side = out / f"{iid}.json"
-    write_sidecar(side, r.sidecar)
+    write_json_atomic(side, plain_sidecar)
     truth_path = out / f"{iid}.truth.json"
     truth_path.write_bytes(_json_bytes(r.truth))
     csv_path = out / f"{iid}.truth_craters.csv"

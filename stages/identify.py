@@ -180,8 +180,6 @@ class Identify(Stage):
     def preflight(cls, config: IdentifyConfig, sidecar) -> None:
         """A prebuilt triad index named by ``index_path`` exists."""
         if config.index_path and not Path(config.index_path).is_file():
-            from pipeline.errors import ConfigError
-
             raise ConfigError(config.index_path, "identify.index_path: triad index not found")
 
     def run(self, ctx: StageContext) -> Outcome | None:
