@@ -44,6 +44,7 @@ from pipeline.camera import (  # noqa: E402
     project_world,
     rays_world,
 )
+from pipeline.config import DEFAULT_DEM  # noqa: E402
 from pipeline.isis import geometry_from_isd, read_cube_geometry  # noqa: E402
 
 
@@ -87,7 +88,7 @@ def bench_apollo(n: int, repeat: int) -> dict:
 def bench_intersect(n_side: int, repeat: int) -> dict:
     from pipeline.dem import open_dem
 
-    dem = open_dem(REPO / "data" / "dem" / "LDEM_4.LBL")
+    dem = open_dem(DEFAULT_DEM)
     geo = read_cube_geometry(REPO / "data" / "isis" / "AS15-M-0297_crop.cub")
     cam = geo.camera(width=1012, height=1012)
     g = np.linspace(0, 1012, n_side)

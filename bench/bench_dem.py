@@ -26,6 +26,7 @@ from scipy.interpolate import RegularGridInterpolator
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from pipeline.config import DEFAULT_DEM  # noqa: E402
 from pipeline.dem import open_dem  # noqa: E402
 from pipeline.selenography import latlon_to_xyz, xyz_to_latlon  # noqa: E402
 
@@ -71,7 +72,7 @@ def main(argv=None) -> int:
     sizes = [10_000, 100_000, 1_000_000] if args.quick else [10_000, 1_000_000, 10_000_000]
     repeats = 3 if args.quick else 5
     t0 = time.perf_counter()
-    dem = open_dem(REPO / "data" / "dem" / "LDEM_4.LBL")
+    dem = open_dem(DEFAULT_DEM)
     t_open = time.perf_counter() - t0
     baseline = scipy_baseline(dem)
     rng = np.random.default_rng(args.seed)

@@ -34,6 +34,7 @@ sys.path.insert(0, str(ROOT))
 
 from pipeline.camera import Pose, camera_from_sidecar  # noqa: E402
 from pipeline.cli import main as cli  # noqa: E402
+from pipeline.config import DEFAULT_DEM  # noqa: E402
 from pipeline.dem import open_dem  # noqa: E402
 from pipeline.imageio import read_image  # noqa: E402
 from pipeline.ortho import map_grid_for, orthorectify, overlap_shift  # noqa: E402
@@ -94,7 +95,7 @@ def main(argv=None) -> int:
         args.figure = (Path(args.out).with_suffix(".png") if args.quick
                        else ROOT / "docs" / "img" / "ortho_pair.png")
     frames = FRAMES[2:] if args.quick else FRAMES
-    dem = open_dem(ROOT / "data" / "dem" / "LDEM_4.LBL")
+    dem = open_dem(DEFAULT_DEM)
     res = {"cell_m": CELL_M, "frames": list(frames), "pairs": {}}
     with tempfile.TemporaryDirectory() as tmp:
         runs = Path(tmp)

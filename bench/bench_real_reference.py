@@ -34,6 +34,7 @@ sys.path.insert(0, str(REPO))
 from pipeline import simulate as sim  # noqa: E402
 from pipeline.apollo_metric import AlphaCube  # noqa: E402
 from pipeline.camera import Pose, camera_from_sidecar  # noqa: E402
+from pipeline.config import DEFAULT_DEM  # noqa: E402
 from pipeline.dem import open_dem  # noqa: E402
 from pipeline.imageio import read_image  # noqa: E402
 from pipeline.mosaic_registration import pose_from_mosaic, render_mosaic_drape  # noqa: E402
@@ -186,7 +187,7 @@ def main(argv=None) -> int:
     bands = BANDS[1:2] if a.quick else BANDS
     mosaics = ["wac"] + ([] if a.quick or not sim.ALBEDO_FILES["wac_full"].exists()
                          else ["wac_full"])
-    dem = open_dem(REPO / "data/dem/LDEM_4.LBL")
+    dem = open_dem(DEFAULT_DEM)
     tmp = Path(tempfile.mkdtemp(prefix="bench_ref_"))
     t0 = time.perf_counter()
     try:

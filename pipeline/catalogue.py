@@ -26,6 +26,7 @@ import pyarrow.parquet as pq
 from matplotlib.path import Path as MplPath
 from scipy.spatial import cKDTree
 
+from pipeline.config import DEFAULT_CATALOGUE
 from pipeline.errors import InputError
 from pipeline.selenography import (
     R_MOON_KM,
@@ -49,7 +50,6 @@ SCHEMA = "selenofix.catalogue/1"
 METADATA_KEY = "selenofix.catalogue"
 
 #: The shipped catalogue, relative to the repository root.
-DEFAULT_CATALOGUE = Path(__file__).resolve().parents[1] / "data" / "catalogue" / "unified.parquet"
 
 #: Columns every catalogue has, with their kind: "f" float, "i" integer, "s" string.
 REQUIRED_COLUMNS: dict[str, str] = {

@@ -57,6 +57,11 @@ class DemConfig:
     RANGES: ClassVar[dict[str, str]] = {"lon_limit_deg": "(0, 180]", "lat_limit_deg": "(0, 90]"}
 
 
+#: The default DEM and catalogue of a run (the configuration's defaults, in the project).
+DEFAULT_DEM = PROJECT_ROOT / DemConfig.path
+DEFAULT_CATALOGUE = PROJECT_ROOT / CatalogueConfig.path
+
+
 #: Sections that every configuration has, beside one per stage.
 CORE_SECTIONS: dict[str, type] = {
     "body": BodyConfig,

@@ -40,6 +40,7 @@ from skimage.measure import EllipseModel
 from pipeline import crater_profile as cp
 from pipeline import render
 from pipeline.camera import FrameCamera, Pose, project_world, rays_world
+from pipeline.config import DEFAULT_DEM
 from pipeline.errors import InputError
 from pipeline.selenography import R_MOON_KM, latlon_to_xyz, wrap_lon_deg, xyz_to_latlon
 
@@ -51,7 +52,6 @@ ALBEDO_FILES = {
     "wac": DATA / "albedo" / "wac_global_2560.jpg",
     "wac_full": SHARED / "mosaics" / "wac_global.jpg",
 }
-DEFAULT_DEM = DATA / "dem" / "LDEM_4.LBL"
 #: Most rays (pixels x supersample^2) one rendering casts: a 4096 x 4096 frame. Memory grows
 #: about 0.85 GB per million rays (a 2048 x 2048 frame: 3.5 GB peak, measured): about 14 GB.
 MAX_RAYS = 4096 * 4096

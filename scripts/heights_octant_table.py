@@ -15,7 +15,7 @@ import argparse
 import numpy as np
 
 from pipeline.catalogue import load_catalogue
-from pipeline.commands.heights import DEFAULT_DEM
+from pipeline.config import DEFAULT_DEM
 from pipeline.dem import open_dem
 from pipeline.errors import InputError
 from pipeline.heights_comparison import heights_comparison

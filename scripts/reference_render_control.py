@@ -32,6 +32,7 @@ from bench_real_reference import sample_pose as pose_of  # noqa: E402
 from pipeline import simulate as sim  # noqa: E402
 from pipeline.apollo_metric import AlphaCube  # noqa: E402
 from pipeline.camera import camera_from_sidecar  # noqa: E402
+from pipeline.config import DEFAULT_DEM  # noqa: E402
 from pipeline.dem import open_dem  # noqa: E402
 from pipeline.mosaic_registration import pose_from_mosaic, render_mosaic_drape  # noqa: E402
 from pipeline.selenography import xyz_to_latlon  # noqa: E402
@@ -74,7 +75,7 @@ def main(argv=None) -> int:
     ap.add_argument("--image", default="AS15-M-0297")
     ap.add_argument("--albedo", nargs="+", default=["clementine", "wac_full"])
     a = ap.parse_args(argv)
-    dem = open_dem(REPO / "data/dem/LDEM_4.LBL")
+    dem = open_dem(DEFAULT_DEM)
     for albedo in a.albedo:
         for r in control(a.image, albedo, dem):
             print(f"{a.image} albedo {albedo:10s} band {r['band_px']}: registered - rendered "

@@ -16,10 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.config import DEFAULT_DEM
 from pipeline.errors import InputError
-
-#: Default DEM, relative to the repository root.
-DEFAULT_DEM = Path(__file__).resolve().parents[2] / "data" / "dem" / "LDEM_4.LBL"
 
 #: Seed Table 1 (Andreev & Nefedyev 2020), km, in the seed's labels (d_xi, d_eta, d_zeta);
 #: by the values these are the ME (x, y, z) components: see docs/catalogue-science.md.

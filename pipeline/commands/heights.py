@@ -20,9 +20,8 @@ import numpy as np
 
 from pipeline.atomic import atomic_write
 from pipeline.commands._paths import output_file
+from pipeline.config import DEFAULT_DEM
 from pipeline.errors import InputError
-
-DEFAULT_DEM = Path(__file__).resolve().parents[2] / "data" / "dem" / "LDEM_4.LBL"
 
 
 def register(add) -> None:

@@ -10,6 +10,7 @@ import rasterio
 
 from pipeline.camera import Pose, camera_from_sidecar
 from pipeline.cli import main as cli
+from pipeline.config import DEFAULT_DEM
 from pipeline.dem import open_dem
 from pipeline.imageio import read_image
 from pipeline.ortho import map_grid_for, orthorectify, overlap_shift
@@ -37,7 +38,7 @@ def test_ortho_geotiff_and_two_frames_line_up(two_fixed_runs, repo_root, tmp_pat
         assert 0.4 < np.isfinite(a).mean() < 0.8  # the frame, turned in its bounding box
     # 0298 onto 0297's grid, each with its fix: the fixes agree to a fraction of a cell
     # (measured 0.34 cells of 176 m, response 0.92); with the SPICE poses 1.9 cells (0.31)
-    dem = open_dem(repo_root / "data" / "dem" / "LDEM_4.LBL")
+    dem = open_dem(DEFAULT_DEM)
     out = {}
     for pose_from in ("fix", "spice"):
         ca, pa, ia = _frame(repo_root, runs, "AS15-M-0297", pose_from)

@@ -11,6 +11,7 @@ import rasterio.warp
 from affine import Affine
 from rasterio.crs import CRS
 
+from pipeline.config import DEFAULT_DEM
 from pipeline.dem import file_digest, lunar_geographic_crs, open_dem
 from pipeline.errors import InputError
 
@@ -216,8 +217,8 @@ def test_digest(tmp_path):
 
 # ------------------------------------------------------------------ real data
 @pytest.fixture(scope="module")
-def ldem(repo_root):
-    return open_dem(repo_root / "data" / "dem" / "LDEM_4.LBL")
+def ldem():
+    return open_dem(DEFAULT_DEM)
 
 
 def test_ldem4_known_values(ldem, repo_root):

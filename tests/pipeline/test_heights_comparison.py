@@ -5,15 +5,15 @@ from __future__ import annotations
 import pytest
 
 from pipeline.catalogue import DEFAULT_CATALOGUE, load_catalogue
+from pipeline.config import DEFAULT_DEM
 from pipeline.dem import open_dem
 from pipeline.errors import InputError
 from pipeline.heights_comparison import SelectionTooLarge, heights_comparison
-from tests.conftest import REPO
 
 
 @pytest.fixture(scope="module")
 def cat_dem():
-    return load_catalogue(DEFAULT_CATALOGUE), open_dem(REPO / "data" / "dem" / "LDEM_4.LBL")
+    return load_catalogue(DEFAULT_CATALOGUE), open_dem(DEFAULT_DEM)
 
 
 def test_a_selection_too_small_or_too_large_is_refused(cat_dem):

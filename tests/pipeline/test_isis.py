@@ -16,6 +16,7 @@ from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 from pipeline.camera import Pose, footprint, project_world, rays_world
+from pipeline.config import DEFAULT_DEM
 from pipeline.errors import InputError
 from pipeline.isis import (
     geometry_from_isd,
@@ -105,7 +106,7 @@ def test_full_frame_footprint_matches_isis_camstats(name):
 
     geo = read_cube_geometry(CUBES[name])
     cam = geo.camera(width=1012, height=1012)
-    dem = open_dem(REPO / "data" / "dem" / "LDEM_4.LBL")
+    dem = open_dem(DEFAULT_DEM)
     latlon, _ = footprint(cam, geo.pose, dem=dem, n_edge=32)
     st = SUMMARY[f"{name}_crop.cub"]["camera_statistics_full_frame"]
     assert latlon[:, 0].min() == pytest.approx(st["Latitude"]["Minimum"], abs=0.01)

@@ -10,9 +10,9 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from pipeline import mosaic_registration as mr
-from pipeline import simulate as sim
 from pipeline.apollo_metric import AlphaCube
 from pipeline.camera import Pose, camera_from_sidecar
+from pipeline.config import DEFAULT_DEM
 from pipeline.dem import open_dem
 
 
@@ -28,7 +28,7 @@ def apollo(repo_root):
     cam = camera_from_sidecar(side["camera"]).for_rendering(AlphaCube.full_frame(n, n))
     pose = Pose.from_center(np.array(truth["cam_from_world_rotation"]),
                             np.array(truth["position_km"]))
-    return cam, pose, np.array(side["sun"]["direction"]), open_dem(repo_root / sim.DEFAULT_DEM), n
+    return cam, pose, np.array(side["sun"]["direction"]), open_dem(DEFAULT_DEM), n
 
 
 def test_register_homography_recovers_a_known_shift():

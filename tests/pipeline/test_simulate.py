@@ -11,6 +11,7 @@ import pytest
 
 from pipeline import simulate as sim
 from pipeline.camera import project_world
+from pipeline.config import DEFAULT_DEM
 from pipeline.errors import InputError
 from pipeline.selenography import R_MOON_KM, latlon_to_xyz
 
@@ -284,7 +285,7 @@ def test_cross_source_duplicates_keep_the_priority_source():
 def test_bicubic_dem_passes_through_the_cells_and_across_the_poles():
     from pipeline.dem import open_dem
 
-    path = str(sim.DEFAULT_DEM)
+    path = str(DEFAULT_DEM)
     dem = open_dem(path)
     lat_c, lon_c, z = dem.grid()
     rng = np.random.default_rng(0)

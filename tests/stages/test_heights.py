@@ -12,7 +12,7 @@ import pytest
 
 from pipeline.camera import Pose, camera_from_sidecar, project_world
 from pipeline.catalogue import load_catalogue
-from pipeline.config import load_settings, resolve_resource
+from pipeline.config import DEFAULT_DEM, load_settings, resolve_resource
 from pipeline.dem import open_dem
 from pipeline.errors import ConfigError
 from pipeline.heights_comparison import heights_comparison
@@ -86,7 +86,7 @@ def test_points_land_on_their_craters_and_heights_match_direct_computation(scene
     out = _run(scene)
     rows = _read(out / "heights.csv")
     assert len(rows) == len(scene["rows"])
-    cat, dem = scene["cat"], open_dem(resolve_resource("data/dem/LDEM_4.LBL"))
+    cat, dem = scene["cat"], open_dem(DEFAULT_DEM)
     lat_c = cat.column("lat_deg")[scene["rows"]]
     lon_c = cat.column("lon_deg")[scene["rows"]]
     for r in rows:
