@@ -49,8 +49,6 @@ __all__ = [
 SCHEMA = "selenofix.catalogue/1"
 METADATA_KEY = "selenofix.catalogue"
 
-#: The shipped catalogue, relative to the repository root.
-
 #: Columns every catalogue has, with their kind: "f" float, "i" integer, "s" string.
 REQUIRED_COLUMNS: dict[str, str] = {
     "id": "s", "source": "s", "source_id": "s", "lat_deg": "f", "lon_deg": "f",
