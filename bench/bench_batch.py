@@ -26,7 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.batch import read_index, run_batch
+from pipeline.run.batch import run_batch
+from pipeline.run.batch_index import read_index
 
 ROOT = Path(__file__).resolve().parents[1]
 STABLE = ("image_id", "status", "reason", "stages")
@@ -35,10 +36,10 @@ STABLE = ("image_id", "status", "reason", "stages")
 def render_archive(n: int, seed: int) -> Path:
     """Render (or reuse) the archive suite into bench/results/tmp/."""
     folder = ROOT / "bench" / "results" / "tmp" / f"archive-{seed}-{n}"
-    from pipeline.simulate import suite_is_current
+    from pipeline.simulate.simulate import suite_is_current
 
     if not suite_is_current(folder / "index.json", n=n):
-        subprocess.run([sys.executable, "-m", "pipeline.cli", "simulate", "suite", "archive",
+        subprocess.run([sys.executable, "-m", "pipeline.cli.main", "simulate", "suite", "archive",
                         "--n", str(n), "--seed", str(seed), "--out", str(folder)], check=True,
                        stdout=subprocess.DEVNULL)
     return folder
@@ -82,7 +83,7 @@ def stage_breakdown(out: Path) -> dict[str, dict[str, float]]:
 _TIMED = """
 import json, resource, sys, time
 from pathlib import Path
-from pipeline.batch import run_batch
+from pipeline.run.batch import run_batch
 images = [Path(p) for p in json.loads(sys.argv[1])]
 t0 = time.perf_counter()
 s = run_batch(images, out=sys.argv[2], jobs=int(sys.argv[3]), show_progress=False,
@@ -109,7 +110,7 @@ def timed_batch(images, out: Path, jobs: int) -> dict:
 def killed_and_resumed(images, out: Path, ref_rows, jobs: int) -> dict:
     if out.exists():
         shutil.rmtree(out)
-    code = ("import sys, json; from pathlib import Path; from pipeline.batch import run_batch; "
+    code = ("import sys, json; from pathlib import Path; from pipeline.run.batch import run_batch; "
             "run_batch([Path(p) for p in json.loads(sys.argv[1])], out=sys.argv[2], "
             f"jobs={jobs}, show_progress=False, reports=False)")
     proc = subprocess.Popen([sys.executable, "-c", code, json.dumps([str(p) for p in images]),

@@ -36,7 +36,8 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from pipeline.camera import (  # noqa: E402
+from pipeline.core.config import DEFAULT_DEM  # noqa: E402
+from pipeline.geometry.camera import (  # noqa: E402
     FrameCamera,
     Pose,
     intersect_dem,
@@ -44,8 +45,7 @@ from pipeline.camera import (  # noqa: E402
     project_world,
     rays_world,
 )
-from pipeline.config import DEFAULT_DEM  # noqa: E402
-from pipeline.isis import geometry_from_isd, read_cube_geometry  # noqa: E402
+from pipeline.io.isis import geometry_from_isd, read_cube_geometry  # noqa: E402
 
 
 def _best(fn, repeat: int) -> float:
@@ -86,7 +86,7 @@ def bench_apollo(n: int, repeat: int) -> dict:
 
 
 def bench_intersect(n_side: int, repeat: int) -> dict:
-    from pipeline.dem import open_dem
+    from pipeline.geometry.dem import open_dem
 
     dem = open_dem(DEFAULT_DEM)
     geo = read_cube_geometry(REPO / "data" / "isis" / "AS15-M-0297_crop.cub")
@@ -97,7 +97,7 @@ def bench_intersect(n_side: int, repeat: int) -> dict:
     t_dem = _best(lambda: intersect_dem(o, d, dem), repeat)
     t_sph = _best(lambda: intersect_sphere(o, d), repeat)
     X = intersect_dem(o, d, dem)
-    from pipeline.selenography import xyz_to_latlon
+    from pipeline.geometry.selenography import xyz_to_latlon
 
     lat, lon, h = xyz_to_latlon(X)
     Xs = intersect_sphere(o, d)

@@ -7,7 +7,7 @@ Usage::
 On the shipped catalogue (``data/catalogue/unified.parquet``) and on a synthetic one of
 2,000,000 craters uniform on the sphere (heights uniform in -5..5 km, seeded), for each shape
 (sphere, cube) and radius (0.01, 0.05, 0.1 R), the same random centres (uniform on the
-sphere, seeded) are answered by :meth:`pipeline.catalogue.Catalogue.select` and by a scan
+sphere, seeded) are answered by :meth:`pipeline.catalogue.catalogue.Catalogue.select` and by a scan
 of every centre (``|d|^2 <= r^2`` / ``max|d_i| <= r`` over the whole array, then
 ``flatnonzero``); both answers are checked to be identical. Reported per case: the median
 time per query of each, the speed-up ratio (scan / tree), the median number selected.
@@ -30,8 +30,8 @@ import scipy
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from pipeline.catalogue import Catalogue, load_catalogue  # noqa: E402
-from pipeline.selenography import R_MOON_KM, latlon_to_xyz  # noqa: E402
+from pipeline.catalogue.catalogue import Catalogue, load_catalogue  # noqa: E402
+from pipeline.geometry.selenography import R_MOON_KM, latlon_to_xyz  # noqa: E402
 
 RADII_R = (0.01, 0.05, 0.1)
 

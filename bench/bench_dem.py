@@ -26,9 +26,9 @@ from scipy.interpolate import RegularGridInterpolator
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from pipeline.config import DEFAULT_DEM  # noqa: E402
-from pipeline.dem import open_dem  # noqa: E402
-from pipeline.selenography import latlon_to_xyz, xyz_to_latlon  # noqa: E402
+from pipeline.core.config import DEFAULT_DEM  # noqa: E402
+from pipeline.geometry.dem import open_dem  # noqa: E402
+from pipeline.geometry.selenography import latlon_to_xyz, xyz_to_latlon  # noqa: E402
 
 
 def scipy_baseline(dem):

@@ -35,13 +35,13 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from pipeline.camera import Pose, camera_from_sidecar  # noqa: E402
-from pipeline.detect_eval import (  # noqa: E402
+from pipeline.evaluate.detect_eval import (  # noqa: E402
     pooled_rate_ci,
     project_craters,
     score,
     sun_frame_offsets,
 )
+from pipeline.geometry.camera import Pose, camera_from_sidecar  # noqa: E402
 
 FULL = {"maria": 6, "highlands": 6, "oblique": 4}
 QUICK = {"maria": 1, "highlands": 1}
@@ -63,7 +63,7 @@ FIT = [False]  # --fit-confidence: every detection (min_confidence 0) with its f
 
 
 def settings():
-    from pipeline.config import load_settings
+    from pipeline.core.config import load_settings
     from stages.correct import Correct
     from stages.detect import Detect
 
@@ -72,7 +72,7 @@ def settings():
 
 
 def run_pipeline(image: Path, out: Path):
-    from pipeline.runner import run_image
+    from pipeline.run.runner import run_image
     from stages.correct import Correct
     from stages.detect import Detect
 
@@ -97,8 +97,8 @@ def baseline(cor: Path, *, min_diameter_px=6.0, max_diameter_px=400.0):
     """skimage blob_log on the inverted corrected image; returns uv (raw ~ corrected), d, s."""
     from skimage.feature import blob_log
 
-    from pipeline.correction import grid_corrected_to_raw
-    from pipeline.imageio import read_image
+    from pipeline.correct.correction import grid_corrected_to_raw
+    from pipeline.io.imageio import read_image
 
     img, _ = read_image(cor / "corrected.tif")
     small = cv2.resize(img, (img.shape[1] // 2, img.shape[0] // 2), interpolation=cv2.INTER_AREA)
@@ -130,7 +130,7 @@ def sim_truth(folder: Path, iid: str):
     others = [c for c in tr["craters"] if not c["visible"]]
     o_uv = np.array([[c["u_px"], c["v_px"]] for c in others]).reshape(-1, 2)
     o_d = np.array([c["diameter_px"] for c in others])
-    from pipeline.selenography import latlon_to_xyz
+    from pipeline.geometry.selenography import latlon_to_xyz
 
     hid = tr.get("hidden_craters") or []
     hfile = tr.get("hidden_craters_file")
@@ -144,7 +144,7 @@ def sim_truth(folder: Path, iid: str):
         lon = np.array([h["lon_deg"] for h in hid])
         dk = np.array([h["diameter_km"] for h in hid])
         # on the rendered surface: the DEM height (a sphere would shift oblique projections)
-        from pipeline.dem import open_dem
+        from pipeline.geometry.dem import open_dem
 
         dem_name = (tr.get("surface") or {}).get("dem") or "LDEM_4.LBL"
         dem = open_dem(REPO / "data" / "dem" / dem_name)
@@ -161,7 +161,7 @@ def real_truth(iid: str, reference: str = "truth"):
     """Catalogue craters in the footprint of a real frame, projected with a reference pose:
     ``truth`` (the ISIS SPICE pose) or ``wac_reference`` (the frame registered to the WAC
     mosaic, docs/real-frames.md)."""
-    from pipeline.catalogue import load_catalogue
+    from pipeline.catalogue.catalogue import load_catalogue
 
     sc = json.loads((REPO / "sample_images" / f"{iid}.json").read_text())
     tr = json.loads((REPO / "sample_images" / f"{iid}.{reference}.json").read_text())
@@ -177,7 +177,7 @@ def real_truth(iid: str, reference: str = "truth"):
 
 def similarity_residual(det_uv, det_d, t_uv, t_d):
     """Median centre error after a RANSAC 2-D similarity between matches (pose error out)."""
-    from pipeline.crater_detection import match_craters
+    from pipeline.detect.crater_detection import match_craters
 
     p = match_craters(det_uv, det_d, t_uv, t_d)
     p = p[t_d[p[:, 1]] >= 10] if len(p) else p
@@ -301,8 +301,8 @@ def aggregate(rows):
 def current_suite(suite: str, *, n: int, seed: int, folder: Path, suites_path=None,
                   overrides=None) -> list[dict]:
     """The index rows of a rendered suite in ``folder``, rendered again when absent or made
-    by another simulator (:func:`pipeline.simulate.suite_is_current`)."""
-    from pipeline.simulate import render_suite, suite_is_current
+    by another simulator (:func:`pipeline.simulate.simulate.suite_is_current`)."""
+    from pipeline.simulate.simulate import render_suite, suite_is_current
 
     index = folder / "index.json"
     if not suite_is_current(index, n=n, suites_path=suites_path):
@@ -329,7 +329,7 @@ def run_simulated(folder: Path, row: dict, suite: str, cache: Path) -> dict:
     base = score(b_uv, b_d, t_uv, t_d, extra_uv=x_uv, extra_d=x_d)
     fit = None
     if FIT[0]:
-        from pipeline.detect_eval import detection_labels
+        from pipeline.evaluate.detect_eval import detection_labels
 
         lab, _ = detection_labels(uv, d, t_uv, t_d, extra_uv=x_uv, extra_d=x_d)
         X = confidence_features_of_run(cor.parent.parent / "02_detect" / info["_dir"],
@@ -352,8 +352,8 @@ def run_simulated(folder: Path, row: dict, suite: str, cache: Path) -> dict:
 
 
 def confidence_features_of_run(det_dir: Path, amplitude_ref: float):
-    """Design matrix of :func:`pipeline.crater_detection.rim_confidence` from a craters.csv."""
-    from pipeline.crater_detection import confidence_features
+    """Design matrix of :func:`pipeline.detect.crater_detection.rim_confidence` from a craters.csv."""
+    from pipeline.detect.crater_detection import confidence_features
 
     rows = list(csv.DictReader(open(det_dir / "craters.csv")))
 
@@ -370,15 +370,15 @@ def confidence_features_of_run(det_dir: Path, amplitude_ref: float):
 
 
 def fit_confidence(rows) -> dict:
-    """Refit :data:`pipeline.crater_detection.CONFIDENCE_WEIGHTS` on these frames' detections.
+    """Refit :data:`pipeline.detect.crater_detection.CONFIDENCE_WEIGHTS` on these frames' detections.
 
     ``rows`` are results of :func:`run_simulated` of a run at ``min_confidence`` 0 (the
     ``--fit-confidence`` mode): every detection of at least 10 px, labelled 1 when it
     matches a visible catalogue crater or a hidden (distractor) one one-to-one
-    (:func:`pipeline.detect_eval.detection_labels`, as :func:`pipeline.detect_eval.score`).
+    (:func:`pipeline.evaluate.detect_eval.detection_labels`, as :func:`pipeline.evaluate.detect_eval.score`).
     """
-    from pipeline.crater_detection import CONFIDENCE_FEATURES, CONFIDENCE_WEIGHTS
-    from pipeline.detect_eval import fit_logistic
+    from pipeline.detect.crater_detection import CONFIDENCE_FEATURES, CONFIDENCE_WEIGHTS
+    from pipeline.evaluate.detect_eval import fit_logistic
 
     X = np.concatenate([r["_fit"][0] for r in rows])
     lab = np.concatenate([r["_fit"][1] for r in rows])

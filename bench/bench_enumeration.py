@@ -10,10 +10,10 @@ there, else a seeded synthetic pair of the same size. For the degree-2 (T = 10 t
 subsets) and degree-3 (T = 20 terms, 1,048,576 subsets) pools of monomials, three responses
 (dx, dy, dz):
 
-* ``tree``: :func:`pipeline.subset_enumeration.enumerate_subsets` (Gram matrix once, then one rank-1
+* ``tree``: :func:`pipeline.science.subset_enumeration.enumerate_subsets` (Gram matrix once, then one rank-1
   Schur update per subset, batched with numpy), all 2^T subsets;
 * ``naive``: one weighted ``numpy.linalg.lstsq`` on the N x k design per subset
-  (:func:`pipeline.subset_enumeration.naive_subset_rss`), timed on a random sample of subsets and
+  (:func:`pipeline.science.subset_enumeration.naive_subset_rss`), timed on a random sample of subsets and
   extrapolated to 2^T;
 * ``gram_solve``: a smarter loop, ``numpy.linalg.solve`` on the k x k Gram sub-matrix per
   subset (Python loop), sampled and extrapolated likewise.
@@ -37,17 +37,17 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from pipeline.selenography import R_MOON_KM, latlon_to_xyz  # noqa: E402
-from pipeline.subset_enumeration import enumerate_subsets, naive_subset_rss  # noqa: E402
-from pipeline.transform import poly_features, prior_weights  # noqa: E402
+from pipeline.geometry.selenography import R_MOON_KM, latlon_to_xyz  # noqa: E402
+from pipeline.science.subset_enumeration import enumerate_subsets, naive_subset_rss  # noqa: E402
+from pipeline.science.transform import poly_features, prior_weights  # noqa: E402
 
 
 def load_pairs(seed: int):
     """(y, x, w, description): real Head -> Salamuniccar pairs, or a synthetic stand-in."""
     cat_path = REPO / "data" / "catalogue" / "unified.parquet"
     if cat_path.is_file():
-        from pipeline.catalogue import load_catalogue
-        from pipeline.commands.catalogue_transform import load_positions, match_pairs
+        from pipeline.catalogue.catalogue import load_catalogue
+        from pipeline.cli.commands.catalogue_transform import load_positions, match_pairs
 
         cat = load_catalogue(cat_path)
         src = load_positions("head2010", catalogue=cat)

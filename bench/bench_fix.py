@@ -59,22 +59,22 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from pipeline.catalogue import load_catalogue  # noqa: E402
-from pipeline.identification import identify_lost, identify_tracking  # noqa: E402
-from pipeline.resection import (  # noqa: E402
-    crlb_pose,
-    integrity_checks,
-    project_points,
-    rotation_angle_deg,
-)
-from pipeline.selenography import R_MOON_KM  # noqa: E402
-from pipeline.synthetic_views import (  # noqa: E402
+from pipeline.catalogue.catalogue import load_catalogue  # noqa: E402
+from pipeline.evaluate.synthetic_views import (  # noqa: E402
     intrinsics,
     perturb_pose,
     synthetic_view,
     view_pose,
 )
-from pipeline.triad_index import IndexParams, build_triad_index  # noqa: E402
+from pipeline.geometry.selenography import R_MOON_KM  # noqa: E402
+from pipeline.identify.identification import identify_lost, identify_tracking  # noqa: E402
+from pipeline.identify.triad_index import IndexParams, build_triad_index  # noqa: E402
+from pipeline.resect.resection import (  # noqa: E402
+    crlb_pose,
+    integrity_checks,
+    project_points,
+    rotation_angle_deg,
+)
 
 W = H = 1012
 F_PX = 672.2
@@ -215,7 +215,7 @@ def _summary(rows):
 
 def _identify_cfg():
     """The configured ``identify`` section: the suites run with the stage's own settings."""
-    from pipeline.config import load_settings
+    from pipeline.run.registry import load_settings
 
     return load_settings().section("identify")
 
@@ -324,9 +324,10 @@ def resect_direct(run_dir: Path, image_path: Path, meta_path: Path, out_dir: Pat
     """
     import dataclasses
 
-    from pipeline.config import load_settings, resolve_resource
-    from pipeline.sidecar import load_sidecar
-    from pipeline.stage import StageContext
+    from pipeline.core.config import resolve_resource
+    from pipeline.io.sidecar import load_sidecar
+    from pipeline.run.registry import load_settings
+    from pipeline.run.stage import StageContext
     from stages.resect import Resect
 
     settings = load_settings()
@@ -356,8 +357,8 @@ def spice_residuals(run_dir: Path, image_id: str, camera, R, C, sun_azimuth_deg:
     common shift plus a common height of the catalogue centres (km): the systematic pattern
     that no pose fitted to the same craters can show in its own residuals.
     """
-    from pipeline.camera import Pose, project_world
-    from stages._fix_inputs import read_craters, read_matches
+    from pipeline.geometry.camera import Pose, project_world
+    from pipeline.io.stagefiles import read_craters, read_matches
 
     uv, dpx = read_craters(_latest_file(run_dir, "02_detect", "craters.csv"))
     rows, ids, inl = read_matches(_latest_file(run_dir, "03_identify", "matches.csv"))
@@ -420,9 +421,9 @@ def suite_apollo(position_km=10.0, attitude_deg=1.0, seed=0, n_draws: int = 5,
     random direction with that sigma, and its attitude is unknown: a uniformly random
     rotation, sigma 180 deg. Stage ``detect`` then takes the Sun's azimuth from the image.
     Only the default and uncapped resects are run."""
-    from pipeline.camera import camera_from_sidecar
-    from pipeline.cli import main as cli_main
-    from pipeline.runner import run_image  # noqa: F401  (fails early when absent)
+    from pipeline.cli.main import main as cli_main
+    from pipeline.geometry.camera import camera_from_sidecar
+    from pipeline.run.runner import run_image  # noqa: F401  (fails early when absent)
 
     rows = []
     tmp = Path(tempfile.mkdtemp(prefix="bench_fix_"))
@@ -606,7 +607,7 @@ def suite_simulated_lost(name: str, n: int, seed: int, cache: Path, *, position_
     deg), on the first ``n`` renders of suite ``name`` already in ``cache/img`` (the
     ``simulated_*`` suites render them); resect under ``LOST_VARIANTS``; error against the
     simulator's truth."""
-    from pipeline.cli import main as cli_main
+    from pipeline.cli.main import main as cli_main
 
     img = Path(cache) / "img"
     pngs = sorted(img.glob(f"{name}-{seed}-*.png"))[:n]
@@ -669,13 +670,13 @@ def simulator_error_model(truth_files, *, rim_rel: float = 0.03, rim_max_km: flo
     of its rendered rim plane (the radial point projecting to the truth's ``u_px, v_px``)
     minus the catalogue's ``h_km`` (``dh``), then that minus the mean model
     ``min(rim_rel D, rim_max_km)``; and the truth rim-ellipse centre minus the predicted one
-    (projected centre + :func:`pipeline.resection.rim_centre_offset_px`), in km on the ground
+    (projected centre + :func:`pipeline.resect.resection.rim_centre_offset_px`), in km on the ground
     per axis. With ``runs`` (the runs of those images): detected minus truth ellipse centre
     of identify's inliers, per detected diameter bin (the detection noise)."""
     import csv
 
-    from pipeline.resection import rim_centre_offset_px
-    from stages._fix_inputs import read_craters, read_matches
+    from pipeline.io.stagefiles import read_craters, read_matches
+    from pipeline.resect.resection import rim_centre_offset_px
 
     cat = load_catalogue(REPO / "data" / "catalogue" / "unified.parquet")
     where = {c: k for k, c in enumerate(cat.column("id"))}
@@ -756,8 +757,8 @@ def suite_simulated(names, n: int, seed: int, cache: Path | None = None) -> dict
 
     ``cache``: a folder that keeps the renders (``img/``) and the runs (``out/``) between calls
     (rendering costs ~5 s per image); without it a temporary folder is used."""
-    from pipeline.cli import main as cli_main
-    from pipeline.simulate import suite_is_current
+    from pipeline.cli.main import main as cli_main
+    from pipeline.simulate.simulate import suite_is_current
 
     root = Path(cache) if cache else Path(tempfile.mkdtemp(prefix="bench_fix_sim_"))
     rows = {k: [] for k in SIM_VARIANTS}

@@ -4,7 +4,7 @@ frames, pair by pair.
 Each of AS15-M-0295..0298 is run through resect with the 2 GSD sigma cap lifted (the cap
 refuses 0295, 0296 and 0298 by 16-51 m, docs/real-frames.md; what is measured here is the
 estimate, not the declaration). Each consecutive pair is orthorectified onto the first
-frame's map grid (``pipeline.ortho``, LDEM_4 heights, cells of 176 m) with four poses in
+frame's map grid (``pipeline.geometry.ortho``, LDEM_4 heights, cells of 176 m) with four poses in
 turn: the crater fixes, the ISIS SPICE poses (0295/0296: 0297's extrapolated), the
 WAC-registered references, and the sidecar priors. The shift of the second ortho against
 the first in their overlap is measured by phase correlation of the band-passed images
@@ -32,12 +32,12 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from pipeline.camera import Pose, camera_from_sidecar  # noqa: E402
-from pipeline.cli import main as cli  # noqa: E402
-from pipeline.config import DEFAULT_DEM  # noqa: E402
-from pipeline.dem import open_dem  # noqa: E402
-from pipeline.imageio import read_image  # noqa: E402
-from pipeline.ortho import map_grid_for, orthorectify, overlap_shift  # noqa: E402
+from pipeline.cli.main import main as cli  # noqa: E402
+from pipeline.core.config import DEFAULT_DEM  # noqa: E402
+from pipeline.geometry.camera import Pose, camera_from_sidecar  # noqa: E402
+from pipeline.geometry.dem import open_dem  # noqa: E402
+from pipeline.geometry.ortho import map_grid_for, orthorectify, overlap_shift  # noqa: E402
+from pipeline.io.imageio import read_image  # noqa: E402
 
 FRAMES = ("AS15-M-0295", "AS15-M-0296", "AS15-M-0297", "AS15-M-0298")
 POSES = ("fix", "spice", "wac_reference", "prior")

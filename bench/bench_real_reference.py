@@ -3,7 +3,7 @@
 For AS15-M-0295..0298: the LROC WAC mosaic draped on LOLA is rendered through the frame's
 camera model at the ISIS SPICE pose (0295/0296: 0297's, extrapolated along the orbit,
 ``sample_images/README.md``), the frame is registered to it (ECC homography,
-band-passed), the ties give a pose (``pipeline.mosaic_registration``); then the drape is
+band-passed), the ties give a pose (``pipeline.evaluate.mosaic_registration``); then the drape is
 rendered again at that pose and registered once more (the second pass shows the first was
 converged). The spread over four pass bands and two copies of the mosaic is the reference's
 own repeatability. The crater fix of the whole pipeline (default configuration, the sample
@@ -31,13 +31,13 @@ from scipy.spatial.transform import Rotation
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from pipeline import simulate as sim  # noqa: E402
-from pipeline.apollo_metric import AlphaCube  # noqa: E402
-from pipeline.camera import Pose, camera_from_sidecar  # noqa: E402
-from pipeline.config import DEFAULT_DEM  # noqa: E402
-from pipeline.dem import open_dem  # noqa: E402
-from pipeline.imageio import read_image  # noqa: E402
-from pipeline.mosaic_registration import pose_from_mosaic, render_mosaic_drape  # noqa: E402
+from pipeline.core.config import DEFAULT_DEM  # noqa: E402
+from pipeline.evaluate.mosaic_registration import pose_from_mosaic, render_mosaic_drape  # noqa: E402
+from pipeline.geometry.apollo_metric import AlphaCube  # noqa: E402
+from pipeline.geometry.camera import Pose, camera_from_sidecar  # noqa: E402
+from pipeline.geometry.dem import open_dem  # noqa: E402
+from pipeline.io.imageio import read_image  # noqa: E402
+from pipeline.simulate import simulate as sim  # noqa: E402
 
 IMAGES = ("AS15-M-0295", "AS15-M-0296", "AS15-M-0297", "AS15-M-0298")
 BANDS = ((1.0, 8.0), (2.0, 10.0), (3.0, 20.0), (1.0, 30.0))
@@ -68,7 +68,7 @@ def sample_pose(iid: str, kind: str) -> Pose:
 
 def crater_fix(iid: str, out: Path, extra: list[str]) -> dict:
     """The pipeline's fix of a sample frame (its sidecar's prior)."""
-    from pipeline.cli import main as cli_main
+    from pipeline.cli.main import main as cli_main
 
     code = cli_main(["run", str(REPO / "sample_images" / f"{iid}.png"), "--out", str(out),
                      "--to", "resect", "--no-report", "--quiet", *extra])
@@ -157,14 +157,14 @@ def run_image(iid: str, *, bands, mosaics, dem, tmp: Path) -> dict:
 
 def write_reference(row: dict, mosaic: str, bands) -> Path:
     """The reference pose as a ``selenofix.truth/1`` file beside the sample frame."""
-    from pipeline.atomic import atomic_write
+    from pipeline.io.atomic import atomic_write
 
     iid, ref = row["image_id"], row["reference"]
     truth = json.loads((REPO / "sample_images" / f"{iid}.truth.json").read_text())
     doc = {"schema": truth["schema"], "image_id": iid, "frame": "MOON_ME",
            "position_km": ref["C_km"], "cam_from_world_rotation": ref["R"],
            "source": {"pose_source": "LROC WAC mosaic draped on LOLA LDEM_4, ECC registration "
-                                     "(pipeline/mosaic_registration.py, "
+                                     "(pipeline/evaluate/mosaic_registration.py, "
                                      "bench/bench_real_reference.py --write-reference)",
                       "mosaic": Path(sim.ALBEDO_FILES[mosaic]).name,
                       "bands_px": [list(b) for b in bands], "grid_px": N_PX,

@@ -9,8 +9,8 @@ Measures, on one core (BLAS/OpenMP threads set to 1 unless the environment says 
   (``tile=0``) versus the two-level march with tile maxima (``tile=8``), same rays, same
   heightfield (the speed-up ratio, and the largest difference of the hit points);
 * truth versus rendered rim: the rim locus seen in the ray-cast range image fitted with an
-  ellipse against the truth ellipse (:func:`pipeline.simulate.rim_locus_offsets`), px;
-* truth versus the picture: craters found by :func:`pipeline.crater_detection.detect_craters`
+  ellipse against the truth ellipse (:func:`pipeline.simulate.simulate.rim_locus_offsets`), px;
+* truth versus the picture: craters found by :func:`pipeline.detect.crater_detection.detect_craters`
   in the rendered image, matched to the visible truth craters, centre offsets in px.
 """
 
@@ -32,8 +32,8 @@ import numpy as np  # noqa: E402
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from pipeline import render  # noqa: E402
-from pipeline import simulate as sim  # noqa: E402
+from pipeline.simulate import render  # noqa: E402
+from pipeline.simulate import simulate as sim  # noqa: E402
 
 SCENES = {
     "nadir_low_sun": sim.Scene(lat_deg=-22.0, lon_deg=15.5, alt_km=90.0, sun_elevation_deg=12.0,
@@ -53,7 +53,7 @@ def stats(values) -> dict:
 
 
 def detector_offsets(r: sim.Rendering) -> dict:
-    from pipeline.crater_detection import detect_craters, match_craters
+    from pipeline.detect.crater_detection import detect_craters, match_craters
 
     vis = [c for c in r.craters if c["visible"] and c["rim_visible_fraction"] > 0.9
            and 8.0 <= c["diameter_px"] <= 0.5 * r.image.shape[0]]

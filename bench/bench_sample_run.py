@@ -57,7 +57,7 @@ def main(argv=None) -> int:
     ap.add_argument("--image", default="sample_images/AS15-M-0297.png")
     args = ap.parse_args(argv)
     rounds = 1 if args.quick else args.rounds
-    cli = [sys.executable, "-m", "pipeline.cli"]
+    cli = [sys.executable, "-m", "pipeline.cli.main"]
     image = Path(args.image)
     rows = []
     for r in range(rounds):

@@ -1,6 +1,6 @@
 """The Sun's azimuth from the image alone (lost in space): accuracy and time.
 
-``pipeline.crater_detection.estimate_sun_azimuth`` as stage ``detect`` runs it when the
+``pipeline.detect.crater_detection.estimate_sun_azimuth`` as stage ``detect`` runs it when the
 attitude is unknown, on the corrected frames of
 
 * the four real Apollo 15 frames (``sample_images``; stage ``correct`` is run here), and
@@ -40,8 +40,8 @@ VARIANTS = {"axis": {}, "12_azimuths": {"axis_min_coherence": float("inf")}}
 def rendered(suite: str, n: int, cache: Path) -> list[Path]:
     """The first ``n`` renders of ``suite`` (seed 0) in ``cache/img``, rendered there when
     they are missing or from an older simulator (as ``bench_fix.py`` does)."""
-    from pipeline.cli import main as cli_main
-    from pipeline.simulate import suite_is_current
+    from pipeline.cli.main import main as cli_main
+    from pipeline.simulate.simulate import suite_is_current
 
     img = cache / "img"
     pngs = sorted(img.glob(f"{suite}-0-*.png"))[:n]
@@ -57,7 +57,7 @@ def corrected_frames(n: int, tmp: Path, cache: Path) -> list[tuple[str, Path]]:
     """(image id, folder of its current ``correct`` result) for the real frames (corrected
     into ``tmp``) and the renders (corrected into ``cache/out``, where a current result is
     reused)."""
-    from pipeline.cli import main as cli_main
+    from pipeline.cli.main import main as cli_main
 
     out = []
     for png in sorted((ROOT / "sample_images").glob("AS15-M-*.png")):
@@ -80,8 +80,8 @@ def main(argv=None) -> int:
     ap.add_argument("--cache", default=str(CACHE),
                     help="renders and their runs, shared with bench_fix.py --sim-cache")
     args = ap.parse_args(argv)
-    from pipeline.crater_detection import estimate_sun_azimuth, shading_axis
-    from pipeline.imageio import read_image
+    from pipeline.detect.crater_detection import estimate_sun_azimuth, shading_axis
+    from pipeline.io.imageio import read_image
 
     tmp = Path(tempfile.mkdtemp(prefix="bench_sun_azimuth_"))
     rows = []

@@ -1,5 +1,5 @@
 # Simulator suites of bench/bench_detect.py beyond configs/suites.yaml (same format; read with
-# yaml.safe_load by pipeline.simulate.render_suite(path=...)).
+# yaml.safe_load by pipeline.simulate.simulate.render_suite(path=...)).
 # lowsun: near-nadir frames under the Sun of the Apollo 15 Metric frames AS15-M-0297/0298
 # (elevation 19-26 deg, incidence 64-71 deg), for the along-Sun centre bias of the detector.
 

@@ -24,7 +24,7 @@ sys.path.insert(0, str(REPO / "bench"))
 
 from bench_detect import real_truth, run_pipeline  # noqa: E402
 
-from pipeline.crater_detection import match_craters  # noqa: E402
+from pipeline.detect.crater_detection import match_craters  # noqa: E402
 
 
 def main(argv=None) -> int:

@@ -1,7 +1,7 @@
 # selenofix default configuration: one section per stage, plus body, catalogue and dem.
 # Layer your own with --config FILE and override single keys with --set section.key=value.
 # Every key here is typed and checked; this file must agree with the defaults in the code
-# (tests/pipeline/test_config.py checks it).
+# (tests/pipeline/core/test_config.py checks it).
 
 
 correct:

@@ -2,7 +2,7 @@
 # Read with yaml.safe_load. A scene key is a value, [lo, hi] (uniform), {log: [lo, hi]}
 # (log-uniform) or {choice: [...]}; image i of a suite draws from default_rng([seed, i]), so
 # the same (NAME, seed) always gives the same images, and --n only adds or drops images.
-# `config` keys are pipeline.simulate.SimConfig fields; gsd_m sets the nadir altitude
+# `config` keys are pipeline.simulate.simulate.SimConfig fields; gsd_m sets the nadir altitude
 # (alt = gsd * focal length in px) unless alt_km is given.
 
 regions:          # [lat_min, lat_max, lon_min, lon_max], deg (planetocentric, east)

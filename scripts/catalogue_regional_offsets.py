@@ -12,7 +12,7 @@ positions, before the catalogue's regional correction), east and north along the
   grown by 3 deg).
 
 Then three checks of the correction that ``catalogue build`` applies to the LROC positions
-(``pipeline.regional_offsets``):
+(``pipeline.catalogue.regional_offsets``):
 
 1. *held-out sources*: the field fitted from one set of reference sources (IAU alone;
    Salamuniccar and Wang) and applied to the LROC members, against the other set: the
@@ -51,10 +51,10 @@ from bench_detect import project_craters  # noqa: E402
 from bench_fix import _latest  # noqa: E402
 from bench_real_reference import sample_pose as pose_of  # noqa: E402
 
-from pipeline.camera import camera_from_sidecar, intersect_sphere, rays_world  # noqa: E402
-from pipeline.catalogue import load_catalogue  # noqa: E402
-from pipeline.crater_detection import match_craters  # noqa: E402
-from pipeline.selenography import xyz_to_latlon  # noqa: E402
+from pipeline.catalogue.catalogue import load_catalogue  # noqa: E402
+from pipeline.detect.crater_detection import match_craters  # noqa: E402
+from pipeline.geometry.camera import camera_from_sidecar, intersect_sphere, rays_world  # noqa: E402
+from pipeline.geometry.selenography import xyz_to_latlon  # noqa: E402
 
 FRAMES = ("AS15-M-0295", "AS15-M-0296", "AS15-M-0297", "AS15-M-0298")
 OTHERS = ("iau2015", "salamuniccar", "head2010", "wang2022")
@@ -62,7 +62,7 @@ OTHERS = ("iau2015", "salamuniccar", "head2010", "wang2022")
 
 def member_offsets(cat) -> dict[str, np.ndarray]:
     """Per other source: rows (lat, lon, east km, north km) of its member minus the LROC one."""
-    from pipeline.regional_offsets import east_north_km
+    from pipeline.catalogue.regional_offsets import east_north_km
 
     pairs = {s: [] for s in OTHERS}  # (LROC lat, lon, other lat, lon)
     for members in cat.column("members"):
@@ -110,7 +110,7 @@ def detection_offsets(cat, tmp: Path) -> dict:
     """Detected minus WAC-reference-projected centres on the sample frames, by source (px)."""
     import csv
 
-    from pipeline.cli import main as cli_main
+    from pipeline.cli.main import main as cli_main
 
     src = np.asarray(cat.column("source"), dtype=object)
     rows = {}
@@ -150,7 +150,7 @@ def uncorrected_catalogue(cat_path: Path, out: Path) -> tuple[Path, int]:
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    from pipeline.selenography import latlon_to_xyz
+    from pipeline.geometry.selenography import latlon_to_xyz
 
     t = pq.read_table(cat_path)
     src = np.array(t.column("source").to_pylist(), dtype=object)
@@ -177,7 +177,7 @@ def fixes(catalogues: dict[str, Path], tmp: Path) -> dict:
     the WAC reference, in the orbit's axes (along-track: the SPICE baseline 0297 -> 0298)."""
     from scipy.spatial.transform import Rotation
 
-    from pipeline.cli import main as cli_main
+    from pipeline.cli.main import main as cli_main
 
     base = pose_of("AS15-M-0298", "truth").center_km - pose_of("AS15-M-0297", "truth").center_km
     out = {}
@@ -205,7 +205,7 @@ def fixes(catalogues: dict[str, Path], tmp: Path) -> dict:
 
 def held_out_sources(cat) -> dict:
     """The LROC field fitted from some reference sources, checked against the others."""
-    from pipeline import catalogue_build as cb
+    from pipeline.catalogue import build as cb
 
     ent = {"lat_deg": [], "lon_deg": [], "diameter_km": []}
     src, labels = [], []
@@ -256,7 +256,7 @@ def iau_minus_lroc(cat):
     """For the rows whose position comes from LROC and that have an IAU 2015 member: the row
     indices (M,), and the IAU member's position minus the LROC file's and minus the row's
     (corrected) one, (M, 2) km east and north each."""
-    from pipeline.regional_offsets import east_north_km
+    from pipeline.catalogue.regional_offsets import east_north_km
 
     mt = cat.members_table()
     row = mt.column("row").to_numpy()

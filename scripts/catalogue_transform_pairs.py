@@ -11,9 +11,9 @@ import itertools
 import json
 import time
 
-from pipeline.catalogue import load_catalogue
-from pipeline.commands.catalogue_transform import load_positions, run_transform
-from pipeline.errors import InputError
+from pipeline.catalogue.catalogue import load_catalogue
+from pipeline.cli.commands.catalogue_transform import load_positions, run_transform
+from pipeline.core.errors import InputError
 
 SOURCES = ("head2010", "lroc", "iau2015", "wang2022", "salamuniccar")
 

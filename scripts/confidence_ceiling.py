@@ -3,7 +3,7 @@
 Runs ``correct`` + ``detect`` at ``min_confidence`` 0 on the detection benchmark's simulated
 and low-Sun frames of the given seeds (``bench/bench_detect.py``'s suites and cache), labels
 every rim fit of at least 10 px (1: a visible catalogue crater, 2: a hidden one, 0: neither;
-``pipeline.detect_eval.detection_labels``), then compares on the test seed, by the recall of
+``pipeline.evaluate.detect_eval.detection_labels``), then compares on the test seed, by the recall of
 catalogue craters at precision 0.90 and 0.85:
 
 * the shipped ``CONFIDENCE_WEIGHTS``;
@@ -81,8 +81,8 @@ def _run_polar(run: Path) -> np.ndarray:
     import csv
     import json
 
-    from pipeline.crater_detection import _standardise
-    from pipeline.imageio import read_image
+    from pipeline.detect.crater_detection import _standardise
+    from pipeline.io.imageio import read_image
 
     rows = list(csv.DictReader(open(run / "02_detect" / "latest" / "craters.csv")))
     if not rows:
@@ -152,8 +152,8 @@ def main(argv=None) -> int:
     ap.add_argument("--sklearn-path", default="",
                     help="site-packages of an environment with scikit-learn (appended last)")
     args = ap.parse_args(argv)
-    from pipeline.crater_detection import CONFIDENCE_WEIGHTS
-    from pipeline.detect_eval import fit_logistic
+    from pipeline.detect.crater_detection import CONFIDENCE_WEIGHTS
+    from pipeline.evaluate.detect_eval import fit_logistic
 
     parts = [collect(s) for s in args.train]
     Xt = np.concatenate([p[0] for p in parts])

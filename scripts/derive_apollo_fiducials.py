@@ -54,7 +54,7 @@ def mark_triangle(img: np.ndarray, where: tuple[float, float]) -> np.ndarray:
 
 
 def _centroid(p: np.ndarray) -> np.ndarray:
-    from pipeline.correction import _polygon_centroid
+    from pipeline.correct.correction import _polygon_centroid
 
     return _polygon_centroid(p)
 
@@ -81,7 +81,7 @@ def main() -> int:
     # second pass: centre each polygon on the marks as the template matcher of stage
     # `correct` measures them (median shift over the frames), so the nominal layout and the
     # measurements share one definition of a mark's position
-    from pipeline.correction import find_fiducials
+    from pipeline.correct.correction import find_fiducials
 
     polys = [meds[name][0] for name in NAMES]
     shifts = []

@@ -20,7 +20,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from pipeline.cli import main as cli_main  # noqa: E402
+from pipeline.cli.main import main as cli_main  # noqa: E402
 
 
 def main(argv=None) -> int:

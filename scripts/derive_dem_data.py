@@ -5,7 +5,7 @@ Usage::
     python scripts/derive_dem_data.py [--shared ../shared/data] [--out data/dem]
 
 LDEM_4 is small (2 MB) and real: it is copied unchanged (label and image), then opened with
-:func:`pipeline.dem.open_dem` and checked against the numbers of the shared PROVENANCE
+:func:`pipeline.geometry.dem.open_dem` and checked against the numbers of the shared PROVENANCE
 (maximum 10.504 km at 5.375N 201.375E, area-weighted mean radius 1737.152 km).
 """
 
@@ -21,7 +21,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from pipeline.dem import open_dem  # noqa: E402
+from pipeline.geometry.dem import open_dem  # noqa: E402
 
 FILES = ("LDEM_4.LBL", "LDEM_4.IMG")
 

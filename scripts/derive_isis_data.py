@@ -24,7 +24,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from pipeline.isis import isis_time_string, read_control_network, read_label  # noqa: E402
+from pipeline.io.isis import isis_time_string, read_control_network, read_label  # noqa: E402
 
 
 def main(argv=None) -> int:

@@ -2,7 +2,7 @@
 
 Usage: ``python scripts/heights_octant_table.py [--n 100] [--radius 0.05] [--seed 0]``.
 For ``--n`` random points per octant (uniform on the sphere within the seed's Kaguya limits
-|lon| <= 174, |lat| <= 84), runs :func:`pipeline.heights_comparison.heights_comparison`
+|lon| <= 174, |lat| <= 84), runs :func:`pipeline.science.heights_comparison.heights_comparison`
 (sphere of ``--radius`` R, p chosen by leave-one-out) and prints per octant the medians of
 P, RMS, H_N, H, delta, sigma and the RMS of delta (km). The numbers are in
 ``docs/catalogue-science.md``.
@@ -14,12 +14,12 @@ import argparse
 
 import numpy as np
 
-from pipeline.catalogue import load_catalogue
-from pipeline.config import DEFAULT_DEM
-from pipeline.dem import open_dem
-from pipeline.errors import InputError
-from pipeline.heights_comparison import heights_comparison
-from pipeline.selenography import latlon_to_xyz, octant
+from pipeline.catalogue.catalogue import load_catalogue
+from pipeline.core.config import DEFAULT_DEM
+from pipeline.core.errors import InputError
+from pipeline.geometry.dem import open_dem
+from pipeline.geometry.selenography import latlon_to_xyz, octant
+from pipeline.science.heights_comparison import heights_comparison
 
 
 def main() -> None:

@@ -36,8 +36,8 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=str(REPO / "bench" / "results" / "identify_stage_time.json"))
     args = ap.parse_args(argv)
     sys.path.insert(0, str(REPO))
-    from pipeline.cli import main as cli_main
-    from pipeline.store import StageStore
+    from pipeline.cli.main import main as cli_main
+    from pipeline.run.store import StageStore
 
     cache = Path(args.cache)
     res = {"n": args.n, "seed": args.seed, "suites": {}}

@@ -1,7 +1,7 @@
 """How much rim the large real craters show: the rim fit seeded at their true centre and size.
 
 For AS15-M-0297 and 0298, stage ``correct`` runs on the sample frame; then the detector's own
-rim fit (``pipeline.crater_detection``, the private ``_fit_rims`` of ``detect_craters``, on
+rim fit (``pipeline.detect.crater_detection``, the private ``_fit_rims`` of ``detect_craters``, on
 the same pyramid) is started at every catalogue crater of 80 px and more, projected with the
 WAC-reference pose (``sample_images/*.wac_reference.json``), and the rim evidence it finds is
 printed: the share of the judged rays whose Sun-consistent edge lies within 12 % of the
@@ -31,8 +31,8 @@ sys.path.insert(0, str(REPO / "bench"))
 from bench_detect import real_truth  # noqa: E402
 from bench_fix import _latest  # noqa: E402
 
-import pipeline.crater_detection as cd  # noqa: E402
-from pipeline.imageio import read_image  # noqa: E402
+import pipeline.detect.crater_detection as cd  # noqa: E402
+from pipeline.io.imageio import read_image  # noqa: E402
 
 FIELDS = ("u", "v", "a", "b", "angle", "diam", "conf", "ncc", "agree", "amp", "vote", "src",
           "balance", "contrast")
@@ -40,7 +40,7 @@ FIELDS = ("u", "v", "a", "b", "angle", "diam", "conf", "ncc", "agree", "amp", "v
 
 def corrected(iid: str, out: Path) -> Path:
     """Stage ``correct`` of a sample frame; its output folder."""
-    from pipeline.cli import main as cli_main
+    from pipeline.cli.main import main as cli_main
 
     cli_main(["run", str(REPO / "sample_images" / f"{iid}.png"), "--out", str(out), "--to",
               "correct", "--no-report", "--quiet"])

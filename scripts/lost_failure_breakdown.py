@@ -33,7 +33,7 @@ sys.path.insert(0, str(REPO / "bench"))
 
 from bench_fix import _latest_file  # noqa: E402
 
-from pipeline.crater_detection import match_craters  # noqa: E402
+from pipeline.detect.crater_detection import match_craters  # noqa: E402
 
 TOPS = (10, 20, 50, 100)
 

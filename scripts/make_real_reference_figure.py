@@ -21,11 +21,12 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from pipeline import simulate as sim  # noqa: E402
-from pipeline.apollo_metric import AlphaCube  # noqa: E402
-from pipeline.camera import Pose, camera_from_sidecar  # noqa: E402
-from pipeline.imageio import read_image  # noqa: E402
-from pipeline.mosaic_registration import band_pass, render_mosaic_drape  # noqa: E402
+from pipeline.evaluate.mosaic_registration import render_mosaic_drape  # noqa: E402
+from pipeline.geometry.apollo_metric import AlphaCube  # noqa: E402
+from pipeline.geometry.camera import Pose, camera_from_sidecar  # noqa: E402
+from pipeline.geometry.ortho import band_pass  # noqa: E402
+from pipeline.io.imageio import read_image  # noqa: E402
+from pipeline.simulate import simulate as sim  # noqa: E402
 
 IID = "AS15-M-0297"
 N_PX = 506  # the grid of bench/bench_real_reference.py

@@ -31,10 +31,10 @@ from scipy.spatial.transform import Rotation
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from pipeline.camera import Pose  # noqa: E402
-from pipeline.commands import import_isis  # noqa: E402
-from pipeline.isis import read_cube_geometry  # noqa: E402
-from pipeline.sidecar import write_json_atomic, write_sidecar  # noqa: E402
+from pipeline.cli.commands import import_isis  # noqa: E402
+from pipeline.geometry.camera import Pose  # noqa: E402
+from pipeline.io.isis import read_cube_geometry  # noqa: E402
+from pipeline.io.sidecar import write_json_atomic, write_sidecar  # noqa: E402
 
 GM_MOON_KM3_S2 = 4902.800066  # DE421
 PERTURB = {"AS15-M-0297": (3.0, 0.3, 297), "AS15-M-0298": (4.0, 0.25, 298)}
@@ -64,7 +64,7 @@ def extrapolate(g0, g1, dt_s: float):
 
     ``g1`` (a later frame) gives the Moon's rotation rate (BodyRotation of both frames).
     """
-    from pipeline.apollo_metric import CAM_FROM_ISIS_INSTRUMENT
+    from pipeline.geometry.apollo_metric import CAM_FROM_ISIS_INSTRUMENT
 
     r, v = two_body(g0.position_j2000_km, g0.velocity_j2000_km_s, dt_s)
     cam_from_j2000 = CAM_FROM_ISIS_INSTRUMENT @ g0.inst_from_j2000

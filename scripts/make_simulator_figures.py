@@ -22,9 +22,9 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from pipeline import simulate as sim  # noqa: E402
-from pipeline.camera import Pose, camera_from_sidecar  # noqa: E402
-from pipeline.imageio import read_image, write_png  # noqa: E402
+from pipeline.geometry.camera import Pose, camera_from_sidecar  # noqa: E402
+from pipeline.io.imageio import read_image, write_png  # noqa: E402
+from pipeline.simulate import simulate as sim  # noqa: E402
 
 OUT = REPO / "docs" / "img"
 

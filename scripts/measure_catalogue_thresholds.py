@@ -32,9 +32,9 @@ sys.path.insert(0, str(REPO))
 
 from scipy.spatial.transform import Rotation  # noqa: E402
 
-from pipeline import catalogue_build as cb  # noqa: E402
-from pipeline.catalogue import load_catalogue  # noqa: E402
-from pipeline.selenography import R_MOON_KM, latlon_to_xyz  # noqa: E402
+from pipeline.catalogue import build as cb  # noqa: E402
+from pipeline.catalogue.catalogue import load_catalogue  # noqa: E402
+from pipeline.geometry.selenography import R_MOON_KM, latlon_to_xyz  # noqa: E402
 
 
 def main(argv=None) -> int:

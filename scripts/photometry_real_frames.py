@@ -4,13 +4,13 @@ Two real data sets, each with the angles of every pixel known independently of o
 
 * the four Apollo 15 Metric sample frames (``sample_images/``), with incidence, emission and
   phase per pixel from their WAC-registered reference pose and the Sun
-  (``pipeline.correction.view_angles`` on the sphere), the frame cut into 64 px blocks and
+  (``pipeline.correct.correction.view_angles`` on the sphere), the frame cut into 64 px blocks and
   the median DN of each block taken;
 * the LRO WAC colour framelets of ``../shared/data/images/lro_wac`` (EDR DN, 32 x 32 reduced,
   5 bands), with ISIS ``phocube``'s per-pixel phase and local (DEM-slope) emission and
   incidence angles; the flat field is not in the DN, so each column is divided by its median.
 
-For each photometric model of :func:`pipeline.photometry.reflectance` it fits
+For each photometric model of :func:`pipeline.correct.photometry.reflectance` it fits
 ``log DN = a + k log r(i, e, g)`` and reports the correlation, the slope ``k`` (1 when the
 DN are proportional to the model), the spread of ``log r`` the geometry predicts, and the
 coefficient of variation of ``DN / r`` against that of the DN: a model that explains the
@@ -33,11 +33,11 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from pipeline import correction as corr  # noqa: E402
-from pipeline import photometry as ph  # noqa: E402
-from pipeline.camera import camera_from_sidecar  # noqa: E402
-from pipeline.imageio import read_image  # noqa: E402
-from pipeline.sidecar import load_sidecar  # noqa: E402
+from pipeline.correct import correction as corr  # noqa: E402
+from pipeline.correct import photometry as ph  # noqa: E402
+from pipeline.geometry.camera import camera_from_sidecar  # noqa: E402
+from pipeline.io.imageio import read_image  # noqa: E402
+from pipeline.io.sidecar import load_sidecar  # noqa: E402
 
 MODELS = ("lambert", "lommel_seeliger", "lunar_lambert", "hapke")
 FRAMES = ("AS15-M-0295", "AS15-M-0296", "AS15-M-0297", "AS15-M-0298")

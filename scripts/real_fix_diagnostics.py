@@ -13,7 +13,7 @@ Runs the whole pipeline on AS15-M-0295..0298 from their sidecar priors, with the
   from the WAC reference and from SPICE (for 0295/0296: its two-body extrapolation). The
   orbit between two frames 25 s apart is known far better than either position, so a
   baseline that differs from SPICE's shows an error that the two fixes do not share;
-* **the joint fit** (:func:`pipeline.strip.fit_strip`) of the four frames from each frame's
+* **the joint fit** (:func:`pipeline.evaluate.strip.fit_strip`) of the four frames from each frame's
   inliers and error model (stage ``resect``'s): each frame alone, all four with one offset
   per shared crater, and the same with the SPICE baselines as constraints.
 
@@ -39,8 +39,8 @@ sys.path.insert(0, str(REPO / "bench"))
 
 from bench_fix import _latest, resect_direct  # noqa: E402
 
-from pipeline.cli import main as cli_main  # noqa: E402
-from pipeline.resection import rotation_angle_deg  # noqa: E402
+from pipeline.cli.main import main as cli_main  # noqa: E402
+from pipeline.resect.resection import rotation_angle_deg  # noqa: E402
 
 BASELINE_SIGMA_KM = 0.05  # of each component of a SPICE baseline between frames 25 s apart
 
@@ -76,15 +76,15 @@ def orbit_axes(c_first, c_second) -> np.ndarray:
 
 
 def strip_frame(run: Path, meta: Path, cat, where: dict, cfg):
-    """The :class:`pipeline.strip.StripFrame` of one run (its resect inliers, their noise and
+    """The :class:`pipeline.evaluate.strip.StripFrame` of one run (its resect inliers, their noise and
     rim-centre offsets as the stage used them) and the catalogue rows of its craters
     (``where``: catalogue id -> row)."""
     import csv
 
-    from pipeline.camera import Pose, camera_from_sidecar, project_world
-    from pipeline.sidecar import load_sidecar
-    from pipeline.strip import StripFrame
-    from stages._fix_inputs import read_craters
+    from pipeline.evaluate.strip import StripFrame
+    from pipeline.geometry.camera import Pose, camera_from_sidecar, project_world
+    from pipeline.io.sidecar import load_sidecar
+    from pipeline.io.stagefiles import read_craters
     from stages.resect import detection_sigmas, rim_plane_points
 
     camera = camera_from_sidecar(load_sidecar(meta).camera, path=meta)
@@ -109,9 +109,9 @@ def joint_fits(runs: dict, metas: dict, spice: dict, ref: dict) -> dict:
     """Each frame alone, the four jointly, and jointly with the SPICE baselines."""
     from dataclasses import replace
 
-    from pipeline.catalogue import load_catalogue
-    from pipeline.config import load_settings
-    from pipeline.strip import fit_strip
+    from pipeline.catalogue.catalogue import load_catalogue
+    from pipeline.evaluate.strip import fit_strip
+    from pipeline.run.registry import load_settings
     from stages.resect import catalogue_sigmas, rim_plane_points
 
     cfg = load_settings().section("resect")

@@ -29,13 +29,13 @@ sys.path.insert(0, str(REPO / "bench"))
 from bench_real_reference import BANDS, MARGIN_PX, N_PX, compare  # noqa: E402
 from bench_real_reference import sample_pose as pose_of  # noqa: E402
 
-from pipeline import simulate as sim  # noqa: E402
-from pipeline.apollo_metric import AlphaCube  # noqa: E402
-from pipeline.camera import camera_from_sidecar  # noqa: E402
-from pipeline.config import DEFAULT_DEM  # noqa: E402
-from pipeline.dem import open_dem  # noqa: E402
-from pipeline.mosaic_registration import pose_from_mosaic, render_mosaic_drape  # noqa: E402
-from pipeline.selenography import xyz_to_latlon  # noqa: E402
+from pipeline.core.config import DEFAULT_DEM  # noqa: E402
+from pipeline.evaluate.mosaic_registration import pose_from_mosaic, render_mosaic_drape  # noqa: E402
+from pipeline.geometry.apollo_metric import AlphaCube  # noqa: E402
+from pipeline.geometry.camera import camera_from_sidecar  # noqa: E402
+from pipeline.geometry.dem import open_dem  # noqa: E402
+from pipeline.geometry.selenography import xyz_to_latlon  # noqa: E402
+from pipeline.simulate import simulate as sim  # noqa: E402
 
 
 def control(iid: str, albedo: str, dem) -> list[dict]:

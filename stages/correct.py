@@ -8,12 +8,12 @@ Reads the raw image and its sidecar; writes into its stage directory
 * ``mask.tif``: uint8, 1 where the corrected image is valid;
 * ``mapping.npz`` (no pickle: ``numpy.load(..., allow_pickle=False)``): ``grid_u, grid_v,
   raw_u, raw_v``, the raw (u, v) of corrected pixels on a grid
-  (:func:`pipeline.correction.grid_corrected_to_raw` takes points back to the raw image);
+  (:func:`pipeline.correct.correction.grid_corrected_to_raw` takes points back to the raw image);
 * ``mapping.json``: the corrected camera, the fiducial fit with its residuals, the Sun's
   azimuth and elevation in the corrected image, the GSD, the photometric model;
 * ``debug.png``: raw | corrected side by side, fiducials and masked areas marked.
 
-Science lives in :mod:`pipeline.correction` (and :mod:`pipeline.correction_kornia`).
+Science lives in :mod:`pipeline.correct.correction` (and :mod:`pipeline.correct.correction_kornia`).
 """
 
 from __future__ import annotations
@@ -26,10 +26,10 @@ from typing import ClassVar, Literal
 
 import numpy as np
 
-from pipeline import correction as corr
-from pipeline.config import plain_config
-from pipeline.errors import ConfigError, InputError
-from pipeline.stage import Stage, StageContext
+from pipeline.core.config import plain_config
+from pipeline.core.errors import ConfigError, InputError
+from pipeline.correct import correction as corr
+from pipeline.run.stage import Stage, StageContext
 
 #: Peak memory of a run per megapixel of the image, GB (measured: 1.46 GB at 4.1 Mpx, 4.67 GB
 #: at 16.4 Mpx, the sample frame upsampled 2x and 4x; docs/correct.md, "Known limits").
@@ -63,7 +63,7 @@ class CorrectConfig:
     max_attitude_sigma_deg: float = 10.0
     max_megapixels: float = 64.0  # larger images are refused before any work (memory)
 
-    #: the interval each number must lie in (pipeline.config: checked when loaded)
+    #: the interval each number must lie in (pipeline.core.config: checked when loaded)
     RANGES: ClassVar[dict[str, str]] = {
         "fiducial_search_px": "(0, inf)", "max_fiducial_rms_px": "(0, inf]",
         "border_px": "[0, inf)", "mark_margin_px": "[0, inf)", "hapke_band_nm": "(0, inf)",
@@ -74,7 +74,7 @@ class CorrectConfig:
 
 def _read_layout(name: str) -> tuple[list, float]:
     """The marks of a fiducial layout file and the scan's width, mm; InputError naming it."""
-    from pipeline.config import resolve_resource
+    from pipeline.core.config import resolve_resource
 
     path = resolve_resource(name)
     try:
@@ -112,7 +112,7 @@ class Correct(Stage):
         if config.interior != "none":
             _read_layout(config.fiducial_layout)
         if config.photometry == "hapke":
-            from pipeline import photometry
+            from pipeline.correct import photometry
 
             try:
                 photometry.wac_hapke_params(band_nm=config.hapke_band_nm)
@@ -120,7 +120,7 @@ class Correct(Stage):
                 raise ConfigError(None, f"correct.hapke_band_nm: {exc}") from None
         if config.backend != "kornia":
             return
-        from pipeline import correction_kornia as ck
+        from pipeline.correct import correction_kornia as ck
 
         if not ck.available():
             raise ConfigError(None, "correct.backend=kornia needs torch and kornia "
@@ -133,12 +133,12 @@ class Correct(Stage):
                               "here; use auto (CUDA when present) or cpu")
 
     def run(self, ctx: StageContext):
-        from pipeline.camera import Pose, camera_from_sidecar, ground_sample_distance_km
-        from pipeline.imageio import read_image, write_png, write_tiff
+        from pipeline.geometry.camera import Pose, camera_from_sidecar, ground_sample_distance_km
+        from pipeline.io.imageio import read_image, write_png, write_tiff
 
         cfg: CorrectConfig = ctx.config
         raw, profile = read_image(ctx.image_path)
-        # (its size is the camera's: pipeline.runner.prepare_image checks before any output)
+        # (its size is the camera's: pipeline.run.runner.prepare_image checks before any output)
         cam = camera_from_sidecar(ctx.sidecar.camera, path=ctx.meta_path)
         h, w = raw.shape
         report: dict = {"schema": "selenofix.correct/1", "image_id": ctx.image_id,
@@ -207,7 +207,7 @@ class Correct(Stage):
                                              sun_direction=ctx.sidecar.sun_direction,
                                              radius_km=radius)
         if cfg.photometry != "none" and attitude_known:
-            from pipeline import photometry
+            from pipeline.correct import photometry
 
             hp = photometry.wac_hapke_params(band_nm=cfg.hapke_band_nm) \
                 if cfg.photometry == "hapke" else None
@@ -220,7 +220,7 @@ class Correct(Stage):
 
         # -- resample, scale, normalise
         if cfg.backend == "kornia":
-            from pipeline import correction_kornia as ck
+            from pipeline.correct import correction_kornia as ck
 
             geo_valid = valid & (np.isfinite(factor) if factor is not None else True)
             resampled, normed = ck.correct_batch(raw, map_u, map_v, factor=factor,
@@ -241,8 +241,13 @@ class Correct(Stage):
             report["warnings"].append(f"only {100 * valid.mean():.1f} % of the image is valid")
 
         # -- the Sun in the corrected image, the GSD
-        from pipeline.camera import FrameCamera, intersect_sphere, project_world, rays_world
-        from pipeline.crater_detection import sun_direction_in_image
+        from pipeline.detect.crater_detection import sun_direction_in_image
+        from pipeline.geometry.camera import (
+            FrameCamera,
+            intersect_sphere,
+            project_world,
+            rays_world,
+        )
 
         ideal = FrameCamera(w, h, cam.fx, cam.fy, cam.cx, cam.cy)
         o, d = rays_world(ideal, pose, np.array([[cam.cx, cam.cy]]))
@@ -316,7 +321,7 @@ _LAST_PROJECTION: list = []
 
 
 def _reusing_projection(cam, camera_dict: dict, shape: tuple[int, int]):
-    """``cam.project`` for :func:`pipeline.correction.correction_maps`, whose rays depend only
+    """``cam.project`` for :func:`pipeline.correct.correction.correction_maps`, whose rays depend only
     on the camera block and the image size: the result for the same block and size is
     reused (the same array, so the maps are bit-identical)."""
     key = (json.dumps(camera_dict, sort_keys=True, default=str), tuple(shape))
@@ -354,7 +359,7 @@ def _debug_picture(raw, normed, valid, fid_meas):
     """Raw (left) and corrected (right), 8 bit RGB; invalid pixels tinted red."""
     import cv2
 
-    from pipeline.imageio import stretch_u8
+    from pipeline.io.imageio import stretch_u8
 
     left = cv2.cvtColor(stretch_u8(raw), cv2.COLOR_GRAY2RGB)
     right = cv2.cvtColor(stretch_u8(normed, valid), cv2.COLOR_GRAY2RGB)

@@ -12,12 +12,11 @@ Reads stage ``correct``'s ``corrected.tif``, ``mask.tif``, ``mapping.npz`` and
 
 An unusable image (blank, saturated, all-NaN, tiny, no crater-like pattern) gives an empty
 ``craters.csv`` and the stage ends ``no_fix`` with the reason. Science lives in
-:mod:`pipeline.crater_detection`.
+:mod:`pipeline.detect.crater_detection`.
 """
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 import time
@@ -26,15 +25,11 @@ from typing import ClassVar, Literal
 
 import numpy as np
 
-from pipeline.config import plain_config
-from pipeline.crater_detection import COLUMNS, Craters, detect_craters, estimate_sun_azimuth
-from pipeline.errors import StageError
-from pipeline.stage import Outcome, Stage, StageContext
-
-#: after the CONVENTIONS columns: the centre in the corrected image and the evidence behind the
-#: confidence (:func:`pipeline.crater_detection.rim_confidence`)
-EXTRA_COLUMNS = ("u_corr_px", "v_corr_px", "ncc", "rim_agreement", "amplitude", "vote",
-                 "from_votes", "rim_balance", "rim_contrast")
+from pipeline.core.config import plain_config
+from pipeline.core.errors import StageError
+from pipeline.detect.crater_detection import Craters, detect_craters, estimate_sun_azimuth
+from pipeline.io.stagefiles import CRATER_COLUMNS, CRATER_EXTRA_COLUMNS, write_craters
+from pipeline.run.stage import Outcome, Stage, StageContext
 
 
 @dataclass(frozen=True)
@@ -63,7 +58,7 @@ class DetectConfig:
     vote_threshold: float = 0.5
     sun_azimuth: Literal["auto", "prior", "image"] = "auto"
 
-    #: the interval each number must lie in (pipeline.config: checked when loaded)
+    #: the interval each number must lie in (pipeline.core.config: checked when loaded)
     RANGES: ClassVar[dict[str, str]] = {
         "min_diameter_px": "(0, inf)", "max_diameter_fraction": "(0, inf)",
         "scales_per_octave": "[1, inf)", "ncc_threshold": "[-1, 1]", "ncc_sigma": "[0, inf)",
@@ -76,7 +71,7 @@ class DetectConfig:
 
 
 def detect_options(cfg: DetectConfig, *, shape) -> dict:
-    """Keyword options of :func:`pipeline.crater_detection.detect_craters` from the config.
+    """Keyword options of :func:`pipeline.detect.crater_detection.detect_craters` from the config.
 
     Parameters
     ----------
@@ -115,7 +110,7 @@ class Detect(Stage):
     uses = ("image", "meta")
 
     def run(self, ctx: StageContext):
-        from pipeline.imageio import read_image
+        from pipeline.io.imageio import read_image
 
         cfg: DetectConfig = ctx.config
         src = ctx.inputs["correct"]
@@ -167,8 +162,8 @@ class Detect(Stage):
         if cfg.max_craters > 0 and len(craters) > cfg.max_craters:
             craters = craters.take(np.arange(cfg.max_craters))
         rows = _to_raw(craters, grid, meta, ctx, view)
-        _write_csv(ctx.out / "craters.csv", rows)
-        from pipeline.imageio import write_png
+        write_craters(ctx.out / "craters.csv", rows)
+        from pipeline.io.imageio import write_png
 
         raw, _ = read_image(ctx.image_path)
         write_png(ctx.out / "overlay.png", _overlay(raw, rows, az))
@@ -201,11 +196,11 @@ def _no_valid_pixel(meta: dict) -> str:
 
 def sun_source(cfg: DetectConfig, meta: dict) -> str:
     """Where the Sun's azimuth in the image comes from: ``"prior"`` (the prior pose, through
-    stage ``correct``) or ``"image"`` (:func:`pipeline.crater_detection.estimate_sun_azimuth`;
+    stage ``correct``) or ``"image"`` (:func:`pipeline.detect.crater_detection.estimate_sun_azimuth`;
     ``auto`` chooses it when ``correct`` had no azimuth to give: the attitude unknown, its
     ``max_attitude_sigma_deg``, or the image centre's ray off the Moon)."""
     if cfg.sun_azimuth not in ("auto", "prior", "image"):
-        from pipeline.errors import ConfigError
+        from pipeline.core.errors import ConfigError
 
         raise ConfigError(None, f"detect.sun_azimuth must be auto, prior or image, got "
                                 f"{cfg.sun_azimuth!r}")
@@ -217,7 +212,7 @@ def sun_source(cfg: DetectConfig, meta: dict) -> str:
 
 
 def _pose_and_camera(meta: dict, ctx: StageContext):
-    from pipeline.camera import FrameCamera, Pose
+    from pipeline.geometry.camera import FrameCamera, Pose
 
     cam = meta.get("corrected_camera", {})
     prior = ctx.sidecar.prior
@@ -230,8 +225,12 @@ def _pose_and_camera(meta: dict, ctx: StageContext):
 
 def _detection_view(img, valid, meta: dict, cfg: DetectConfig, ctx: StageContext) -> dict:
     """The image detection runs on: the corrected one, or its nadir view when it is oblique."""
-    from pipeline.camera import intersect_sphere, rays_world
-    from pipeline.crater_detection import nadir_homography, sun_direction_in_image, warp_homography
+    from pipeline.detect.crater_detection import (
+        nadir_homography,
+        sun_direction_in_image,
+        warp_homography,
+    )
+    from pipeline.geometry.camera import intersect_sphere, rays_world
 
     view = {"image": img, "mask": valid, "H": None, "tilt_deg": None,
             "sun_azimuth_deg": meta.get("sun_azimuth_deg"), "gsd_km": None}
@@ -272,12 +271,12 @@ def _to_raw(craters: Craters, grid: dict, meta: dict, ctx: StageContext, view: d
     """Map centres and rim ellipses from the detection view to the raw image; km sizes."""
     import cv2
 
-    from pipeline.camera import intersect_sphere, rays_world
-    from pipeline.correction import grid_corrected_to_raw
-    from pipeline.crater_detection import apply_homography
+    from pipeline.correct.correction import grid_corrected_to_raw
+    from pipeline.detect.crater_detection import apply_homography
+    from pipeline.geometry.camera import intersect_sphere, rays_world
 
     n = len(craters)
-    out = {c: np.zeros(0) for c in (*COLUMNS, *EXTRA_COLUMNS)}
+    out = {c: np.zeros(0) for c in (*CRATER_COLUMNS, *CRATER_EXTRA_COLUMNS)}
     if n == 0:
         return out
     Hi = None if view["H"] is None else np.linalg.inv(view["H"])
@@ -319,29 +318,15 @@ def _to_raw(craters: Craters, grid: dict, meta: dict, ctx: StageContext, view: d
                diameter_px=a + b, diameter_km=d_km, confidence=craters.confidence,
                u_corr_px=corr_c[:, 0], v_corr_px=corr_c[:, 1],
                **{k: np.asarray(craters.extra.get(k, np.full(n, np.nan)), float)
-                  for k in EXTRA_COLUMNS[2:]})
+                  for k in CRATER_EXTRA_COLUMNS[2:]})
     return out
-
-
-def _write_csv(path, rows: dict) -> None:
-    cols = (*COLUMNS, *EXTRA_COLUMNS)
-    with open(path, "w", newline="") as fh:
-        w = csv.writer(fh, lineterminator="\n")
-        w.writerow(cols)
-        for i in range(len(rows["u_px"])):
-            w.writerow([_fmt(rows[c][i]) for c in cols])
-
-
-def _fmt(x) -> str:
-    x = float(x)
-    return "nan" if not math.isfinite(x) else f"{x:.4f}"
 
 
 def _overlay(raw, rows: dict, sun_az) -> np.ndarray:
     """Raw image with the rims (green; yellow below confidence 0.5) and the Sun's direction."""
     import cv2
 
-    from pipeline.imageio import stretch_u8
+    from pipeline.io.imageio import stretch_u8
 
     img = cv2.cvtColor(stretch_u8(raw), cv2.COLOR_GRAY2RGB)
     for i in range(len(rows["u_px"])):

@@ -20,16 +20,16 @@ from typing import ClassVar, Literal
 
 import numpy as np
 
-from pipeline.atomic import atomic_write
-from pipeline.camera import Pose, camera_from_sidecar, intersect_dem, rays_world
-from pipeline.catalogue import load_catalogue
-from pipeline.dem import open_dem
-from pipeline.errors import ConfigError, InputError
-from pipeline.heights_comparison import SelectionTooLarge, heights_comparison
-from pipeline.idw import power_grid
-from pipeline.selenography import octant, xyz_to_latlon
-from pipeline.stage import Stage, StageContext
-from stages._fix_inputs import read_craters
+from pipeline.catalogue.catalogue import load_catalogue
+from pipeline.core.errors import ConfigError, InputError
+from pipeline.geometry.camera import Pose, camera_from_sidecar, intersect_dem, rays_world
+from pipeline.geometry.dem import open_dem
+from pipeline.geometry.selenography import octant, xyz_to_latlon
+from pipeline.io.atomic import atomic_write
+from pipeline.io.stagefiles import inlier_matches, read_craters
+from pipeline.run.stage import Stage, StageContext
+from pipeline.science.heights_comparison import SelectionTooLarge, heights_comparison
+from pipeline.science.idw import power_grid
 
 HEIGHT_COLUMNS = ("detection", "catalogue_id", "kind", "lat_deg", "lon_deg", "h_idw_km",
                   "h_dem_km", "delta_km", "sigma_km", "octant", "p", "rms_km", "n_ref")
@@ -50,7 +50,7 @@ class HeightsConfig:
     min_ref: int = 3                    # fewest reference objects for an estimate
     include_new: bool = True            # also the detections not in the catalogue
 
-    #: the interval each number must lie in (pipeline.config: checked when loaded)
+    #: the interval each number must lie in (pipeline.core.config: checked when loaded)
     RANGES: ClassVar[dict[str, str]] = {
         "radius_r": "(0, inf)", "p": "[0, inf)", "p_min": "[0, inf)", "p_max": "[0, inf)",
         "p_step": "(0, inf)", "min_ref": "[1, inf)"}
@@ -124,7 +124,7 @@ class Heights(Stage):
     @classmethod
     def preflight(cls, config: HeightsConfig, sidecar) -> None:
         """The powers ``p_min..p_max`` step ``p_step`` finite and at most
-        :data:`pipeline.idw.MAX_POWERS`."""
+        :data:`pipeline.science.idw.MAX_POWERS`."""
         try:
             power_grid(config.p_min, config.p_max, config.p_step)
         except ValueError as exc:
@@ -138,11 +138,7 @@ class Heights(Stage):
             _write_csv(ctx.out / "octants.csv", OCTANT_COLUMNS, [])
             return None
         uv, _ = read_craters(ctx.inputs["detect"] / "craters.csv")
-        matches = {}
-        with open(ctx.inputs["identify"] / "matches.csv", newline="") as fh:
-            for r in csv.DictReader(fh):
-                if r["inlier"] in ("1", "True", "true"):
-                    matches[int(r["detection"])] = r["catalogue_id"]
+        matches = inlier_matches(ctx.inputs["identify"] / "matches.csv")
         cat = load_catalogue(ctx.resources["catalogue"])
         dem = open_dem(ctx.resources["dem"])
         matched = list(matches)  # the catalogue row of each matched detection (-1: none)

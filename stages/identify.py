@@ -2,7 +2,7 @@
 
 Reads the ``detect`` stage's ``craters.csv``, the sidecar's prior and camera, and the
 catalogue; chooses the tracking or the lost-in-space mode from the prior's uncertainty
-(:func:`pipeline.identification.choose_mode`), and writes
+(:func:`pipeline.identify.identification.choose_mode`), and writes
 
 * ``matches.csv``: ``detection, catalogue_id, inlier`` (detection = row of craters.csv), then
   ``u_ideal_px, v_ideal_px, residual_px`` (ideal pinhole pixels, residual at the identify pose);
@@ -24,34 +24,28 @@ from typing import ClassVar, Literal
 
 import numpy as np
 
-from pipeline.catalogue import load_catalogue
-from pipeline.config import plain_config
-from pipeline.errors import ConfigError
-from pipeline.identification import (
+from pipeline.catalogue.catalogue import catalogue_near, load_catalogue
+from pipeline.core.config import plain_config
+from pipeline.core.errors import ConfigError
+from pipeline.geometry.camera import footprint_reach_km
+from pipeline.geometry.selenography import R_MOON_KM
+from pipeline.identify.identification import (
     choose_mode,
     identify_lost,
     identify_tracking,
     predict_catalogue,
 )
-from pipeline.resection import project_points, rim_centre_offset_px
-from pipeline.selenography import R_MOON_KM
-from pipeline.stage import Outcome, Stage, StageContext
-from pipeline.triad_index import (
+from pipeline.identify.triad_index import (
     INDEX_VERSION,
     IndexParams,
     build_triad_index,
     load_index,
     save_index,
 )
-from stages._fix_inputs import (
-    camera_of,
-    catalogue_near,
-    detections_of,
-    footprint_reach_km,
-    ideal_intrinsics,
-    require_prior,
-    write_matches,
-)
+from pipeline.io.stagefiles import write_matches
+from pipeline.resect.resection import project_points, rim_centre_offset_px
+from pipeline.run.stage import Outcome, Stage, StageContext
+from stages._fix_inputs import camera_of, detections_of, intrinsics_of, require_prior
 
 
 @dataclass(frozen=True)
@@ -92,7 +86,7 @@ class IdentifyConfig:
     rim_centre_correction: bool = True # guided matching with the rim-ellipse centre offset
     debug_picture: bool = True
 
-    #: the interval each number must lie in (pipeline.config: checked when loaded)
+    #: the interval each number must lie in (pipeline.core.config: checked when loaded)
     RANGES: ClassVar[dict[str, str]] = {
         "max_shift_fraction": "(0, inf)", "sigma_px": "(0, inf)", "max_error_px": "(0, inf)",
         "match_sigma_rel": "[0, inf)", "gate_alpha": "(0, 1)", "size_sigma": "(0, inf)",
@@ -142,7 +136,7 @@ def get_index(cfg: IdentifyConfig, cat, cat_path: Path, cache_root: Path, log):
     """Load the configured index, or the cached one for this catalogue, or build and cache it."""
     if cfg.index_path:
         return load_index(cfg.index_path)
-    from pipeline.store import resource_digest
+    from pipeline.run.store import resource_digest
 
     digest = resource_digest(cat_path)
     params = index_params(cfg)
@@ -185,12 +179,12 @@ class Identify(Stage):
     def run(self, ctx: StageContext) -> Outcome | None:
         cfg: IdentifyConfig = ctx.config
         if not cfg.sigma_px > 0 or cfg.match_sigma_rel < 0:
-            from pipeline.errors import ConfigError
+            from pipeline.core.errors import ConfigError
 
             raise ConfigError(None, f"identify.sigma_px must be > 0 and identify.match_sigma_rel "
                               f">= 0, got {cfg.sigma_px} and {cfg.match_sigma_rel}")
         camera = camera_of(ctx)
-        K = ideal_intrinsics(camera)
+        K = intrinsics_of(camera)
         W, H = int(camera.width), int(camera.height)
         det = detections_of(ctx, camera, K)
         prior = require_prior(ctx)
@@ -232,7 +226,7 @@ class Identify(Stage):
             reason = res.reason
         else:
             if cfg.lost_max_tilt_deg > 0 and cfg.min_inliers < 8:
-                from pipeline.errors import ConfigError
+                from pipeline.core.errors import ConfigError
 
                 raise ConfigError(None, f"identify.min_inliers is {cfg.min_inliers}: lost-in-space "
                                   "with the tilt search (lost_max_tilt_deg > 0) needs at least 8 "
@@ -240,7 +234,7 @@ class Identify(Stage):
             index = get_index(cfg, cat, ctx.resources["catalogue"], ctx.out.parents[2], ctx.log)
             if len(index.ids) and len(index.ids) == len(ids) and not np.array_equal(
                     index.ids.astype(object), ids):
-                from pipeline.errors import InputError
+                from pipeline.core.errors import InputError
 
                 raise InputError(cfg.index_path, "triad index built from another catalogue")
             res = identify_lost(
@@ -294,8 +288,8 @@ def _debug_picture(ctx, camera, det, xyz, dkm, K, R0, C0, pose, pairs) -> None:
     without one (cyan +), and the matched ones (green x)."""
     import cv2
 
-    from pipeline.camera import Pose, project_world
-    from pipeline.imageio import read_image, stretch_u8, write_png
+    from pipeline.geometry.camera import Pose, project_world
+    from pipeline.io.imageio import read_image, stretch_u8, write_png
 
     W, H = int(camera.width), int(camera.height)
     try:

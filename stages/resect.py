@@ -10,20 +10,21 @@ estimates the pose with a robust resection on the matches (pycolmap by default),
 
 from __future__ import annotations
 
-import csv
-import json
 from dataclasses import dataclass, replace
 from typing import ClassVar, Literal
 
 import numpy as np
 
-from pipeline.asp_camera import NotRepresentable, asp_pinhole_text
-from pipeline.atomic import atomic_write
-from pipeline.camera import Pose, project_world
-from pipeline.catalogue import load_catalogue
-from pipeline.chisquare import chi2_isf
-from pipeline.config import plain_config
-from pipeline.resection import (
+from pipeline.catalogue.catalogue import load_catalogue
+from pipeline.core.chisquare import chi2_isf
+from pipeline.core.config import plain_config
+from pipeline.geometry.camera import Pose, project_world
+from pipeline.geometry.selenography import R_MOON_KM, xyz_to_latlon, xyz_to_seed
+from pipeline.io.asp_camera import NotRepresentable, asp_pinhole_text
+from pipeline.io.atomic import atomic_write
+from pipeline.io.stagefiles import FIX_SCHEMA, read_matches, write_fix, write_residuals
+from pipeline.resect.noise import sigma_model
+from pipeline.resect.resection import (
     bias_check,
     crlb_pose,
     estimate_pose,
@@ -36,19 +37,9 @@ from pipeline.resection import (
     rotation_angle_deg,
     whitened_system,
 )
-from pipeline.selenography import R_MOON_KM, xyz_to_latlon, xyz_to_seed
-from pipeline.sidecar import write_json_atomic
-from pipeline.stage import Outcome, Stage, StageContext
-from stages._fix_inputs import (
-    camera_of,
-    detections_of,
-    ideal_intrinsics,
-    read_matches,
-    require_prior,
-    sigma_model,
-)
+from pipeline.run.stage import Outcome, Stage, StageContext
+from stages._fix_inputs import camera_of, detections_of, intrinsics_of, require_prior
 
-FIX_SCHEMA = "selenofix.fix/1"
 _CHECK_TEXT = {
     "inliers": "{v:.0f} inliers, fewer than {t:.0f}",
     "spread": "inliers cover {v:.3g} of the image, less than {t:.3g}",
@@ -94,7 +85,7 @@ def reassociation_candidates(det_uv, det_d_px, cat_xyz, cat_d_km, K, est, cfg: R
                              rim_centre: bool) -> tuple[np.ndarray, np.ndarray]:
     """Pairs of a detection and a catalogue crater, neither of them matched yet, at a pose.
 
-    :func:`pipeline.identification.guided_matching` at the pose ``est`` (one-to-one, nearest
+    :func:`pipeline.identify.identification.guided_matching` at the pose ``est`` (one-to-one, nearest
     first) with identify's gate, ``hypot(max_error_px, 4 cat_sigma_xy_rel D)``, and a size
     gate of ``reassociate_size_log``; the pairs whose detection or crater is already matched
     are left out. The caller admits them by the noise model's chi2 test.
@@ -111,7 +102,7 @@ def reassociation_candidates(det_uv, det_d_px, cat_xyz, cat_d_km, K, est, cfg: R
     -------
     det_rows, cat_rows : ndarray (P,) int
     """
-    from pipeline.identification import guided_matching
+    from pipeline.identify.identification import guided_matching
 
     C = -np.asarray(est.R).T @ np.asarray(est.t)
     pairs = guided_matching(det_uv, det_d_px, rim_plane_points(cat_xyz, cat_d_km, cfg),
@@ -183,7 +174,7 @@ class ResectConfig:
     seed_unit_radius_km: float = 1738.1
     seed: int = 0
 
-    #: the interval each number must lie in (pipeline.config: checked when loaded)
+    #: the interval each number must lie in (pipeline.core.config: checked when loaded)
     RANGES: ClassVar[dict[str, str]] = {
         "sigma_px": "(0, inf)", "sigma_rel": "[0, inf)", "sigma_border_rel": "[0, inf)",
         "sigma_border_radii": "[0, inf)", "cat_sigma_xy_rel": "[0, inf)",
@@ -215,7 +206,7 @@ class Resect(Stage):
     def run(self, ctx: StageContext) -> Outcome | None:
         cfg: ResectConfig = ctx.config
         camera = camera_of(ctx)
-        K = ideal_intrinsics(camera)
+        K = intrinsics_of(camera)
         W, H = int(camera.width), int(camera.height)
         det = detections_of(ctx, camera, K)
         prior = require_prior(ctx)
@@ -443,13 +434,13 @@ class Resect(Stage):
                 fh.write(tsai)
             fix["asp_camera"] = "camera.tsai"
         fix["config"] = plain_config(ctx.config)
-        write_json_atomic(ctx.out / "fix.json", _ordered(fix))
+        write_fix(ctx.out / "fix.json", fix)
         return None
 
     def _no_fix(self, ctx, fix: dict, reason: str) -> Outcome:
         fix.update({"status": "no_fix", "reason": reason,
                     "config": plain_config(ctx.config)})
-        write_json_atomic(ctx.out / "fix.json", _ordered(fix))
+        write_fix(ctx.out / "fix.json", fix)
         return Outcome.no_fix(reason)
 
 
@@ -464,25 +455,11 @@ def _write_residuals(path, camera, det_rows, cat_ids, uv_raw, X, R, t, offset_px
     proj = project_world(camera, Pose(R, t), X)[0] + offset_px
     d = uv_raw - proj
     centre = uv_raw - offset_px
-    with open(path, "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(RESIDUAL_COLUMNS)
-        for k in range(len(det_rows)):
-            w.writerow([int(det_rows[k]), cat_ids[k], *(f"{v:.4f}" for v in (
-                uv_raw[k, 0], uv_raw[k, 1], d[k, 0], d[k, 1], proj[k, 0], proj[k, 1],
-                sigma_px[k], normalised[k], centre[k, 0], centre[k, 1], sigma_det_px[k]))])
+    write_residuals(path, det_rows, cat_ids, {
+        "u_px": uv_raw[:, 0], "v_px": uv_raw[:, 1], "du_px": d[:, 0], "dv_px": d[:, 1],
+        "u_proj_px": proj[:, 0], "v_proj_px": proj[:, 1], "sigma_px": sigma_px,
+        "normalised": normalised, "u_centre_px": centre[:, 0], "v_centre_px": centre[:, 1],
+        "sigma_det_px": sigma_det_px})
 
 
-RESIDUAL_COLUMNS = ("detection", "catalogue_id", "u_px", "v_px", "du_px", "dv_px",
-                    "u_proj_px", "v_proj_px", "sigma_px", "normalised", "u_centre_px",
-                    "v_centre_px", "sigma_det_px")
 
-_FIRST = ("schema", "image_id", "status", "reason", "frame", "position_km", "position_cov_km2",
-          "cam_from_world_rotation", "latitude_deg", "longitude_deg", "altitude_km",
-          "seed_xi_eta_zeta", "n_detected", "n_candidates", "n_inliers", "reprojection_rms_px")
-
-
-def _ordered(fix: dict) -> dict:
-    out = {k: fix[k] for k in _FIRST if k in fix}
-    out.update({k: v for k, v in fix.items() if k not in out})
-    return json.loads(json.dumps(out, default=float))

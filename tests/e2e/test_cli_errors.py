@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.imageio import write_png
+from pipeline.io.imageio import write_png
 
 SIDECAR = {
     "schema": "selenofix.image/1", "image_id": "E2E-1", "time_utc": "2020-01-01T00:00:00Z",
@@ -24,7 +24,7 @@ SIDECAR = {
 
 
 def selenofix(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "pipeline.cli", *map(str, args)],
+    return subprocess.run([sys.executable, "-m", "pipeline.cli.main", *map(str, args)],
                           capture_output=True, text=True, cwd=cwd, timeout=120)
 
 

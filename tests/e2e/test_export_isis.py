@@ -11,10 +11,10 @@ import warnings
 import numpy as np
 import pytest
 
-from pipeline.camera import Pose, camera_from_sidecar, project_world
-from pipeline.cli import main as cli
-from pipeline.isis import read_control_network
-from tests.pipeline.test_isis_cnet import check_isis_keywords
+from pipeline.cli.main import main as cli
+from pipeline.geometry.camera import Pose, camera_from_sidecar, project_world
+from pipeline.io.isis import read_control_network
+from tests.pipeline.io.test_isis_cnet import check_isis_keywords
 
 
 def _points(path):
@@ -63,7 +63,7 @@ def test_network_of_two_fixed_frames(two_fixed_runs, tmp_path, repo_root):
     tied = [p for p in points if len(p["measures"]) == 2]
     assert len(tied) >= 10 and len(points) == n_meas - len(tied)  # the frames overlap
     # the a-priori covariance is resect's catalogue model: 0.03 D horizontal, 0.035 D vertical
-    from pipeline.catalogue import load_catalogue
+    from pipeline.catalogue.catalogue import load_catalogue
     from stages.resect import ResectConfig, catalogue_sigmas
 
     cat = load_catalogue(repo_root / "data" / "catalogue" / "unified.parquet")
@@ -103,7 +103,7 @@ def test_scan_pixels_and_bad_input(two_fixed_runs, tmp_path, repo_root):
     del side["source"]["isis_serial_number"]
     meta = tmp_path / "no_serial.json"
     meta.write_text(json.dumps(side))
-    from pipeline.store import sha256_file
+    from pipeline.run.store import sha256_file
 
     man_path = next(copy.glob("04_resect/v*/manifest.json"))
     man = json.loads(man_path.read_text())

@@ -8,12 +8,12 @@ import json
 import numpy as np
 import rasterio
 
-from pipeline.camera import Pose, camera_from_sidecar
-from pipeline.cli import main as cli
-from pipeline.config import DEFAULT_DEM
-from pipeline.dem import open_dem
-from pipeline.imageio import read_image
-from pipeline.ortho import map_grid_for, orthorectify, overlap_shift
+from pipeline.cli.main import main as cli
+from pipeline.core.config import DEFAULT_DEM
+from pipeline.geometry.camera import Pose, camera_from_sidecar
+from pipeline.geometry.dem import open_dem
+from pipeline.geometry.ortho import map_grid_for, orthorectify, overlap_shift
+from pipeline.io.imageio import read_image
 
 
 def _frame(repo_root, runs, iid, pose_from="fix"):

@@ -14,7 +14,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "pipeline"))
 
 from toy_data import make_archive  # noqa: E402
 
-from pipeline.batch import run_batch  # noqa: E402
+from pipeline.run.batch import run_batch  # noqa: E402
 
 STAGES = "toy_stages:TOY_STAGES"
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from pipeline.cli import main as cli
+from pipeline.cli.main import main as cli
 
 RESIDUALS = "Residuals against the noise model"
 

@@ -7,9 +7,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from toy_data import SIDECAR
 
-from pipeline.imageio import write_png
+from pipeline.io.imageio import write_png
+from tests.pipeline.toy_data import SIDECAR
 
 __all__ = ["SIDECAR"]
 

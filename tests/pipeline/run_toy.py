@@ -10,8 +10,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from toy_stages import TOY_CONFIGS, TOY_STAGES  # noqa: E402
 
-from pipeline.config import load_settings  # noqa: E402
-from pipeline.runner import run_image  # noqa: E402
+from pipeline.core.config import load_settings  # noqa: E402
+from pipeline.run.runner import run_image  # noqa: E402
 
 if __name__ == "__main__":
     image, out, *overrides = sys.argv[1:]

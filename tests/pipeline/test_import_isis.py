@@ -9,12 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.apollo_metric import ApolloMetricCamera
-from pipeline.camera import Pose, camera_from_sidecar, footprint, project_world
-from pipeline.cli import main as cli
-from pipeline.isis import read_cube_geometry
-from pipeline.selenography import latlon_to_xyz
-from pipeline.sidecar import load_sidecar
+from pipeline.cli.main import main as cli
+from pipeline.geometry.apollo_metric import ApolloMetricCamera
+from pipeline.geometry.camera import Pose, camera_from_sidecar, footprint, project_world
+from pipeline.geometry.selenography import latlon_to_xyz
+from pipeline.io.isis import read_cube_geometry
+from pipeline.io.sidecar import load_sidecar
 
 REPO = Path(__file__).resolve().parents[2]
 SAMPLES = REPO / "sample_images"
@@ -103,7 +103,7 @@ def test_footprint_contains_the_craters_a_person_sees():
     cam = camera_from_sidecar(sc["camera"])
     truth = _pose(json.loads((SAMPLES / "AS15-M-0297.truth.json").read_text()))
     prior = _pose(sc["prior"])
-    from pipeline.catalogue import Catalogue
+    from pipeline.catalogue.catalogue import Catalogue
 
     lat, lon, d, h, seen = (np.array([v[i] for v in SEEN_0297.values()]) for i in range(5))
     cat = Catalogue.from_arrays(lat, lon, d, h_km=h, names=list(SEEN_0297), source="iau")
@@ -118,8 +118,8 @@ def test_footprint_contains_the_craters_a_person_sees():
 
 
 def test_a_camera_other_than_the_apollo_metric_is_refused(tmp_path):
-    from pipeline.errors import InputError
-    from pipeline.isis import read_cube_geometry
+    from pipeline.core.errors import InputError
+    from pipeline.io.isis import read_cube_geometry
 
     data = CUBE.read_bytes()
     old = b"InstrumentId     = METRIC"

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.imageio import write_png
+from pipeline.io.imageio import write_png
 
 SIDECAR = {
     "schema": "selenofix.image/1",

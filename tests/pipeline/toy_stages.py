@@ -10,8 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline.imageio import read_image
-from pipeline.stage import Outcome, Stage
+from pipeline.io.imageio import read_image
+from pipeline.run.stage import Outcome, Stage
 
 
 @dataclass(frozen=True)

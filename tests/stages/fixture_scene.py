@@ -10,13 +10,18 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 
-from pipeline.camera import FrameCamera, Pose
-from pipeline.catalogue import Catalogue
-from pipeline.config import load_settings
-from pipeline.selenography import xyz_to_latlon
-from pipeline.sidecar import load_sidecar
-from pipeline.stage import StageContext
-from pipeline.synthetic_views import perturb_pose, random_crater_field, synthetic_view, view_pose
+from pipeline.catalogue.catalogue import Catalogue
+from pipeline.evaluate.synthetic_views import (
+    perturb_pose,
+    random_crater_field,
+    synthetic_view,
+    view_pose,
+)
+from pipeline.geometry.camera import FrameCamera, Pose
+from pipeline.geometry.selenography import xyz_to_latlon
+from pipeline.io.sidecar import load_sidecar
+from pipeline.run.registry import load_settings
+from pipeline.run.stage import StageContext
 
 W = H = 1012
 
@@ -61,7 +66,7 @@ def make_scene(root: Path, *, seed: int = 0, position_sigma_km: float = 5.0,
                       "attitude_sigma_deg": attitude_sigma_deg},
             "sun": {"frame": "MOON_ME", "direction": [1.0, 0.0, 0.0]}}
     (root / "IMG.json").write_text(json.dumps(side))
-    from pipeline.imageio import write_png
+    from pipeline.io.imageio import write_png
 
     write_png(root / "IMG.png", np.full((H, W), 90, np.uint8))
     return {"R": R, "C": C, "truth": v.truth, "cat": cat, "pose": Pose(R, -R @ C)}

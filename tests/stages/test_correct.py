@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.config import load_settings
-from pipeline.imageio import read_image
-from pipeline.runner import run_image
+from pipeline.core.config import load_settings
+from pipeline.io.imageio import read_image
+from pipeline.run.runner import run_image
 from stages.correct import Correct
 
 REPO = Path(__file__).resolve().parents[2]
@@ -64,7 +64,7 @@ def test_no_fiducials_and_no_photometry(tmp_path):
 
 
 def test_kornia_backend_runs_the_stage(tmp_path):
-    from pipeline import correction_kornia as ck
+    from pipeline.correct import correction_kornia as ck
 
     if not ck.available():
         pytest.skip("torch/kornia not installed (pip install selenofix[gpu])")
@@ -80,8 +80,8 @@ def test_kornia_backend_runs_the_stage(tmp_path):
 
 
 def test_kornia_refuses_clahe(tmp_path):
-    from pipeline import correction_kornia as ck
-    from pipeline.errors import InputError
+    from pipeline.core.errors import InputError
+    from pipeline.correct import correction_kornia as ck
 
     if not ck.available():
         pytest.skip("torch/kornia not installed (pip install selenofix[gpu])")
@@ -92,7 +92,7 @@ def test_kornia_refuses_clahe(tmp_path):
 
 
 def test_what_the_data_or_the_size_limit_cannot_do_is_refused_before_any_output(tmp_path):
-    from pipeline.errors import ConfigError, InputError
+    from pipeline.core.errors import ConfigError, InputError
 
     with pytest.raises(ConfigError, match="correct.hapke_band_nm: .*no WAC band 500 nm"):
         run_image(SAMPLE, settings=_settings("correct.photometry=hapke",
@@ -107,8 +107,8 @@ def test_what_the_data_or_the_size_limit_cannot_do_is_refused_before_any_output(
 
 
 def test_a_cuda_device_that_torch_cannot_find_is_refused_before_any_output(tmp_path):
-    from pipeline import correction_kornia as ck
-    from pipeline.errors import ConfigError
+    from pipeline.core.errors import ConfigError
+    from pipeline.correct import correction_kornia as ck
 
     if not ck.available() or ck.cuda_available():
         pytest.skip("needs torch/kornia on a machine without CUDA")
@@ -119,7 +119,7 @@ def test_a_cuda_device_that_torch_cannot_find_is_refused_before_any_output(tmp_p
 
 
 def test_image_and_camera_size_must_agree(tmp_path):
-    from pipeline.errors import InputError
+    from pipeline.core.errors import InputError
 
     img = tmp_path / "AS15-M-0297.png"
     import cv2
@@ -146,7 +146,7 @@ def test_the_projection_of_one_camera_is_computed_once(tmp_path):
             calls.append(len(rays))
             return self.cam.project(rays)
 
-    from pipeline.camera import camera_from_sidecar
+    from pipeline.geometry.camera import camera_from_sidecar
 
     block = json.loads(SAMPLE.with_suffix(".json").read_text())["camera"]
     cam = Counting(camera_from_sidecar(block))

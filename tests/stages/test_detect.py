@@ -11,9 +11,9 @@ import cv2
 import numpy as np
 import pytest
 
-from pipeline.config import load_settings
-from pipeline.crater_detection import COLUMNS
-from pipeline.runner import run_image
+from pipeline.core.config import load_settings
+from pipeline.io.stagefiles import CRATER_COLUMNS as COLUMNS
+from pipeline.run.runner import run_image
 from stages.correct import Correct
 from stages.detect import Detect
 
@@ -93,8 +93,8 @@ def test_tiny_image_ends_no_fix_naming_its_size(tmp_path):
 def test_oblique_simulated_frame_is_rectified(tmp_path):
     """A 45 deg off-nadir simulated frame: detection in the nadir view, results in raw px."""
     from bench.bench_detect import run_pipeline, sim_truth
-    from pipeline.detect_eval import score
-    from pipeline.simulate import render_suite
+    from pipeline.evaluate.detect_eval import score
+    from pipeline.simulate.simulate import render_suite
 
     rows = render_suite("oblique", n=1, seed=1, out=tmp_path, overrides={"width": 384,
                                                                         "height": 384})

@@ -10,15 +10,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.camera import Pose, camera_from_sidecar, project_world
-from pipeline.catalogue import load_catalogue
-from pipeline.config import DEFAULT_DEM, load_settings, resolve_resource
-from pipeline.dem import open_dem
-from pipeline.errors import ConfigError
-from pipeline.heights_comparison import heights_comparison
-from pipeline.selenography import latlon_to_xyz
-from pipeline.sidecar import load_sidecar
-from pipeline.stage import StageContext
+from pipeline.catalogue.catalogue import load_catalogue
+from pipeline.core.config import DEFAULT_DEM, resolve_resource
+from pipeline.core.errors import ConfigError
+from pipeline.geometry.camera import Pose, camera_from_sidecar, project_world
+from pipeline.geometry.dem import open_dem
+from pipeline.geometry.selenography import latlon_to_xyz
+from pipeline.io.sidecar import load_sidecar
+from pipeline.run.registry import load_settings
+from pipeline.run.stage import StageContext
+from pipeline.science.heights_comparison import heights_comparison
 from stages.heights import Heights, HeightsConfig, octant_table
 
 REPO = Path(__file__).resolve().parents[2]

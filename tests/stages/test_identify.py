@@ -34,8 +34,8 @@ def test_tracking_identifies_and_writes_files(tmp_path):
     summary = json.loads((ctx.out / "identify.json").read_text())
     assert summary["mode"] == "tracking"
     # the picture: the image's size, a green x (matched) at each inlier's detection
-    from pipeline.imageio import read_image
-    from stages._fix_inputs import read_craters
+    from pipeline.io.imageio import read_image
+    from pipeline.io.stagefiles import read_craters
 
     pic, info = read_image(ctx.out / "debug.png", band=2)
     img, _ = read_image(ctx.image_path)
@@ -66,7 +66,7 @@ def test_lost_mode_is_chosen_and_works(tmp_path):
 
 
 def test_index_settings_that_select_no_triads_are_a_config_error(tmp_path):
-    from pipeline.errors import ConfigError
+    from pipeline.core.errors import ConfigError
 
     make_scene(tmp_path, seed=2, position_sigma_km=100.0, attitude_sigma_deg=180.0,
                prior_offset_km=[80.0, -60.0, 40.0])
@@ -88,8 +88,8 @@ def test_no_detections_is_no_fix(tmp_path):
 
 
 def test_bad_mode_is_a_config_error():
-    from pipeline.config import load_settings
-    from pipeline.errors import ConfigError
+    from pipeline.core.config import load_settings
+    from pipeline.core.errors import ConfigError
 
     message = "key 'identify.mode' must be 'auto' | 'tracking' | 'lost', got 'guess'"
     with pytest.raises(ConfigError, match=re.escape(message)):
@@ -109,7 +109,7 @@ def test_inlier_threshold_defaults_to_four_sigma():
 def test_tilt_search_refuses_too_few_inliers(tmp_path):
     """Lost-in-space with the tilt search and ``min_inliers`` < 8: a configuration error
     naming the key (random detections were identified with 6)."""
-    from pipeline.errors import ConfigError
+    from pipeline.core.errors import ConfigError
 
     make_scene(tmp_path, seed=2, position_sigma_km=100.0, attitude_sigma_deg=180.0,
                prior_offset_km=[80.0, -60.0, 40.0])
@@ -125,7 +125,7 @@ def test_tilt_search_refuses_too_few_inliers(tmp_path):
 def test_noise_settings_must_be_valid(tmp_path):
     """``sigma_px`` <= 0 (the gates divide by it) or a negative ``match_sigma_rel``: a
     configuration error naming the key, before anything is written."""
-    from pipeline.errors import ConfigError
+    from pipeline.core.errors import ConfigError
 
     make_scene(tmp_path, seed=2)
     for bad in ({"sigma_px": 0.0}, {"match_sigma_rel": -0.01}):
@@ -141,8 +141,8 @@ def test_tracking_footprint_follows_the_tilt():
     the nadir reach (version 7 took the nadir reach and lost the far side of tilted frames)."""
     from scipy.spatial.transform import Rotation
 
-    from pipeline.selenography import R_MOON_KM
-    from stages._fix_inputs import footprint_reach_km
+    from pipeline.geometry.camera import footprint_reach_km
+    from pipeline.geometry.selenography import R_MOON_KM
 
     C = np.array([R_MOON_KM + 100.0, 0.0, 0.0])
     K = np.array([[1000.0, 0, 500], [0, 1000.0, 500], [0, 0, 1]])
@@ -170,8 +170,8 @@ def test_tracking_footprint_follows_the_tilt():
 
 
 def test_craters_file_with_a_bad_row_is_named(tmp_path):
-    from pipeline.errors import StageError
-    from stages._fix_inputs import read_craters
+    from pipeline.core.errors import StageError
+    from pipeline.io.stagefiles import read_craters
 
     p = tmp_path / "craters.csv"
     p.write_text("u_px,v_px,diameter_px,confidence\n10.5,20.5,12.0,0.9\n")

@@ -7,7 +7,7 @@ import shutil
 
 import numpy as np
 
-from pipeline.selenography import xyz_to_latlon
+from pipeline.geometry.selenography import xyz_to_latlon
 from stages.identify import Identify
 from stages.resect import Resect
 from tests.stages.fixture_scene import context, make_scene
@@ -56,7 +56,7 @@ def test_fix_json_is_complete_and_accurate(tmp_path):
 
 def test_a_camera_asp_cannot_hold_is_said_not_faked(tmp_path, monkeypatch):
     import stages.resect as resect_stage
-    from pipeline.asp_camera import NotRepresentable
+    from pipeline.io.asp_camera import NotRepresentable
 
     def refuse(*a, **k):
         raise NotRepresentable("no ASP pinhole equivalent of this camera")
@@ -140,7 +140,7 @@ def test_real_apollo_frame_end_to_end(tmp_path, repo_root):
     """
     from scipy.spatial.transform import Rotation
 
-    from pipeline.cli import main as cli_main
+    from pipeline.cli.main import main as cli_main
 
     img = repo_root / "sample_images" / "AS15-M-0297.png"
     ref_path = repo_root / "sample_images" / "AS15-M-0297.wac_reference.json"
@@ -178,8 +178,8 @@ def test_real_apollo_frame_end_to_end(tmp_path, repo_root):
     # the report's close-up draws the image orthorectified with the fix over the mosaic
     from matplotlib.figure import Figure
 
-    from pipeline.imageio import read_image
-    from pipeline.report import _ortho_overlay
+    from pipeline.io.imageio import read_image
+    from pipeline.run.report import _ortho_overlay
 
     ax = Figure().subplots()
     assert _ortho_overlay(ax, tmp_path / "AS15-M-0297", read_image(img)[0], fix)

@@ -10,7 +10,7 @@ import shutil
 import numpy as np
 import pytest
 
-from pipeline.resection import project_points, rim_centre_offset_px
+from pipeline.resect.resection import project_points, rim_centre_offset_px
 from stages.identify import Identify
 from stages.resect import Resect
 from tests.stages.fixture_scene import context, make_scene
@@ -30,7 +30,7 @@ def _rewrite_as_ellipse_centres(root, sc, *, noise_px=0.3, outlier_px=None, seed
         rows = list(csv.DictReader(fh))
     cat = sc["cat"]
     R, t = sc["pose"].R, sc["pose"].t
-    from pipeline.camera import FrameCamera
+    from pipeline.geometry.camera import FrameCamera
 
     K = FrameCamera(width=1012, height=1012, fx=672.2, fy=672.2, cx=506, cy=506).K
     idx = np.flatnonzero(sc["truth"] >= 0)
@@ -72,7 +72,7 @@ def _identify(tmp_path):
 
 def _oblique(monkeypatch):
     """The fixture scene seen 25 deg off nadir (the rendered suites go to 30 deg)."""
-    from pipeline.synthetic_views import view_pose
+    from pipeline.evaluate.synthetic_views import view_pose
     from tests.stages import fixture_scene
 
     monkeypatch.setattr(fixture_scene, "view_pose", lambda *a, **k: view_pose(
@@ -159,7 +159,7 @@ def test_readmission_takes_back_the_large_craters(tmp_path):
 def test_detection_noise_grows_near_the_border():
     """The border term of the detection noise model, known values: 1 away from the border
     (3 radii and more), 1 + 0.17 x 1.5^2 at 1.5 radii, 1 + 0.17 x 3^2 on it; off by default."""
-    from stages._fix_inputs import sigma_model
+    from pipeline.resect.noise import sigma_model
 
     d = np.full(4, 20.0)                                 # 10 px radius
     uv = np.array([[500.0, 500.0], [30.0, 500.0], [500.0, 1000.0 - 15.0], [0.0, 0.0]])

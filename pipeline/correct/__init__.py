@@ -1,0 +1,7 @@
+"""Science of stage ``correct``: geometric and photometric correction.
+
+Owns: interior orientation, distortion removal and the corrected-to-raw mapping
+(``correction``, with its kornia backend), the photometric models (``photometry``, which
+the simulator also renders with).
+May import: ``core``, ``geometry``.
+"""
