@@ -29,7 +29,7 @@ from tqdm import tqdm
 from pipeline.core.config import DEFAULT_CONFIG, dump_settings
 from pipeline.core.errors import InputError
 from pipeline.io.sidecar import sidecar_path_for
-from pipeline.run.batch_index import INDEX_NAME, open_index, write_row
+from pipeline.run.batch_index import INDEX_NAME, open_index, read_index, write_row
 from pipeline.run.registry import load_settings
 
 TERMINAL = ("fixed", "no_fix", "bad_input")
@@ -53,6 +53,50 @@ def input_key(image: Path, settings_text: str) -> str:
     for p in (image, sidecar_path_for(image)):
         h.update(sha256_file(p).encode() if p.is_file() else b"-")
     return h.hexdigest()[:16]
+
+
+def check_image_ids(images: Sequence[Path], *,
+                    recorded: Sequence[dict[str, Any]] = ()) -> None:
+    """Refuse inputs whose sidecars name one ``image_id``: their results share one folder.
+
+    Parameters
+    ----------
+    images : sequence of Path
+        The inputs of a run or batch; an image whose sidecar cannot be read is left to the
+        run, which records it as bad input.
+    recorded : sequence of dict
+        Rows of an existing batch index (``input_path``, ``image_id``, ``status``): an
+        ``image_id`` that another input still on disk holds there is a clash too.
+
+    Raises
+    ------
+    InputError
+        Naming both sidecars (or the sidecar and the recorded input) and the ``image_id``.
+    """
+    from pipeline.io.sidecar import load_sidecar
+
+    owner: dict[str, Path] = {}
+    for row in recorded:
+        if row.get("status") != "bad_input" and Path(str(row["input_path"])).is_file():
+            owner.setdefault(str(row["image_id"]), Path(str(row["input_path"])))
+    seen: dict[str, Path] = {}
+    for image in images:
+        meta = sidecar_path_for(image)
+        try:
+            image_id = load_sidecar(meta).image_id
+        except InputError:
+            continue
+        first = seen.get(image_id)
+        if first is not None:
+            raise InputError(meta, f"image_id {image_id!r} is also that of {first}: their "
+                             "results would share one folder (give each image its own "
+                             "image_id)")
+        seen[image_id] = meta
+        other = owner.get(image_id)
+        if other is not None and other.resolve() != Path(image).resolve():
+            raise InputError(meta, f"image_id {image_id!r} is that of {other}, already in the "
+                             "batch index: their results would share one folder (give this "
+                             "image another image_id, or another --out)")
 
 
 def _utc_now() -> str:
@@ -237,6 +281,8 @@ def run_batch(
     settings_text = dump_settings(load_settings(
         config_files, overrides, stages=stages,
         default_file=None if stages is not None else DEFAULT_CONFIG))
+    recorded = read_index(out / INDEX_NAME) if (out / INDEX_NAME).is_file() else []
+    check_image_ids(images, recorded=recorded)  # before anything is written
     if dask is not None and not dask.startswith("local:"):
         with make_executor(jobs, dask):  # a scheduler that does not answer: nothing written
             pass

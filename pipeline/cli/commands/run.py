@@ -46,6 +46,10 @@ def main(args: argparse.Namespace) -> int:
     images = expand_inputs(args.images, unpack_dir=Path(args.out) / ".inputs")
     if args.meta and len(images) != 1:
         raise InputError(args.meta, "--meta goes with exactly one image")
+    if not args.meta:
+        from pipeline.run.batch import check_image_ids
+
+        check_image_ids(images)  # two images with one image_id would share one folder
     missing = missing_stages()
     if missing and not args.quiet:
         print(f"note: this version has no stage(s) {', '.join(missing)} yet; the pipeline "
