@@ -54,9 +54,9 @@ def mark_triangle(img: np.ndarray, where: tuple[float, float]) -> np.ndarray:
 
 
 def _centroid(p: np.ndarray) -> np.ndarray:
-    from pipeline.correct.correction import _polygon_centroid
+    from pipeline.correct.correction import polygon_centroid
 
-    return _polygon_centroid(p)
+    return polygon_centroid(p)
 
 
 def main() -> int:

@@ -7,7 +7,7 @@ The unified catalogue (``data/catalogue/unified.parquet``, built by
 
 * :meth:`Catalogue.select`: craters inside a sphere or an ME-axis-aligned cube of a given
   radius (half-side) around a latitude/longitude/height; the radius is in units of
-  R = 1737.4 km by default, as in the seed's HeightsComparison. The sphere is the tree's
+  R = ``R_MOON_KM`` by default, as in the seed's HeightsComparison. The sphere is the tree's
   Euclidean ball, the cube its Chebyshev (``p = inf``) ball: both exact, no post-filter.
 * :meth:`Catalogue.within_footprint`: craters whose centre lies inside an image footprint
   (a lat/lon polygon with great-circle edges, any longitude range, dateline and poles
@@ -250,11 +250,11 @@ class Catalogue:
         shape : {"sphere", "cube"}
             See :meth:`select_xyz`.
         unit : {"R", "km", "seed"}
-            ``"R"``: units of R = 1737.4 km (the project's default); ``"km"``; ``"seed"``:
+            ``"R"``: units of R = ``R_MOON_KM`` (the project's default); ``"km"``; ``"seed"``:
             units of the seed's mean radius 1738.1 km, as HeightsComparison states its
             selection radius ("in fractions of the mean lunar radius"; 0.04 % larger).
         h_km : float, optional
-            Height of the centre above the 1737.4 km sphere, km (default 0: on the sphere).
+            Height of the centre above the reference sphere, km (default 0: on the sphere).
 
         Returns
         -------
@@ -363,7 +363,7 @@ class Catalogue:
         lat_deg, lon_deg, diameter_km : array_like, shape (N,)
             Centres (planetocentric, deg) and diameters (km).
         h_km : float or array_like, shape (N,), optional
-            Heights of the centres above 1737.4 km.
+            Heights of the centres above the reference sphere, km.
         ids, names : sequence of str, optional
             Unique ids (default ``"<source>:<row>"``) and names (default "").
         source : str, optional

@@ -27,12 +27,16 @@ from pipeline.core.errors import ConfigError, InputError
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_CONFIG = PROJECT_ROOT / "configs" / "default.yaml"
 
+#: Radius of the Moon sphere, km (IAU 2015, the LOLA reference sphere): the default of
+#: ``body.radius_km`` and the reference of every height (CONVENTIONS).
+R_MOON_KM = 1737.4
+
 
 @dataclass(frozen=True)
 class BodyConfig:
     """The body: the Moon as a sphere (CONVENTIONS)."""
 
-    radius_km: float = 1737.4
+    radius_km: float = R_MOON_KM
     seed_unit_radius_km: float = 1738.1
 
     RANGES: ClassVar[dict[str, str]] = {"radius_km": "(0, inf)",

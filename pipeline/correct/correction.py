@@ -23,6 +23,8 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from pipeline.core.config import R_MOON_KM
+
 __all__ = [
     "FiducialFit",
     "find_fiducials",
@@ -36,6 +38,7 @@ __all__ = [
     "validity_mask",
     "disc_mask",
     "polygon_coverage",
+    "polygon_centroid",
     "view_angles",
     "photometric_normalise",
     "contrast_normalise",
@@ -156,7 +159,7 @@ def find_fiducials(image, polygons_px, *, search_px: float = 12.0,
         if cover < dark_fraction:
             continue
         shift = np.array([dx - s, dy - s])
-        measured[k] = _polygon_centroid(poly) + shift
+        measured[k] = polygon_centroid(poly) + shift
         moved = np.round((poly + shift - 0.5) * 16).astype(np.int32)
         cv2.fillPoly(marks, [moved], 1, shift=4)
     return measured, marks.astype(bool)
@@ -188,7 +191,20 @@ def polygon_coverage(poly_px, shape, *, supersample: int = 8) -> np.ndarray:
     return hi.reshape(h, ss, w, ss).mean(axis=(1, 3)).astype(np.float32)
 
 
-def _polygon_centroid(poly: np.ndarray) -> np.ndarray:
+def polygon_centroid(poly) -> np.ndarray:
+    """Centroid of the area of a simple polygon (the vertex mean when it has no area).
+
+    Parameters
+    ----------
+    poly : array_like, shape (N, 2)
+        Vertices in order (either sense), any unit.
+
+    Returns
+    -------
+    ndarray, shape (2,)
+        The centroid, in the vertices' unit.
+    """
+    poly = np.asarray(poly, float)
     x, y = poly[:, 0], poly[:, 1]
     xs, ys = np.roll(x, -1), np.roll(y, -1)
     cross = x * ys - xs * y
@@ -529,7 +545,7 @@ def validity_mask(raw, map_u, map_v, *, raw_invalid=None, border_px: float = 4.0
 
 
 def view_angles(shape, *, fx: float, fy: float, cx: float, cy: float, rotation, center_km,
-                sun_direction, radius_km: float = 1737.4,
+                sun_direction, radius_km: float = R_MOON_KM,
                 step_px: int = 16) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Incidence, emission and phase angle per pixel of an ideal pinhole image, on a sphere.
 
@@ -550,7 +566,9 @@ def view_angles(shape, *, fx: float, fy: float, cx: float, cy: float, rotation, 
         Unit vector from the Moon's centre to the Sun (ME). The Sun is far: the same
         direction at every ground point.
     radius_km : float, optional
+        Radius of the sphere, km (``body.radius_km``).
     step_px : int, optional
+        Spacing of the grid of intersected rays, px.
 
     Returns
     -------

@@ -3,7 +3,7 @@
 :func:`open_dem` reads any single-band lunar raster that GDAL understands (PDS3 ``.LBL``/``.IMG``
 such as LOLA ``LDEM_4``, GeoTIFF, ISIS3 ``.cub`` height or radius cubes such as GLD100 and
 ULCN2005) and returns a :class:`Dem` whose :meth:`Dem.height_km` gives heights in km above the
-1737.4 km sphere at planetocentric latitudes and east longitudes.
+reference sphere (``R_MOON_KM``) at planetocentric latitudes and east longitudes.
 
 Georeferencing is taken from the raster's own CRS and geotransform, never assumed: an
 equirectangular grid with ``central_meridian = 180`` (as GDAL reports LDEM_4 and ULCN2005) has
@@ -46,7 +46,7 @@ _RADIUS_THRESHOLD_M = 1.0e6
 
 
 def lunar_geographic_crs() -> CRS:
-    """The IAU 2015 lunar geographic CRS (sphere 1737.4 km, planetocentric, east-positive).
+    """The IAU 2015 lunar geographic CRS (sphere ``R_MOON_KM``, planetocentric, east-positive).
 
     Returns
     -------
@@ -147,7 +147,7 @@ class Dem:
 
     # ------------------------------------------------------------------ sampling
     def height_km(self, lat_deg, lon_deg) -> np.ndarray:
-        """Height above the 1737.4 km sphere at planetocentric latitude/east longitude.
+        """Height above the reference sphere at planetocentric latitude/east longitude.
 
         Bilinear interpolation between the four nearest cell centres. Between the last
         column and the first of a global grid the seam is interpolated across (longitude
@@ -276,7 +276,7 @@ class Dem:
             (W,) east longitudes in [-180, 180) for a cylindrical grid; a global grid is
             rolled so that they increase from the column nearest -180. (H, W) otherwise.
         height_km : ndarray, shape (H, W), float64
-            Heights above the 1737.4 km sphere, NaN where nodata (a copy).
+            Heights above the reference sphere, NaN where nodata (a copy).
         """
         n_rows, n_cols = self.shape
         if self.geometry == "cylindrical":
@@ -438,7 +438,7 @@ def open_dem(path, *, kind: str = "auto") -> Dem:
         The raster; for PDS3 either the ``.LBL`` or the ``.IMG`` beside it.
     kind : {"auto", "height", "radius"}, optional
         What the pixel values (after the raster's scale and offset, in metres, or km where
-        the band's unit says so) are: heights above the 1737.4 km sphere, or radii from the
+        the band's unit says so) are: heights above the reference sphere, or radii from the
         Moon's centre (converted to heights). ``"auto"``: radii if their median exceeds
         1000 km, else heights.
 

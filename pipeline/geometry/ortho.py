@@ -4,8 +4,8 @@ What ISIS's ``cam2map`` or ASP's ``mapproject`` make from a camera and a DEM, fo
 camera: every cell of a map grid is a ground point (its latitude and longitude, the DEM's
 height there), projected through the image's own camera model at the fix's pose and sampled
 from the raw image (bilinear). The map projection is the spherical equirectangular one of
-the 1737.4 km Moon (PROJ ``eqc``, ``+R=1737400``), centred on the footprint: ``x = R (lon -
-lon0) cos(lat_ts)``, ``y = R lat`` (radians), metres. Occlusion by relief is not modelled
+the Moon sphere ``R_MOON_KM`` (PROJ ``eqc``, ``+R`` in metres), centred on the footprint:
+``x = R (lon - lon0) cos(lat_ts)``, ``y = R lat`` (radians), metres. Occlusion by relief is not modelled
 (orbital views look down at angles the relief does not hide at these scales).
 """
 
@@ -129,7 +129,7 @@ def orthorectify(image: np.ndarray, camera, pose: Pose, grid: MapGrid, *, height
         The fix's pose.
     grid : MapGrid
     height_km : callable, optional
-        ``height_km(lat_deg, lon_deg) -> km`` above the 1737.4 km sphere (e.g.
+        ``height_km(lat_deg, lon_deg) -> km`` above the reference sphere (e.g.
         :meth:`pipeline.geometry.dem.Dem.height_km`); the sphere itself when None. NaN heights give
         NaN cells.
     block_rows : int, optional

@@ -3,12 +3,13 @@
 Everything here is vectorised and broadcasts like numpy. Conventions (see
 ``docs/selenography.md`` and the project's CONVENTIONS):
 
-* The Moon is a sphere of radius :data:`R_MOON_KM` = 1737.4 km (IAU 2015 / LOLA).
+* The Moon is a sphere of radius :data:`R_MOON_KM` (IAU 2015 / LOLA), the default of
+  ``body.radius_km`` (:mod:`pipeline.core.config` owns the number).
 * Internal frame: Moon-fixed mean-Earth/polar-axis (``MOON_ME``), kilometres; +x towards
   0N 0E, +y towards 0N 90E, +z towards the north pole.
 * Latitude/longitude are planetocentric degrees, longitude east-positive; longitudes are
   accepted in any range (0..360 included) and returned in [-180, 180).
-* Heights are km above the 1737.4 km sphere.
+* Heights are km above the reference sphere (:data:`R_MOON_KM`).
 * The seed paper (Andreev & Nefedyev 2020, eq. 1) writes rectangular selenographic
   coordinates ``xi = R sin(lon) cos(lat)`` (= +y), ``eta = R sin(lat)`` (= +z),
   ``zeta = R cos(lon) cos(lat)`` (= +x) in units of an older mean radius
@@ -19,6 +20,8 @@ Everything here is vectorised and broadcasts like numpy. Conventions (see
 from __future__ import annotations
 
 import numpy as np
+
+from pipeline.core.config import R_MOON_KM
 
 __all__ = [
     "R_MOON_KM",
@@ -36,9 +39,6 @@ __all__ = [
     "pa_to_me",
     "me_to_pa",
 ]
-
-#: Radius of the internal Moon sphere, km (IAU 2015, LOLA reference sphere).
-R_MOON_KM = 1737.4
 
 #: The seed paper's unit of length for xi, eta, zeta, km (an older lunar mean radius).
 SEED_UNIT_RADIUS_KM = 1738.1

@@ -22,8 +22,8 @@ Two camera models of the project are represented exactly:
   AlphaCube); a fiducial-fitted affine with rotation or skew has no ASP pinhole equivalent
   and is refused (:class:`NotRepresentable`).
 
-The frame is the fix's (``MOON_ME``); ASP takes it with ``--datum D_MOON`` (the 1737.4 km
-sphere, as here).
+The frame is the fix's (``MOON_ME``); ASP takes it with ``--datum D_MOON`` (the
+reference sphere, as here).
 """
 
 from __future__ import annotations

@@ -22,7 +22,7 @@ from pipeline.geometry.selenography import R_MOON_KM
 from pipeline.io.atomic import atomic_write
 
 #: The smallest distance from the Moon's centre of a camera, km: the lowest lunar ground
-#: (about 9.1 km below the 1737.4 km sphere, in the South Pole-Aitken basin) less 1 km.
+#: (about 9.1 km below the reference sphere, in the South Pole-Aitken basin) less 1 km.
 MIN_CAMERA_RADIUS_KM = R_MOON_KM - 10.0
 #: The largest, km: 2.6 times the Earth's distance (a position in metres is 1000 times too far).
 MAX_CAMERA_RADIUS_KM = 1.0e6

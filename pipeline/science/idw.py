@@ -10,7 +10,7 @@ Here p is chosen by leave-one-out cross-validation over the reference objects of
 (:func:`choose_p_loo`): each reference height is predicted from the others and the p with the
 least RMS of those prediction errors wins.
 
-Distances are 3-D chords in the ME frame (km) between points on the 1737.4 km sphere
+Distances are 3-D chords in the ME frame (km) between points on the reference sphere
 (heights do not enter the distances: the height of the unknown point is what is sought).
 A reference object at zero distance takes all the weight (its height is returned exactly).
 """
@@ -218,7 +218,7 @@ def idw_height(points_xyz, ref_xyz, ref_h, *, p: float, radius_km: float | None 
     ref_xyz : array_like, shape (N, 3)
         Reference objects, ME km.
     ref_h : array_like, shape (N,)
-        Heights of the reference objects, km above 1737.4 km. NaN heights are ignored.
+        Heights of the reference objects, km above the reference sphere. NaN heights are ignored.
     p : float
         Power of the inverse distance.
     radius_km : float, optional

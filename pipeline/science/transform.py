@@ -21,7 +21,7 @@ on the 3-D residual length) against mismatches, and diagnostics of the Gauss-Mar
 heteroscedasticity, condition number and variance inflation factors).
 
 Polynomials model the *difference* ``Z = X - Y`` (km) as a function of the source position in
-units of the Moon radius, ``u = Y / R`` (R = 1737.4 km): the 20 monomials
+units of the Moon radius, ``u = Y / R`` (R = ``R_MOON_KM``, km): the 20 monomials
 ``u_x^i u_y^j u_z^k`` with ``i + j + k <= 3``. On the sphere ``u_x^2 + u_y^2 + u_z^2 = 1``, so
 some term subsets are exactly collinear (e.g. {1, x^2, y^2, z^2}): the enumeration detects them
 from the pivots of the elimination (tolerance = 1 - R^2 of a term on the terms before it) and

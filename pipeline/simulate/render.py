@@ -315,7 +315,7 @@ def shade(grid: LocalGrid, height_km: np.ndarray, albedo: np.ndarray, sun_direct
     ----------
     grid : LocalGrid
     height_km : ndarray, shape (rows, cols)
-        Heights above the 1737.4 km sphere.
+        Heights above the reference sphere (``R_MOON_KM``), km.
     albedo : ndarray, shape (rows, cols)
         Normal albedo (multiplies the photometric function).
     sun_direction : array_like, shape (3,)

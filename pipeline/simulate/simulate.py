@@ -78,7 +78,7 @@ class Scene:
     lat_deg, lon_deg : float
         Ground point on the boresight (planetocentric, east longitude).
     alt_km : float
-        Camera altitude above the 1737.4 km sphere.
+        Camera altitude above the reference sphere (``R_MOON_KM``), km.
     off_nadir_deg : float
         Angle between the boresight and the camera's nadir.
     look_azimuth_deg : float

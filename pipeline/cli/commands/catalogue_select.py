@@ -9,6 +9,7 @@ import sys
 
 import numpy as np
 
+from pipeline.core.config import R_MOON_KM
 from pipeline.core.errors import InputError
 
 #: Printed columns (``members`` is nested and left out; those a catalogue lacks are skipped),
@@ -28,10 +29,10 @@ def register(add) -> None:
                    help="sphere radius or cube half-side, in --unit")
     p.add_argument("--shape", choices=("sphere", "cube"), default="sphere")
     p.add_argument("--unit", choices=("R", "km", "seed"), default="R",
-                   help="R = 1737.4 km, km, or seed = 1738.1 km (the seed paper's mean "
+                   help=f"R = {R_MOON_KM} km, km, or seed = 1738.1 km (the seed paper's mean "
                    "radius) (default: %(default)s)")
     p.add_argument("--height-km", type=float, default=0.0,
-                   help="height of the centre above the 1737.4 km sphere (default 0)")
+                   help=f"height of the centre above the {R_MOON_KM} km sphere (default 0)")
     p.add_argument("--min-diameter-km", type=float, default=0.0)
     p.add_argument("--format", choices=("csv", "json"), default="csv")
     p.add_argument("--catalogue", default=None, metavar="FILE",
@@ -65,7 +66,7 @@ def main(args) -> int:
     if args.min_diameter_km > 0:
         idx = idx[cat.column("diameter_km")[idx] >= args.min_diameter_km]
     phi, lam = math.radians(args.lat), math.radians(args.lon)
-    r = 1737.4 + args.height_km
+    r = R_MOON_KM + args.height_km
     centre = np.array([r * math.cos(phi) * math.cos(lam), r * math.cos(phi) * math.sin(lam),
                        r * math.sin(phi)])
     dist = np.linalg.norm(cat.xyz_km[idx] - centre, axis=1)

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.cli.commands._paths import output_file
+from pipeline.core.config import R_MOON_KM
 from pipeline.core.errors import InputError
 from pipeline.io.atomic import atomic_write
 
@@ -182,7 +183,7 @@ def run_transform(src: dict, ref: dict, *, how="auto", max_sep=0.5, sigma_frac=0
     x = latlon_to_xyz(ref["lat_deg"][i_ref], ref["lon_deg"][i_ref])
     dsrc, dref = src["diameter_km"][i_src], ref["diameter_km"][i_ref]
     w = prior_weights(dsrc, dref, sigma_frac=sigma_frac)
-    hr = np.column_stack([y / 1737.4, np.log(0.5 * (dsrc + dref))])
+    hr = np.column_stack([y / R_MOON_KM, np.log(0.5 * (dsrc + dref))])
     models = compare_models(y, x, weights=w, robust=robust, degrees=degrees,
                             criterion=criterion, cv_folds=folds, seed=seed,
                             hetero_regressors=hr, tangential=True)
@@ -254,7 +255,7 @@ def format_report(report: dict) -> str:
 
 def write_transformed(path: Path, src: dict, fit, model_name: str, in_fit) -> int:
     """Write the source catalogue in the reference system (CSV, atomically)."""
-    from pipeline.geometry.selenography import R_MOON_KM, latlon_to_xyz, xyz_to_latlon
+    from pipeline.geometry.selenography import latlon_to_xyz, xyz_to_latlon
 
     y = latlon_to_xyz(src["lat_deg"], src["lon_deg"])
     x = fit.apply(y)

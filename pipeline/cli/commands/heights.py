@@ -1,7 +1,7 @@
 """``selenofix heights --lat --lon``: the seed's HeightsComparison for one point (eq. 10-12).
 
 Selects the catalogue objects in a sphere or an ME-axis-aligned cube of radius r (units of
-R = 1737.4 km) around the point, interpolates their heights to the point by inverse distance
+R = ``R_MOON_KM``) around the point, interpolates their heights to the point by inverse distance
 weighting with the power p chosen by leave-one-out RMS (or given), compares with the DEM height
 there and prints the seed's Table 2 columns: P (the power), RMS (leave-one-out), H_N (the
 catalogue estimate), H (the DEM), delta = H - H_N and sigma (the weighted spread of the
@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.cli.commands._paths import output_file
-from pipeline.core.config import DEFAULT_DEM
+from pipeline.core.config import DEFAULT_DEM, R_MOON_KM
 from pipeline.core.errors import InputError
 from pipeline.io.atomic import atomic_write
 
@@ -31,8 +31,8 @@ def register(add) -> None:
     p.add_argument("--lat", type=float, required=True, help="latitude, deg (planetocentric)")
     p.add_argument("--lon", type=float, required=True, help="east longitude, deg")
     p.add_argument("--radius", type=float, default=0.05,
-                   help="selection radius (sphere) or half-side (cube) in units of R = 1737.4 "
-                   "km (default %(default)s = 87 km)")
+                   help="selection radius (sphere) or half-side (cube) in units of R = "
+                   f"{R_MOON_KM} km (default %(default)s = 87 km)")
     p.add_argument("--shape", choices=("sphere", "cube"), default="sphere")
     p.add_argument("--p", dest="power", default="auto",
                    help="IDW power, or 'auto' to choose it by leave-one-out RMS (default)")
@@ -129,7 +129,7 @@ def main(args) -> int:
         print()
         return 0
     print(f"point {lat:.4f}, {lon:.4f} (octant {res['octant']}): {res['n_ref']} catalogue "
-          f"objects in a {res['shape']} of {args.radius} R ({args.radius * 1737.4:.1f} km); "
+          f"objects in a {res['shape']} of {args.radius} R ({args.radius * R_MOON_KM:.1f} km); "
           f"DEM {dem_path.name}")
     print(f"{'P':>6}{'RMS':>9}{'H_N':>9}{'H':>9}{'delta':>9}{'sigma':>9}   (km; P = IDW power"
           f"{', chosen by leave-one-out' if args.power == 'auto' else ''})")

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.core.config import R_MOON_KM
 from pipeline.core.errors import InputError
 from pipeline.run.run_folders import checked_input, image_dirs, read_json, resect_dir
 
@@ -32,7 +33,7 @@ def register(add) -> None:
     p.add_argument("--dem", type=Path, default=None,
                    help="DEM for the heights (default: the run's, dem.path of its config)")
     p.add_argument("--sphere", action="store_true",
-                   help="the 1737.4 km sphere instead of a DEM")
+                   help=f"the {R_MOON_KM} km sphere instead of a DEM")
     p.set_defaults(func=main)
 
 
@@ -98,7 +99,7 @@ def ortho_of(image_dir: Path, *, cell_m: float | None = None, dem: Path | None =
     ortho = orthorectify(img, camera, pose, grid, height_km=height)
     tags = {"image_id": str(fix.get("image_id", image_dir.name)), "image": str(image_path),
             "fix": str(rdir / "fix.json"), "frame": "MOON_ME",
-            "heights": str(dem_path) if dem_path else "sphere 1737.4 km",
+            "heights": str(dem_path) if dem_path else f"sphere {R_MOON_KM} km",
             "software": "selenofix ortho"}
     return ortho, grid, tags
 

@@ -40,8 +40,8 @@ def test_fiducials_recover_a_known_affine():
     moved = [p @ a[:, :2].T + a[:, 2] for p in polys]
     img = _triangles((1012, 1012), moved)
     meas, marks = corr.find_fiducials(img, polys, search_px=6)
-    nominal = np.array([corr._polygon_centroid(p) for p in polys])
-    truth = np.array([corr._polygon_centroid(p) for p in moved])
+    nominal = np.array([corr.polygon_centroid(p) for p in polys])
+    truth = np.array([corr.polygon_centroid(p) for p in moved])
     assert np.all(np.isfinite(meas))
     # measured accuracy of the template match: 0.1-0.35 px per mark (docs/correct.md)
     assert np.max(np.abs(meas - truth)) < 0.4
@@ -67,7 +67,7 @@ def test_fiducials_on_the_real_apollo_frame():
     img = cv2.imread(str(SAMPLE), cv2.IMREAD_GRAYSCALE).astype(np.float32)
     polys = _layout_polys(img.shape[1])
     meas, _ = corr.find_fiducials(img, polys)
-    nominal = np.array([corr._polygon_centroid(p) for p in polys])
+    nominal = np.array([corr.polygon_centroid(p) for p in polys])
     fit = corr.fit_fiducial_affine(meas, nominal)
     assert fit.n_used == 4
     # the SML scans are registered on their marks: a near-identity affine, sub-pixel residuals
