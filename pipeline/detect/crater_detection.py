@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from pipeline.geometry.camera import sun_direction_in_image
 from pipeline.io.stagefiles import CRATER_COLUMNS
 
 __all__ = ["Craters", "detect_craters", "crater_template", "sun_direction_in_image",
@@ -103,47 +104,7 @@ class Craters:
 
 
 # ---------------------------------------------------------------------------------------------
-# Geometry of the Sun in the image
-
-
-def sun_direction_in_image(project, ground_km, sun_direction, *, step_km: float = 1.0):
-    """Azimuth and elevation of the Sun seen from a ground point, expressed in the image.
-
-    Parameters
-    ----------
-    project : callable
-        ``project(X_world (N, 3)) -> uv (N, 2)``: world (ME, km) to image pixels.
-    ground_km : array_like, shape (3,)
-        A ground point (ME, km), e.g. the image centre's ground point.
-    sun_direction : array_like, shape (3,)
-        Unit vector from the Moon's centre towards the Sun (ME).
-    step_km : float, optional
-        Length of the horizontal step towards the Sun used to find its image direction.
-
-    Returns
-    -------
-    azimuth_deg : float
-        Angle of the image vector pointing towards the Sun, ``atan2(dv, du)``.
-    elevation_deg : float
-        The Sun's elevation above the local horizontal (sphere), degrees.
-    """
-    g = np.asarray(ground_km, float).reshape(3)
-    s = np.asarray(sun_direction, float).reshape(3)
-    s = s / np.linalg.norm(s)
-    up = g / np.linalg.norm(g)
-    elev = math.degrees(math.asin(float(np.clip(up @ s, -1, 1))))
-    horiz = s - (s @ up) * up
-    nh = np.linalg.norm(horiz)
-    if nh < 1e-9:
-        return 0.0, elev
-    horiz /= nh
-    uv = np.asarray(project(np.stack([g, g + step_km * horiz])), float)
-    d = uv[1] - uv[0]
-    return math.degrees(math.atan2(d[1], d[0])), elev
-
-
-# ---------------------------------------------------------------------------------------------
-# Templates
+# Templates (the Sun's direction in the image: pipeline.geometry.camera.sun_direction_in_image)
 
 
 def crater_template(radius_px: float, *, sun_azimuth_deg: float, sun_elevation_deg: float,

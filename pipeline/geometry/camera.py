@@ -7,7 +7,8 @@ Conventions (the project's CONVENTIONS, ``docs/cameras.md``):
   OpenCV puts that centre at (0, 0): :meth:`FrameCamera.to_opencv` shifts by half a pixel).
 * Camera frame: +x right (increasing u), +y down (increasing v), +z forward (boresight).
 * Pose: ``X_cam = R @ X_world + t`` (``cam_from_world``), kilometres; centre ``C = -R^T t``.
-* World frame: MOON_ME, km; the Moon is the sphere of :data:`pipeline.geometry.selenography.R_MOON_KM`.
+* World frame: MOON_ME, km; the Moon is the sphere of
+  :data:`pipeline.geometry.selenography.R_MOON_KM`.
 
 :class:`FrameCamera` is the OpenCV/COLMAP ``FULL_OPENCV`` model restricted to radial k1, k2, k3
 and decentering p1, p2 (``OPENCV`` when k3 = 0). The Apollo Metric camera, whose distortion
@@ -37,6 +38,7 @@ __all__ = [
     "intersect_dem",
     "footprint",
     "ground_sample_distance_km",
+    "sun_direction_in_image",
     "image_border_uv",
 ]
 
@@ -382,7 +384,8 @@ def camera_from_sidecar(camera_dict: dict, *, path=None):
         The ``camera`` block: ``model`` "pinhole" with ``width, height, fx, fy, cx, cy`` and
         optionally ``distortion`` ``{"model": "opencv", k1, k2, k3, p1, p2}`` ->
         :class:`FrameCamera`; or ``distortion.model`` "apollo_metric" with an
-        ``interior_orientation`` block -> :class:`pipeline.geometry.apollo_metric.ApolloMetricCamera`.
+        ``interior_orientation`` block ->
+        :class:`pipeline.geometry.apollo_metric.ApolloMetricCamera`.
     path : str or Path, optional
         The sidecar file, for messages.
 
@@ -807,6 +810,42 @@ def ground_sample_distance_km(camera, pose: Pose, *, uv=None, dem=None,
     return float(0.5 * (np.linalg.norm(X[1] - X[0]) + np.linalg.norm(X[2] - X[0])))
 
 
+def sun_direction_in_image(project, ground_km, sun_direction, *, step_km: float = 1.0):
+    """Azimuth and elevation of the Sun seen from a ground point, expressed in the image.
+
+    Parameters
+    ----------
+    project : callable
+        ``project(X_world (N, 3)) -> uv (N, 2)``: world (ME, km) to image pixels.
+    ground_km : array_like, shape (3,)
+        A ground point (ME, km), e.g. the image centre's ground point.
+    sun_direction : array_like, shape (3,)
+        Unit vector from the Moon's centre towards the Sun (ME).
+    step_km : float, optional
+        Length of the horizontal step towards the Sun used to find its image direction.
+
+    Returns
+    -------
+    azimuth_deg : float
+        Angle of the image vector pointing towards the Sun, ``atan2(dv, du)``.
+    elevation_deg : float
+        The Sun's elevation above the local horizontal (sphere), degrees.
+    """
+    g = np.asarray(ground_km, float).reshape(3)
+    s = np.asarray(sun_direction, float).reshape(3)
+    s = s / np.linalg.norm(s)
+    up = g / np.linalg.norm(g)
+    elev = math.degrees(math.asin(float(np.clip(up @ s, -1, 1))))
+    horiz = s - (s @ up) * up
+    nh = np.linalg.norm(horiz)
+    if nh < 1e-9:
+        return 0.0, elev
+    horiz /= nh
+    uv = np.asarray(project(np.stack([g, g + step_km * horiz])), float)
+    d = uv[1] - uv[0]
+    return math.degrees(math.atan2(d[1], d[0])), elev
+
+
 def ideal_intrinsics(camera) -> np.ndarray:
     """The ideal pinhole ``K`` resection works in: the camera's own when it has one, else the
     zero-skew linearisation of its projection at the boresight (e.g. the Apollo Metric camera).
@@ -875,7 +914,8 @@ def footprint_reach_km(center_km, K, width: int, height: int, *, extra_km: float
     v = np.array([0.0, 0.0, 0.0, height / 2.0, height, height, height, height / 2.0])
     d = (np.asarray(cam_from_world, float).T @ np.linalg.solve(
         K, np.vstack([u, v, np.ones_like(u)]))).T
-    X = intersect_sphere(np.broadcast_to(C, d.shape), d, radius_km=radius_km)  # NaN where a ray misses
+    # NaN where a ray misses
+    X = intersect_sphere(np.broadcast_to(C, d.shape), d, radius_km=radius_km)
     ang = np.arccos(np.clip(X @ C / (np.linalg.norm(X, axis=1) * rc), -1.0, 1.0))
     dist = np.where(np.isfinite(ang), radius_km * ang, horizon)
     return float(np.max(dist)) * 1.5 + extra_km
