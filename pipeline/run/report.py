@@ -13,6 +13,7 @@ import base64
 import functools
 import html
 import io
+import urllib.parse
 from pathlib import Path
 from typing import Any
 
@@ -106,7 +107,29 @@ def _shown_stages(run: dict, fix: dict) -> tuple[dict, str | None]:
     return {**fix_stages, **run_stages}, None
 
 
-def _table(rows: list[dict[str, Any]], columns: list[str] | None = None) -> str:
+def _href(*segments: str) -> str:
+    """A relative URL of path segments, each percent-encoded (``urllib.parse.quote`` with no
+    safe character: a ``:`` or ``/`` of an ``image_id`` cannot make a scheme or another
+    folder), escaped for a double-quoted attribute."""
+    url = "/".join(urllib.parse.quote(str(s), safe="") for s in segments)
+    return html.escape(_allowed_url(url), quote=True)
+
+
+#: URL schemes a report may link to (a relative URL has none).
+URL_SCHEMES = ("", "http", "https", "data")
+
+
+def _allowed_url(url: str) -> str:
+    """``url`` when its scheme is in :data:`URL_SCHEMES`, else ``"#"`` (no live link)."""
+    scheme = urllib.parse.urlsplit(url).scheme.lower()
+    return url if scheme in URL_SCHEMES else "#"
+
+
+def _table(rows: list[dict[str, Any]], columns: list[str] | None = None, *,
+           links: dict[str, str] | None = None) -> str:
+    """An HTML table; every cell's text and the ``status`` class escaped; ``links`` maps a
+    column to the key of each row holding that cell's link (made with :func:`_href`)."""
+    links = links or {}
     if not rows:
         return "<p>(none)</p>"
     columns = columns or list(rows[0])
@@ -120,8 +143,11 @@ def _table(rows: list[dict[str, Any]], columns: list[str] | None = None) -> str:
                 v = ""
             elif isinstance(v, float):
                 v = f"{v:.4g}"
-            cls = f' class="{html.escape(str(v))}"' if c == "status" else ""
-            cells.append(f"<td{cls}>{html.escape(str(v))}</td>")
+            cls = f' class="{html.escape(str(v), quote=True)}"' if c == "status" else ""
+            text = html.escape(str(v))
+            if r.get(links.get(c, "")):
+                text = f'<a href="{r[links[c]]}">{text}</a>'
+            cells.append(f"<td{cls}>{text}</td>")
         body.append("<tr>" + "".join(cells) + "</tr>")
     return f"<table><tr>{head}</tr>{''.join(body)}</table>"
 
@@ -239,7 +265,8 @@ def write_image_report(image_dir: str | Path) -> Path:
     parts = [f"<h1>selenofix report: {html.escape(image_id)}</h1>"]
     status = fix.get("status", "partial")
     reason = f" ({html.escape(fix['reason'])})" if fix.get("reason") else ""
-    parts.append(f'<p>Status: <span class="{status}">{status}</span>{reason}. '
+    parts.append(f'<p>Status: <span class="{html.escape(str(status), quote=True)}">'
+                 f"{html.escape(str(status))}</span>{reason}. "
                  f"Image <code>{html.escape(run['image'])}</code>.</p>")
 
     # the image with detections, matches and residuals
@@ -388,8 +415,10 @@ def write_batch_report(out_dir: str | Path) -> Path:
     for r in rows:
         counts[r["status"]] = counts.get(r["status"], 0) + 1
     parts = ["<h1>selenofix batch report</h1>",
-             "<p>" + ", ".join(f'{n} <span class="{s}">{s}</span>'
-                               for s, n in sorted(counts.items())) + "</p>"]
+             "<p>" + ", ".join(f'{n} <span class="{html.escape(str(s), quote=True)}">'
+                               f"{html.escape(str(s))}</span>"
+                               for s, n in sorted(counts.items(), key=lambda c: str(c[0])))
+             + "</p>"]
 
     polys = []
     for r in rows:
@@ -437,13 +466,10 @@ def write_batch_report(out_dir: str | Path) -> Path:
             "lat": r["latitude_deg"], "lon": r["longitude_deg"], "alt_km": r["altitude_km"],
             "inliers": r["n_inliers"], "rms_px": r["reprojection_rms_px"],
             "pos_err_m": None if r["position_error_km"] is None else
-            r["position_error_km"] * 1000, "report": "report.html" if link.is_file() else ""})
-    table = _table(table_rows)
-    for r in table_rows:  # make the report cells links
-        if r["report"]:
-            iid = html.escape(str(r["image_id"]))
-            table = table.replace(f"<td>{iid}</td>", f'<td><a href="{iid}/report.html">{iid}</a>'
-                                  "</td>", 1)
+            r["position_error_km"] * 1000, "report": "report.html" if link.is_file() else "",
+            "_href": _href(str(r["image_id"]), "report.html") if link.is_file() else ""})
+    columns = [c for c in table_rows[0] if c != "_href"] if table_rows else None
+    table = _table(table_rows, columns, links={"image_id": "_href"})
     parts.append("<h2>Images</h2>" + table)
     out = out_dir / "index.html"
     _write_html(out, "selenofix batch", "".join(parts))
