@@ -24,21 +24,49 @@ from pipeline.core.errors import InputError
 MIN_SIZE_PX = 1
 
 
-def read_image(path: str | Path, *, band: int = 1) -> tuple[np.ndarray, dict[str, Any]]:
-    """Read one band of an image as float32, nodata as NaN.
+#: Weights of R, G and B in the luminance of a colour image (ITU-R BT.601 luma, the grey a
+#: viewer's greyscale and PIL's mode "L" show).
+LUMA_WEIGHTS = (0.299, 0.587, 0.114)
+
+
+def image_size(path: str | Path) -> tuple[int, int, int]:
+    """The (height, width, bands) of an image from its header, no pixel decoded.
+
+    Raises
+    ------
+    InputError
+        When the file is missing or not a raster GDAL can open.
+    """
+    path = _existing(path)
+    with _opened(path) as src:
+        return src.height, src.width, src.count
+
+
+def read_image(path: str | Path, *, band: int | None = None,
+               max_megapixels: float | None = None,
+               limit_name: str = "the limit") -> tuple[np.ndarray, dict[str, Any]]:
+    """Read an image as float32 grey values, nodata as NaN.
 
     Parameters
     ----------
     path : str or Path
         The image file. For PDS3 give the ``.LBL`` (or an ``.IMG`` with an attached label).
     band : int, optional
-        1-based band number.
+        1-based band number to read as it is stored. Without it the image is read as a viewer
+        shows it: one band as it is; a palette image through its palette; grey + alpha,
+        RGB and RGBA (and any 3-band raster) as the luminance of R, G, B
+        (:data:`LUMA_WEIGHTS`), a pixel of alpha 0 taken as nodata. More bands, or 2 or 4
+        whose last is not alpha, are refused (give ``band``).
+    max_megapixels : float, optional
+        Refuse, from the header and before any pixel is decoded, an image of more Mpx.
+    limit_name : str, optional
+        The setting ``max_megapixels`` comes from, named in the refusal.
 
     Returns
     -------
     image : ndarray, shape (H, W), float32
         Pixel values (DN, or calibrated values for float cubes); NaN where the file says
-        nodata (including ISIS special pixels).
+        nodata (including ISIS special pixels) and where a value is infinite.
     profile : dict
         rasterio's profile of the source (driver, dtype, width, height, crs, transform,
         nodata), plus ``path`` and ``bits`` (bit depth of the stored samples).
@@ -46,33 +74,112 @@ def read_image(path: str | Path, *, band: int = 1) -> tuple[np.ndarray, dict[str
     Raises
     ------
     InputError
-        When the file is missing, not a raster GDAL can read, truncated, or has no such band.
+        When the file is missing, not a raster GDAL can read, truncated, too large, or has no
+        such band.
     """
+    path = _existing(path)
+    _check_png(path)
+    try:
+        with _opened(path) as src:
+            if max_megapixels is not None:
+                _check_megapixels(path, src, max_megapixels, limit_name)
+            if band is not None and (band < 1 or band > src.count):
+                raise InputError(path, f"has {src.count} band(s), band {band} asked for")
+            masked = src.read(band, masked=True) if band is not None else _as_shown(path, src)
+            profile = dict(src.profile)
+            profile["path"] = str(path)
+            profile["bits"] = np.dtype(src.dtypes[(band or 1) - 1]).itemsize * 8
+        image = np.ma.filled(masked.astype(np.float32), np.nan)
+    except InputError:
+        raise
+    except MemoryError:
+        raise InputError(path, "image too large to decode in this machine's memory") from None
+    except (RasterioError, OSError, ValueError) as exc:
+        message = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise InputError(path, f"unreadable image ({message})") from None
+    if image.ndim != 2 or min(image.shape) < MIN_SIZE_PX:
+        raise InputError(path, f"image has an unusable shape {image.shape}")
+    image[np.isinf(image)] = np.nan  # an infinite sample is no measurement
+    return image, profile
+
+
+def _existing(path: str | Path) -> Path:
     path = Path(path)
     if not path.exists():
         raise InputError(path, "image not found")
     if not path.is_file():
         raise InputError(path, "not a file")
-    _check_png(path)
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", NotGeoreferencedWarning)
-            with rasterio.open(path) as src:
-                if band < 1 or band > src.count:
-                    raise InputError(path, f"has {src.count} band(s), band {band} asked for")
-                masked = src.read(band, masked=True)
-                profile = dict(src.profile)
-                profile["path"] = str(path)
-                profile["bits"] = np.dtype(src.dtypes[band - 1]).itemsize * 8
-    except InputError:
-        raise
-    except (RasterioError, OSError, ValueError) as exc:
-        message = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise InputError(path, f"unreadable image ({message})") from None
-    image = np.ma.filled(masked.astype(np.float32), np.nan)
-    if image.ndim != 2 or min(image.shape) < MIN_SIZE_PX:
-        raise InputError(path, f"image has an unusable shape {image.shape}")
-    return image, profile
+    return path
+
+
+class _opened:
+    """``rasterio.open`` without the not-georeferenced warning; InputError when unreadable."""
+
+    def __init__(self, path: Path):
+        self.path, self.src, self.warnings = path, None, warnings.catch_warnings()
+
+    def __enter__(self):
+        self.warnings.__enter__()
+        warnings.simplefilter("ignore", NotGeoreferencedWarning)
+        try:
+            self.src = rasterio.open(self.path)
+        except (RasterioError, OSError, ValueError) as exc:
+            self.warnings.__exit__(None, None, None)
+            message = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            raise InputError(self.path, f"unreadable image ({message})") from None
+        return self.src
+
+    def __exit__(self, *exc):
+        self.src.close()
+        self.warnings.__exit__(*exc)
+        return False
+
+
+def _check_megapixels(path: Path, src, max_megapixels: float, limit_name: str) -> None:
+    """Refuse an image over ``max_megapixels`` with the memory decoding it would take."""
+    w, h = src.width, src.height
+    mpx = w * h / 1e6
+    if mpx > max_megapixels:
+        stored = sum(np.dtype(d).itemsize for d in src.dtypes)
+        gib = w * h * (stored + 4 + 1) / 1024**3  # the samples, the float32 image, the mask
+        raise InputError(path, f"image is {w} x {h} px ({mpx:.6g} Mpx), over {limit_name} "
+                               f"({max_megapixels:g} Mpx): decoding it alone would take "
+                               f"{gib:.1f} GiB of memory")
+
+
+def _as_shown(path: Path, src) -> np.ma.MaskedArray:
+    """The grey image a viewer shows (see :func:`read_image`), masked where nodata."""
+    from rasterio.enums import ColorInterp
+
+    interp = list(src.colorinterp)
+    if src.count == 1 and interp[0] == ColorInterp.palette:
+        index = src.read(1, masked=True)
+        table = src.colormap(1)
+        size = max(max(table) + 1, int(index.max(initial=0)) + 1)
+        rgba = np.zeros((size, 4), float)
+        for k, colour in table.items():
+            rgba[k] = colour
+        grey = rgba[:, :3] @ np.array(LUMA_WEIGHTS)
+        data = index.filled(0)
+        return np.ma.masked_array(grey[data], mask=np.ma.getmaskarray(index)
+                                  | (rgba[data, 3] == 0))
+    if src.count == 1:
+        return src.read(1, masked=True)
+    alpha = interp[-1] == ColorInterp.alpha
+    if src.count == 2 and alpha:
+        grey = src.read(1, masked=True)
+        return np.ma.masked_array(grey, mask=np.ma.getmaskarray(grey) | (src.read(2) == 0))
+    if src.count == 3 or (src.count == 4 and alpha):
+        rgb = src.read((1, 2, 3), masked=True)
+        w = np.array(LUMA_WEIGHTS, dtype=np.float32)
+        grey = np.tensordot(w, rgb.filled(0).astype(np.float32), axes=1)
+        mask = np.ma.getmaskarray(rgb).any(axis=0)
+        if src.count == 4:
+            mask |= src.read(4) == 0
+        return np.ma.masked_array(grey, mask=mask)
+    names = ", ".join(c.name for c in interp)
+    raise InputError(path, f"image has {src.count} bands ({names}): not grey, grey + alpha, "
+                           "a palette, RGB or RGBA; give one band (e.g. gdal_translate -b 1)")
 
 
 _PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -91,11 +198,16 @@ def _check_png(path: Path) -> None:
             if len(head) < 8:
                 raise InputError(path, "truncated PNG (no IEND chunk)")
             length, kind = struct.unpack(">I4s", head)
-            data = fh.read(length)
-            crc = fh.read(4)
-            if len(data) < length or len(crc) < 4:
+            crc, left = zlib.crc32(kind), length
+            while left:  # in blocks: a chunk may be as large as the file
+                data = fh.read(min(left, 1 << 20))
+                if not data:
+                    break
+                crc, left = zlib.crc32(data, crc), left - len(data)
+            stored = fh.read(4)
+            if left or len(stored) < 4:
                 raise InputError(path, f"truncated PNG (chunk {kind.decode('latin-1')} cut short)")
-            if zlib.crc32(kind + data) != struct.unpack(">I", crc)[0]:
+            if crc != struct.unpack(">I", stored)[0]:
                 raise InputError(path, f"corrupted PNG (bad CRC in chunk {kind.decode('latin-1')})")
             if kind == b"IEND":
                 return

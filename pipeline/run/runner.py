@@ -22,7 +22,7 @@ from pipeline import __version__
 from pipeline.core.config import Settings, dump_settings, resolve_resource
 from pipeline.core.errors import InputError, StageError
 from pipeline.io.atomic import atomic_write
-from pipeline.io.imageio import read_image
+from pipeline.io.imageio import image_size, read_image
 from pipeline.io.sidecar import FRAME, Sidecar, load_sidecar, sidecar_path_for, write_json_atomic
 from pipeline.io.stagefiles import FIX_SCHEMA
 from pipeline.run.registry import available_stages
@@ -79,8 +79,15 @@ def _utc_now() -> str:
 
 
 def prepare_image(image_path: str | Path, *, meta_path: str | Path | None,
-                  settings: Settings, stages: Sequence[type[Stage]]) -> PreparedImage:
+                  settings: Settings, stages: Sequence[type[Stage]],
+                  read_pixels: bool = True) -> PreparedImage:
     """Validate an image, its sidecar and the resources its stages use; write nothing.
+
+    The image's size is read from its header first and an image over
+    ``correct.max_megapixels`` (when the configuration has that section) is refused before
+    any pixel is decoded; then, with ``read_pixels``, the whole image is read (a missing,
+    unreadable or truncated one fails here); without it (``selenofix status``) only the
+    header.
 
     Raises
     ------
@@ -88,10 +95,17 @@ def prepare_image(image_path: str | Path, *, meta_path: str | Path | None,
         Naming the file at fault.
     """
     image_path = Path(image_path)
-    image, _ = read_image(image_path)  # a full read: missing, unreadable or truncated fail here
+    limit = getattr(settings.sections.get("correct"), "max_megapixels", None)
+    height, width, _ = image_size(image_path)
+    if limit is not None and width * height / 1e6 > limit:
+        read_image(image_path, max_megapixels=limit, limit_name="correct.max_megapixels")
+    if read_pixels:
+        shape = read_image(image_path)[0].shape
+    else:
+        shape = (height, width)
     meta = Path(meta_path) if meta_path is not None else sidecar_path_for(image_path)
     sidecar = load_sidecar(meta)
-    check_image_size(image.shape, sidecar, image_path)
+    check_image_size(shape, sidecar, image_path)
     used = {r for s in stages for r in s.uses}
     resources: dict[str, Path] = {"image": image_path, "meta": meta}
     if "dem" in used:

@@ -47,7 +47,7 @@ def image_status(image_dir: str | Path, *, stages=None) -> list[dict[str, Any]]:
                                   stages=stages)
     try:
         prep = prepare_image(run["image"], meta_path=run["meta"], settings=settings,
-                             stages=stages)
+                             stages=stages, read_pixels=False)
         planned = plan_keys(stages, settings, prep.digests)
         problem = ""
     except InputError as exc:
