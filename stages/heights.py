@@ -12,29 +12,25 @@ octant) and ``heights.png``. See ``docs/catalogue-science.md``.
 
 from __future__ import annotations
 
-import csv
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import ClassVar, Literal
 
-import numpy as np
-
 from pipeline.catalogue.catalogue import load_catalogue
-from pipeline.core.errors import ConfigError, InputError
+from pipeline.core.errors import ConfigError
 from pipeline.geometry.camera import Pose, camera_from_sidecar, intersect_dem, rays_world
 from pipeline.geometry.dem import open_dem
 from pipeline.geometry.selenography import octant, xyz_to_latlon
-from pipeline.io.atomic import atomic_write
-from pipeline.io.stagefiles import inlier_matches, read_craters
+from pipeline.io.stagefiles import (
+    inlier_matches,
+    read_craters,
+    read_fix,
+    write_heights,
+    write_octants,
+)
 from pipeline.run.stage import Stage, StageContext
-from pipeline.science.heights_comparison import SelectionTooLarge, heights_comparison
+from pipeline.science.heights_comparison import SelectionTooLarge, compare_points, octant_table
 from pipeline.science.idw import power_grid
-
-HEIGHT_COLUMNS = ("detection", "catalogue_id", "kind", "lat_deg", "lon_deg", "h_idw_km",
-                  "h_dem_km", "delta_km", "sigma_km", "octant", "p", "rms_km", "n_ref")
-OCTANT_COLUMNS = ("octant", "n_points", "P", "RMS_km", "H_N_km", "H_km", "delta_km",
-                  "sigma_km")
 
 
 @dataclass(frozen=True)
@@ -56,37 +52,6 @@ class HeightsConfig:
         "p_step": "(0, inf)", "min_ref": "[1, inf)"}
     #: pairs of keys whose first must not exceed the second (checked when loaded)
     ORDERED: ClassVar[tuple[tuple[str, str], ...]] = (("p_min", "p_max"),)
-
-
-def octant_table(rows: list[dict]) -> list[dict]:
-    """The seed's Table 2 columns per octant from per-point rows.
-
-    ``P`` is the median chosen power, ``RMS_km`` the median leave-one-out RMS, ``H_N_km`` and
-    ``H_km`` the mean IDW and DEM heights, ``delta_km`` the mean of ``H - H_N`` and
-    ``sigma_km`` the standard deviation of ``H - H_N`` over the octant's points.
-    """
-    out = []
-    for o in sorted({int(r["octant"]) for r in rows}):
-        sel = [r for r in rows if int(r["octant"]) == o]
-        delta = np.array([r["delta_km"] for r in sel], dtype=float)
-        out.append({
-            "octant": o, "n_points": len(sel),
-            "P": float(np.median([r["p"] for r in sel])),
-            "RMS_km": float(np.median([r["rms_km"] for r in sel])),
-            "H_N_km": float(np.mean([r["h_idw_km"] for r in sel])),
-            "H_km": float(np.mean([r["h_dem_km"] for r in sel])),
-            "delta_km": float(np.mean(delta)),
-            "sigma_km": float(np.std(delta, ddof=1)) if len(sel) > 1 else 0.0,
-        })
-    return out
-
-
-def _write_csv(path: Path, columns, rows) -> None:
-    with atomic_write(path, newline="") as fh:
-        wr = csv.DictWriter(fh, fieldnames=list(columns))
-        wr.writeheader()
-        for r in rows:
-            wr.writerow({k: (f"{v:.6f}" if isinstance(v, float) else v) for k, v in r.items()})
 
 
 def _plot(path: Path, rows: list[dict]) -> None:
@@ -132,55 +97,50 @@ class Heights(Stage):
 
     def run(self, ctx: StageContext):
         cfg: HeightsConfig = ctx.config
-        fix = json.loads((ctx.inputs["resect"] / "fix.json").read_text())
+        fix = read_fix(ctx.inputs["resect"] / "fix.json")
+        rows: list[dict] = []
         if fix.get("status") != "fixed":  # resect said no_fix: nothing to place
-            _write_csv(ctx.out / "heights.csv", HEIGHT_COLUMNS, [])
-            _write_csv(ctx.out / "octants.csv", OCTANT_COLUMNS, [])
+            write_heights(ctx.out / "heights.csv", rows)
+            write_octants(ctx.out / "octants.csv", [])
             return None
+        radius = ctx.settings.body.radius_km
         uv, _ = read_craters(ctx.inputs["detect"] / "craters.csv")
         matches = inlier_matches(ctx.inputs["identify"] / "matches.csv")
-        cat = load_catalogue(ctx.resources["catalogue"])
-        dem = open_dem(ctx.resources["dem"])
-        matched = list(matches)  # the catalogue row of each matched detection (-1: none)
-        row_of = dict(zip(matched, cat.rows_of_ids([matches[i] for i in matched]).tolist(),
-                          strict=True))
-        camera = camera_from_sidecar(ctx.sidecar.camera, path=ctx.meta_path)
-        pose = Pose.from_dict(fix)
         points = [i for i in range(len(uv)) if i in matches or cfg.include_new]
-        rows: list[dict] = []
         if points:
-            o, d = rays_world(camera, pose, uv[points])
-            X = intersect_dem(o, d, dem)
-            lat, lon, _ = xyz_to_latlon(X)
-            grid = power_grid(cfg.p_min, cfg.p_max, cfg.p_step)
-            limits = ctx.settings.dem
-            for k, i in enumerate(ctx.progress(points, desc="heights")):
-                if not np.isfinite(lat[k]) or abs(lat[k]) > limits.lat_limit_deg or \
-                        abs(lon[k]) > limits.lon_limit_deg:
-                    continue
-                cid = matches.get(i, "")
-                exclude = [row_of[i]] if row_of.get(i, -1) >= 0 else []
-                try:
-                    res = heights_comparison(float(lat[k]), float(lon[k]), cat, dem,
-                                             radius_r=cfg.radius_r, shape=cfg.shape,
-                                             power=cfg.p, p_grid=grid, min_ref=cfg.min_ref,
-                                             exclude=exclude)
-                except InputError:  # too few reference objects around this point
-                    continue
-                except SelectionTooLarge as exc:  # the radius is too large
-                    raise ConfigError(None, f"heights.radius_r: {exc}") from None
-                if not np.isfinite(res["H_km"]):
-                    continue
+            cat = load_catalogue(ctx.resources["catalogue"])
+            dem = open_dem(ctx.resources["dem"])
+            camera = camera_from_sidecar(ctx.sidecar.camera, path=ctx.meta_path)
+            o, d = rays_world(camera, Pose.from_dict(fix), uv[points])
+            X = intersect_dem(o, d, dem, radius_km=radius)
+            lat, lon, _ = xyz_to_latlon(X, radius_km=radius)
+            # each matched point's catalogue row is left out of its own reference objects
+            ids = [matches.get(i, "") for i in points]
+            cat_rows = iter(cat.rows_of_ids([c for c in ids if c]).tolist())
+            try:
+                res = compare_points(
+                    lat, lon, cat, dem, exclude_rows=[next(cat_rows) if c else -1 for c in ids],
+                    radius_r=cfg.radius_r, shape=cfg.shape, power=cfg.p,
+                    p_grid=power_grid(cfg.p_min, cfg.p_max, cfg.p_step), min_ref=cfg.min_ref,
+                    lat_limit_deg=ctx.settings.dem.lat_limit_deg,
+                    lon_limit_deg=ctx.settings.dem.lon_limit_deg, radius_km=radius,
+                    progress=lambda it: ctx.progress(it, desc="heights"))
+            except SelectionTooLarge as exc:  # the radius is too large
+                raise ConfigError(None, f"heights.radius_r: {exc}") from None
+            octants = octant(X[res["index"]])
+            for n, k in enumerate(res["index"]):
                 rows.append({
-                    "detection": i, "catalogue_id": cid,
-                    "kind": "identified" if cid else "new",
+                    "detection": points[k], "catalogue_id": ids[k],
+                    "kind": "identified" if ids[k] else "new",
                     "lat_deg": float(lat[k]), "lon_deg": float(lon[k]),
-                    "h_idw_km": res["H_N_km"], "h_dem_km": res["H_km"],
-                    "delta_km": res["delta_km"], "sigma_km": res["sigma_km"],
-                    "octant": int(octant(X[k])), "p": float(res["P"]),
-                    "rms_km": float(res["RMS_km"]), "n_ref": res["n_ref"]})
-        _write_csv(ctx.out / "heights.csv", HEIGHT_COLUMNS, rows)
-        _write_csv(ctx.out / "octants.csv", OCTANT_COLUMNS, octant_table(rows))
+                    **{c: float(res[c][n]) for c in ("h_idw_km", "h_dem_km", "delta_km",
+                                                     "sigma_km")},
+                    "octant": int(octants[n]), "p": float(res["p"][n]),
+                    "rms_km": float(res["rms_km"][n]), "n_ref": int(res["n_ref"][n])})
+        write_heights(ctx.out / "heights.csv", rows)
+        col = {k: [r[k] for r in rows] for k in ("p", "rms_km", "h_idw_km", "h_dem_km",
+                                                 "delta_km")}
+        write_octants(ctx.out / "octants.csv", octant_table([r["octant"] for r in rows], **col))
         _plot(ctx.out / "heights.png", rows)
         ctx.log.info("%d points placed and compared with the DEM", len(rows))
         return None

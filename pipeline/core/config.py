@@ -11,7 +11,9 @@ section or key, a value of the wrong type, a number outside the interval that th
 from __future__ import annotations
 
 import dataclasses
+import importlib.resources
 import math
+import os
 import re
 import types
 import typing
@@ -24,8 +26,33 @@ import yaml
 
 from pipeline.core.errors import ConfigError, InputError
 
+#: The checkout's root (where ``configs/`` and ``data/`` are in the repository).
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
-DEFAULT_CONFIG = PROJECT_ROOT / "configs" / "default.yaml"
+#: Environment variable naming a folder laid out like ``data/`` (``dem/``, ``catalogue/``, ...)
+#: whose files take the place of the bundled ones: see :func:`resolve_resource`.
+DATA_ENV = "SELENOFIX_DATA"
+
+
+def resource_root() -> Path:
+    """The folder that holds the bundled ``configs/`` and ``data/``.
+
+    In an installed wheel they are package data, ``pipeline/_resources/`` (``setup.py`` copies
+    them there when it builds the wheel), found through :mod:`importlib.resources`; in the
+    checkout (or an editable install) they are the repository's top-level folders.
+    """
+    packaged = importlib.resources.files("pipeline") / "_resources"
+    if packaged.is_dir():
+        return Path(str(packaged))
+    return PROJECT_ROOT
+
+
+def resource_path(relative: str | Path) -> Path:
+    """A bundled file or folder, by its path in the repository (``"configs/default.yaml"``,
+    ``"data/dem/LDEM_4.LBL"``); it need not exist (the caller's error then names it)."""
+    return resource_root() / relative
+
+
+DEFAULT_CONFIG = resource_path("configs/default.yaml")
 
 #: Radius of the Moon sphere, km (IAU 2015, the LOLA reference sphere): the default of
 #: ``body.radius_km`` and the reference of every height (CONVENTIONS).
@@ -61,9 +88,9 @@ class DemConfig:
     RANGES: ClassVar[dict[str, str]] = {"lon_limit_deg": "(0, 180]", "lat_limit_deg": "(0, 90]"}
 
 
-#: The default DEM and catalogue of a run (the configuration's defaults, in the project).
-DEFAULT_DEM = PROJECT_ROOT / DemConfig.path
-DEFAULT_CATALOGUE = PROJECT_ROOT / CatalogueConfig.path
+#: The bundled DEM and catalogue (the files the configuration's defaults name).
+DEFAULT_DEM = resource_path(DemConfig.path)
+DEFAULT_CATALOGUE = resource_path(CatalogueConfig.path)
 
 
 #: Sections that every configuration has, beside one per stage.
@@ -131,16 +158,41 @@ def _plain(value: Any) -> Any:
     return value
 
 
-def resolve_resource(path: str | Path) -> Path:
-    """Resolve a path named in the configuration.
+def resolve_resource(path: str | Path, *, environ: Mapping[str, str] | None = None) -> Path:
+    """Resolve a path named in the configuration (``dem.path``, ``catalogue.path``, ...).
 
-    Absolute paths are kept; a relative path is taken relative to the current directory when
-    something exists there, else relative to the project root (where ``data/`` lives).
+    An absolute path is kept. A relative one is the first that exists of
+
+    1. the folder named by ``SELENOFIX_DATA`` (:data:`DATA_ENV`), the path's leading ``data/``
+       dropped: ``data/dem/LDEM_4.LBL`` is ``$SELENOFIX_DATA/dem/LDEM_4.LBL``;
+    2. the current directory;
+    3. the bundled resources (:func:`resource_path`: the installed package's data, or the
+       checkout's ``data/`` and ``configs/``); where nothing exists this is the answer, so
+       the caller's error names the bundled place.
+
+    Parameters
+    ----------
+    path : str or Path
+        The path as the configuration says it.
+    environ : Mapping of str to str, optional
+        The environment to read :data:`DATA_ENV` from (default ``os.environ``).
+
+    Returns
+    -------
+    Path
+        Absolute.
     """
     p = Path(path).expanduser()
-    if p.is_absolute() or p.exists():
+    if p.is_absolute():
         return p.resolve()
-    return (PROJECT_ROOT / p).resolve()
+    data_dir = (os.environ if environ is None else environ).get(DATA_ENV)
+    if data_dir:
+        inside = Path(*p.parts[1:]) if p.parts[:1] == ("data",) else p
+        if inside.parts and (candidate := Path(data_dir).expanduser() / inside).exists():
+            return candidate.resolve()
+    if p.exists():
+        return p.resolve()
+    return resource_path(p).resolve()
 
 
 def _type_name(tp: Any) -> str:

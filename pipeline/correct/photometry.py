@@ -29,12 +29,13 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.core.config import resource_path
 from pipeline.core.errors import InputError
 
 #: McEwen (1996) cubic for the lunar-Lambert limb-darkening parameter L(phase), phase in deg.
 MCEWEN_L_COEFFS = (1.0, -0.019, 0.242e-3, -1.46e-6)
 
-HAPKE_TABLE = Path(__file__).resolve().parents[2] / "data" / "photometry" / "hapke_wac.json"
+HAPKE_TABLE = resource_path("data/photometry/hapke_wac.json")
 
 
 @dataclass(frozen=True)

@@ -5,10 +5,12 @@ One owner per file (docs/outputs.md describes each):
 * ``craters.csv`` (detect): the CONVENTIONS columns, then the evidence behind the confidence;
 * ``matches.csv`` (identify): ``detection, catalogue_id, inlier`` and extra numeric columns;
 * ``residuals.csv`` (resect): each inlier, detected minus reprojected, and its noise;
-* ``fix.json`` (resect, and the runner's copy): the ``selenofix.fix/1`` record.
+* ``fix.json`` (resect, and the runner's copy): the ``selenofix.fix/1`` record;
+* ``heights.csv`` and ``octants.csv`` (heights): each point's height comparison, and the
+  seed's Table 2 columns per octant.
 
-Numbers are written with four decimals (``nan`` for a missing value), the way every stage
-wrote them before they shared this module, so the files are byte-identical.
+Numbers are written with four decimals (``nan`` for a missing value), those of heights.csv and
+octants.csv with six (km, to the millimetre).
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from pipeline.core.errors import StageError
+from pipeline.io.atomic import atomic_write
 from pipeline.io.sidecar import write_json_atomic
 
 #: ``craters.csv``: the CONVENTIONS columns (centre, ellipse, diameter, confidence) ...
@@ -40,6 +43,11 @@ MATCH_COLUMNS = ("detection", "catalogue_id", "inlier")
 RESIDUAL_COLUMNS = ("detection", "catalogue_id", "u_px", "v_px", "du_px", "dv_px",
                     "u_proj_px", "v_proj_px", "sigma_px", "normalised", "u_centre_px",
                     "v_centre_px", "sigma_det_px")
+
+HEIGHT_COLUMNS = ("detection", "catalogue_id", "kind", "lat_deg", "lon_deg", "h_idw_km",
+                  "h_dem_km", "delta_km", "sigma_km", "octant", "p", "rms_km", "n_ref")
+OCTANT_COLUMNS = ("octant", "n_points", "P", "RMS_km", "H_N_km", "H_km", "delta_km",
+                  "sigma_km")
 
 FIX_SCHEMA = "selenofix.fix/1"
 #: the keys a ``fix.json`` lists first, in this order; the others follow as they were given
@@ -217,3 +225,26 @@ def read_fix(path: str | Path) -> dict[str, Any]:
     if not isinstance(doc, dict) or doc.get("schema") != FIX_SCHEMA:
         raise StageError(f"{path}: not a {FIX_SCHEMA} record")
     return doc
+
+
+# --- heights.csv, octants.csv ---------------------------------------------------------------
+
+def _write_dict_rows(path: str | Path, columns: Sequence[str],
+                     rows: Sequence[Mapping[str, Any]]) -> None:
+    """Rows of exactly ``columns``; a float with six decimals, anything else as ``str``."""
+    with atomic_write(path, newline="") as fh:
+        wr = csv.DictWriter(fh, fieldnames=list(columns))
+        wr.writeheader()
+        for r in rows:
+            wr.writerow({k: (f"{v:.6f}" if isinstance(v, float) else v) for k, v in r.items()})
+
+
+def write_heights(path: str | Path, rows: Sequence[Mapping[str, Any]]) -> None:
+    """Write ``heights.csv`` atomically: one row per point, the keys :data:`HEIGHT_COLUMNS`."""
+    _write_dict_rows(path, HEIGHT_COLUMNS, rows)
+
+
+def write_octants(path: str | Path, rows: Sequence[Mapping[str, Any]]) -> None:
+    """Write ``octants.csv`` atomically: one row per octant, the keys :data:`OCTANT_COLUMNS`
+    (:func:`pipeline.science.heights_comparison.octant_table`)."""
+    _write_dict_rows(path, OCTANT_COLUMNS, rows)

@@ -19,14 +19,14 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.core.config import PROJECT_ROOT
+from pipeline.core.config import resource_path
 from pipeline.core.errors import InputError
 from pipeline.io.atomic import atomic_write
 from pipeline.io.sidecar import write_json_atomic
 from pipeline.io.stagefiles import parse_flag, read_rows
 from pipeline.run.run_folders import read_json, stage_dir
 
-MOSAIC = PROJECT_ROOT / "data" / "albedo" / "wac_global_2560.jpg"
+MOSAIC = resource_path("data/albedo/wac_global_2560.jpg")
 _STYLE = """
 body{font-family:system-ui,sans-serif;margin:1.5em;max-width:1200px;color:#222}
 h1{font-size:1.4em} h2{font-size:1.1em;border-bottom:1px solid #ccc;margin-top:1.5em}

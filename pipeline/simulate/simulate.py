@@ -37,7 +37,7 @@ from scipy import ndimage
 from scipy.spatial.transform import Rotation
 from skimage.measure import EllipseModel
 
-from pipeline.core.config import DEFAULT_DEM
+from pipeline.core.config import DEFAULT_DEM, resource_path
 from pipeline.core.errors import InputError
 from pipeline.geometry.camera import FrameCamera, Pose, project_world, rays_world
 from pipeline.geometry.selenography import R_MOON_KM, latlon_to_xyz, wrap_lon_deg, xyz_to_latlon
@@ -45,7 +45,7 @@ from pipeline.simulate import crater_profile as cp
 from pipeline.simulate import render
 
 REPO = Path(__file__).resolve().parents[2]
-DATA = REPO / "data"
+DATA = resource_path("data")
 SHARED = (REPO / ".." / "shared" / "data").resolve()
 ALBEDO_FILES = {
     "clementine": DATA / "albedo" / "clementine_750nm.jpg",
@@ -405,7 +405,7 @@ def simulator_fingerprint(suites_path: str | Path | None = None) -> str:
     h = hashlib.sha256()
     files = [REPO / f for f in FINGERPRINT_SOURCES]
     for d in FINGERPRINT_DATA:
-        files += sorted(p for p in (REPO / d).rglob("*") if p.is_file())
+        files += sorted(p for p in resource_path(d).rglob("*") if p.is_file())
     files.append(Path(suites_path) if suites_path is not None else DEFAULT_SUITES)
     for f in files:
         h.update(f.name.encode())
@@ -1268,7 +1268,7 @@ def write_rendering(r: Rendering, out_dir: str | Path) -> dict:
 
 
 # ----------------------------------------------------------------------------- suites
-DEFAULT_SUITES = REPO / "configs" / "suites.yaml"
+DEFAULT_SUITES = resource_path("configs/suites.yaml")
 
 
 def load_suites(path: str | Path | None = None) -> dict:

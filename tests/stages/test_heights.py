@@ -20,7 +20,7 @@ from pipeline.io.sidecar import load_sidecar
 from pipeline.run.registry import load_settings
 from pipeline.run.stage import StageContext
 from pipeline.science.heights_comparison import heights_comparison
-from stages.heights import Heights, HeightsConfig, octant_table
+from stages.heights import Heights, HeightsConfig
 
 REPO = Path(__file__).resolve().parents[2]
 IMAGE = REPO / "sample_images" / "AS15-M-0297.png"
@@ -68,11 +68,11 @@ def scene(tmp_path_factory):
     return {"root": root, "rows": rows, "ids": ids, "cat": cat, "sidecar": sidecar}
 
 
-def _run(scene, **overrides):
+def _run(scene, *, settings_overrides=(), **overrides):
     root = scene["root"]
     out = root / f"out-{len(list(root.glob('out-*')))}"
     out.mkdir()
-    settings = load_settings()
+    settings = load_settings(overrides=list(settings_overrides))
     ctx = StageContext(image_id="AS15-M-0297", image_path=IMAGE,
                        meta_path=IMAGE.with_suffix(".json"), sidecar=scene["sidecar"],
                        config=HeightsConfig(**overrides), settings=settings,
@@ -106,10 +106,12 @@ def test_points_land_on_their_craters_and_heights_match_direct_computation(scene
         assert float(r["delta_km"]) == pytest.approx(direct["H_km"] - direct["H_N_km"],
                                                      abs=2e-5)
     octants = _read(out / "octants.csv")
-    expected = octant_table([{k: (float(v) if k not in ("kind", "catalogue_id") else v)
-                              for k, v in r.items()} for r in rows])
-    assert [int(o["octant"]) for o in octants] == [e["octant"] for e in expected] == [6]
-    assert float(octants[0]["delta_km"]) == pytest.approx(expected[0]["delta_km"], abs=1e-5)
+    assert [int(o["octant"]) for o in octants] == [6]
+    delta = np.array([float(r["h_dem_km"]) - float(r["h_idw_km"]) for r in rows])
+    assert int(octants[0]["n_points"]) == len(rows)
+    assert float(octants[0]["delta_km"]) == pytest.approx(delta.mean(), abs=2e-6)
+    assert float(octants[0]["sigma_km"]) == pytest.approx(delta.std(ddof=1), abs=2e-6)
+    assert float(octants[0]["P"]) == np.median([float(r["p"]) for r in rows])
     assert (out / "heights.png").stat().st_size > 1000
 
 
@@ -140,3 +142,28 @@ def test_preflight_refuses_a_power_grid_that_cannot_be_made():
 def test_a_radius_that_selects_too_many_objects_is_a_config_error(scene):
     with pytest.raises(ConfigError, match="heights.radius_r: .* over 4000"):
         _run(scene, radius_r=1.5)
+
+
+def test_the_body_radius_reaches_the_placement_of_the_points(scene):
+    """With ``body.radius_km`` 2 km larger, each ray meets the DEM (heights above that
+    sphere) where :func:`intersect_dem` says for that radius, not the default's."""
+    from pipeline.core.config import R_MOON_KM
+    from pipeline.geometry.camera import intersect_dem, rays_world
+    from pipeline.geometry.selenography import xyz_to_latlon
+    from pipeline.io.stagefiles import read_craters
+
+    radius = R_MOON_KM + 2.0
+    rows = _read(_run(scene, settings_overrides=[f"body.radius_km={radius}"]) / "heights.csv")
+    default = {r["detection"]: r for r in _read(_run(scene) / "heights.csv")}
+    uv, _ = read_craters(scene["root"] / "detect" / "craters.csv")
+    camera = camera_from_sidecar(scene["sidecar"].camera)
+    truth = json.loads(IMAGE.with_name("AS15-M-0297.truth.json").read_text())
+    det = [int(r["detection"]) for r in rows]
+    o, d = rays_world(camera, Pose.from_dict(truth), uv[det])
+    lat, lon, _ = xyz_to_latlon(intersect_dem(o, d, open_dem(DEFAULT_DEM), radius_km=radius))
+    for r, la, lo in zip(rows, lat, lon, strict=True):
+        assert float(r["lat_deg"]) == pytest.approx(la, abs=2e-6)
+        assert float(r["lon_deg"]) == pytest.approx(lo, abs=2e-6)
+    moved = [abs(float(r["lon_deg"]) - float(default[r["detection"]]["lon_deg"])) for r in rows
+             if r["detection"] in default]
+    assert moved and max(moved) > 1e-4
