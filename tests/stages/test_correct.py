@@ -134,7 +134,7 @@ def test_the_projection_of_one_camera_is_computed_once(tmp_path):
     """A second image of the same camera block and size reuses the corrected grid's
     projection (the distortion inversion, 0.45 s of a 1 Mpx Apollo frame): the same maps to
     the bit; another camera block computes its own."""
-    import stages.correct as sc
+    from pipeline.correct import frame as cf
 
     calls = []
 
@@ -151,19 +151,42 @@ def test_the_projection_of_one_camera_is_computed_once(tmp_path):
     block = json.loads(SAMPLE.with_suffix(".json").read_text())["camera"]
     cam = Counting(camera_from_sidecar(block))
     rays = np.random.default_rng(0).normal(size=(50, 3)) * [0.3, 0.3, 0] + [0, 0, 1]
-    sc._LAST_PROJECTION.clear()
-    first = sc._reusing_projection(cam, block, (1012, 1012))(rays)
-    again = sc._reusing_projection(cam, dict(block), (1012, 1012))(rays)
+    cf.clear_projection_cache()
+    first = cf.reusing_projection(cam, block, (1012, 1012))(rays)
+    again = cf.reusing_projection(cam, dict(block), (1012, 1012))(rays)
     assert again is first and len(calls) == 1 and not first.flags.writeable
     other = {**block, "fx": block["fx"] * 1.01}
-    sc._reusing_projection(cam, other, (1012, 1012))(rays)
-    sc._reusing_projection(cam, block, (1000, 1012))(rays)
+    cf.reusing_projection(cam, other, (1012, 1012))(rays)
+    cf.reusing_projection(cam, block, (1000, 1012))(rays)
     assert len(calls) == 3
     # through the stage: two images of one camera, identical maps
-    sc._LAST_PROJECTION.clear()
+    cf.clear_projection_cache()
     out = [tmp_path / "a", tmp_path / "b"]
     for o in out:
         run_image(SAMPLE, settings=_settings(), out_dir=o, stages=[Correct])
     maps = [np.load(_stage_dir(o) / "mapping.npz", allow_pickle=False) for o in out]
     for k in ("raw_u", "raw_v"):
         np.testing.assert_array_equal(maps[0][k], maps[1][k])
+
+
+def test_the_body_radius_reaches_the_photometric_geometry_and_the_gsd(tmp_path):
+    """``--set body.radius_km=...``: the GSD and the Sun's elevation in mapping.json are those
+    of that sphere (computed here directly), not of the default one."""
+    from pipeline.core.config import R_MOON_KM
+    from pipeline.geometry.camera import FrameCamera, Pose, ground_sample_distance_km
+
+    radius = R_MOON_KM + 5.0
+    run_image(SAMPLE, settings=_settings(f"body.radius_km={radius}"), out_dir=tmp_path / "r",
+              stages=[Correct])
+    run_image(SAMPLE, settings=_settings(), out_dir=tmp_path / "d", stages=[Correct])
+    meta = json.loads((_stage_dir(tmp_path / "r") / "mapping.json").read_text())
+    default = json.loads((_stage_dir(tmp_path / "d") / "mapping.json").read_text())
+    prior = json.loads(SAMPLE.with_suffix(".json").read_text())["prior"]
+    rot = np.asarray(prior["cam_from_world_rotation"])
+    pose = Pose(rot, -rot @ np.asarray(prior["position_km"]))
+    c = meta["corrected_camera"]
+    ideal = FrameCamera(c["width"], c["height"], c["fx"], c["fy"], c["cx"], c["cy"])
+    assert meta["gsd_km"] == pytest.approx(ground_sample_distance_km(ideal, pose,
+                                                                     radius_km=radius))
+    assert meta["gsd_km"] < default["gsd_km"] * (1 - 1e-3)  # 5 km closer to the ground
+    assert meta["incidence_deg_centre"] != default["incidence_deg_centre"]
