@@ -76,8 +76,8 @@ def orbit_axes(c_first, c_second) -> np.ndarray:
 
 
 def strip_frame(run: Path, meta: Path, cat, where: dict, cfg):
-    """The :class:`pipeline.evaluate.strip.StripFrame` of one run (its resect inliers, their noise and
-    rim-centre offsets as the stage used them) and the catalogue rows of its craters
+    """The :class:`pipeline.evaluate.strip.StripFrame` of one run (its resect inliers, their
+    noise and rim-centre offsets as the stage used them) and the catalogue rows of its craters
     (``where``: catalogue id -> row)."""
     import csv
 
@@ -85,7 +85,7 @@ def strip_frame(run: Path, meta: Path, cat, where: dict, cfg):
     from pipeline.geometry.camera import Pose, camera_from_sidecar, project_world
     from pipeline.io.sidecar import load_sidecar
     from pipeline.io.stagefiles import read_craters
-    from stages.resect import detection_sigmas, rim_plane_points
+    from pipeline.resect.noise import NoiseModel, detection_sigmas, rim_plane_points
 
     camera = camera_from_sidecar(load_sidecar(meta).camera, path=meta)
     fix = json.loads((_latest(run / "04_resect") / "fix.json").read_text())
@@ -93,15 +93,16 @@ def strip_frame(run: Path, meta: Path, cat, where: dict, cfg):
         rows = list(csv.DictReader(fh))
     _, d_px = read_craters(_latest(run / "02_detect") / "craters.csv")
     rows_cat = np.array([where[r["catalogue_id"]] for r in rows])
+    noise = NoiseModel.from_config(cfg)
     X = rim_plane_points(cat.xyz_km[rows_cat],
-                         np.asarray(cat.column("diameter_km"), float)[rows_cat], cfg)
+                         np.asarray(cat.column("diameter_km"), float)[rows_cat], model=noise)
     R = np.array(fix["cam_from_world_rotation"])
     C = np.array(fix["position_km"])
     uv = np.array([[float(r["u_px"]), float(r["v_px"])] for r in rows])
     proj = np.array([[float(r["u_proj_px"]), float(r["v_proj_px"])] for r in rows])
     offset = proj - project_world(camera, Pose.from_center(R, C), X)[0]
-    sig = detection_sigmas(d_px[[int(r["detection"]) for r in rows]], uv, cfg,
-                           width=camera.width, height=camera.height)
+    sig = detection_sigmas(d_px[[int(r["detection"]) for r in rows]], uv_px=uv,
+                           width=camera.width, height=camera.height, model=noise)
     return StripFrame(camera, R, C, uv, np.zeros(len(rows), int), sig, offset), rows_cat
 
 
@@ -111,8 +112,8 @@ def joint_fits(runs: dict, metas: dict, spice: dict, ref: dict) -> dict:
 
     from pipeline.catalogue.catalogue import load_catalogue
     from pipeline.evaluate.strip import fit_strip
+    from pipeline.resect.noise import NoiseModel, catalogue_sigmas, rim_plane_points
     from pipeline.run.registry import load_settings
-    from stages.resect import catalogue_sigmas, rim_plane_points
 
     cfg = load_settings().section("resect")
     cat = load_catalogue()
@@ -127,8 +128,9 @@ def joint_fits(runs: dict, metas: dict, spice: dict, ref: dict) -> dict:
     frames = [replace(f, crater=np.array([pos[r] for r in rows]))
               for f, rows in zip(frames, cat_rows, strict=True)]
     D = np.asarray(cat.column("diameter_km"), float)[table]
-    X = rim_plane_points(cat.xyz_km[table], D, cfg)
-    s_xy, s_h = catalogue_sigmas(D, cfg)
+    noise = NoiseModel.from_config(cfg)
+    X = rim_plane_points(cat.xyz_km[table], D, model=noise)
+    s_xy, s_h = catalogue_sigmas(D, model=noise)
     base = np.diff(np.array([spice[i][1] for i in FRAMES]), axis=0)
     fits = {"alone": [fit_strip([f], X, s_xy, s_h) for f in frames],
             "joint": fit_strip(frames, X, s_xy, s_h),

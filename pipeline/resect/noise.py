@@ -17,7 +17,8 @@ array([0.5609])
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -64,6 +65,17 @@ class NoiseModel:
     cat_sigma_h_max_km: float = 1.1
     cat_rim_height_rel: float = 0.03
     cat_rim_height_max_km: float = 1.5
+
+    @classmethod
+    def from_config(cls, section) -> NoiseModel:
+        """The model of a config section (an object, e.g. ``ResectConfig``, or its plain
+        mapping, e.g. the ``config`` of a stage's manifest): each field that ``section`` has
+        by name; the others keep their defaults."""
+        get = section.get if isinstance(section, Mapping) else (
+            lambda k, d: getattr(section, k, d))
+        missing = object()
+        values = {f.name: get(f.name, missing) for f in fields(cls)}
+        return cls(**{k: v for k, v in values.items() if v is not missing})
 
 
 _DEFAULT = NoiseModel()

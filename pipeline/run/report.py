@@ -209,7 +209,7 @@ def image_footprint(image_dir: Path) -> list[list[float]] | None:
     return latlon.tolist()
 
 
-def _ortho_overlay(ax, image_dir: Path, img: np.ndarray, fix: dict) -> bool:
+def ortho_overlay(ax, image_dir: Path, img: np.ndarray, fix: dict) -> bool:
     """The image orthorectified with the fix (on the sphere, about 300 cells across) drawn
     over the mosaic of ``ax`` (lon/lat axes), so a misregistration shows; False when it
     cannot be drawn (no fix, the footprint across 180 E, a camera the sidecar lacks)."""
@@ -323,7 +323,7 @@ def write_image_report(image_dir: str | Path) -> Path:
         lat0, lon0 = p[:, 0].mean(), p[:, 1].mean()
         half = max(np.ptp(p[:, 0]), np.ptp(p[:, 1]), 2.0) * 1.5
         _moon_map(zoom, extent=(lon0 - half, lon0 + half, lat0 - half / 2, lat0 + half / 2))
-        drawn = _ortho_overlay(zoom, image_dir, img, fix)
+        drawn = ortho_overlay(zoom, image_dir, img, fix)
         for a, ms in ((ax, 12), (zoom, 0)):
             a.plot(p[:, 1], p[:, 0], "r-", lw=1.5)
             if ms:

@@ -64,13 +64,13 @@ def test_network_of_two_fixed_frames(two_fixed_runs, tmp_path, repo_root):
     assert len(tied) >= 10 and len(points) == n_meas - len(tied)  # the frames overlap
     # the a-priori covariance is resect's catalogue model: 0.03 D horizontal, 0.035 D vertical
     from pipeline.catalogue.catalogue import load_catalogue
-    from stages.resect import ResectConfig, catalogue_sigmas
+    from pipeline.resect.noise import NoiseModel, catalogue_sigmas
 
     cat = load_catalogue(repo_root / "data" / "catalogue" / "unified.parquet")
     for r in raw:
         pid = str(r["PointId"])
         D = np.asarray(cat.column("diameter_km"), float)[cat.rows_of_ids(np.array([pid]))]
-        s_xy, s_h = (float(v[0]) * 1000.0 for v in catalogue_sigmas(D, ResectConfig()))
+        s_xy, s_h = (float(v[0]) * 1000.0 for v in catalogue_sigmas(D, model=NoiseModel()))
         c = [float(v) for v in r["AprioriCovarianceMatrix"]]
         C = np.array([[c[0], c[1], c[2]], [c[1], c[3], c[4]], [c[2], c[4], c[5]]])
         up = xyz[pid] / np.linalg.norm(xyz[pid])

@@ -179,14 +179,14 @@ def test_real_apollo_frame_end_to_end(tmp_path, repo_root):
     from matplotlib.figure import Figure
 
     from pipeline.io.imageio import read_image
-    from pipeline.run.report import _ortho_overlay
+    from pipeline.run.report import ortho_overlay
 
     ax = Figure().subplots()
-    assert _ortho_overlay(ax, tmp_path / "AS15-M-0297", read_image(img)[0], fix)
+    assert ortho_overlay(ax, tmp_path / "AS15-M-0297", read_image(img)[0], fix)
     (x0, x1, y0, y1) = ax.images[0].get_extent()
     lat, lon = fix["latitude_deg"], fix["longitude_deg"]
     assert x0 < lon < x1 and y0 < lat < y1  # around the sub-camera point
-    assert not _ortho_overlay(ax, tmp_path / "AS15-M-0297", read_image(img)[0],
+    assert not ortho_overlay(ax, tmp_path / "AS15-M-0297", read_image(img)[0],
                               {**fix, "status": "no_fix"})
     keys = {k.strip(): v for k, v in (x.split("=", 1) for x in tsai.splitlines() if "=" in x)}
     np.testing.assert_allclose(np.array(keys["C"].split(), float),

@@ -71,7 +71,7 @@ def collect_points(image_dirs: list[Path], *, scan: bool = False):
     from pipeline.geometry.camera import camera_from_sidecar
     from pipeline.io.isis_cnet import ControlPoint, Measure
     from pipeline.io.sidecar import load_sidecar
-    from stages.resect import ResectConfig, catalogue_sigmas, rim_plane_points
+    from pipeline.resect.noise import NoiseModel, catalogue_sigmas, rim_plane_points
 
     points: dict[str, ControlPoint] = {}
     used, skipped = [], []
@@ -103,7 +103,7 @@ def collect_points(image_dirs: list[Path], *, scan: bool = False):
         if not rows:
             skipped.append((image_id, "no inliers"))
             continue
-        cfg = ResectConfig(**manifest["config"])
+        noise = NoiseModel.from_config(manifest["config"])
         model = {k: v for k, v in manifest["config"].items() if k.startswith("cat_")}
         if cat_model is None:
             cat_model = model
@@ -116,8 +116,8 @@ def collect_points(image_dirs: list[Path], *, scan: bool = False):
         if np.any(crow < 0):
             raise InputError(path, f"has no crater {ids[crow < 0][0]!r} of {image_id}")
         D = np.asarray(cat.column("diameter_km"), float)[crow]
-        X = rim_plane_points(cat.xyz_km[crow], D, cfg)
-        s_xy, s_h = catalogue_sigmas(D, cfg)
+        X = rim_plane_points(cat.xyz_km[crow], D, model=noise)
+        s_xy, s_h = catalogue_sigmas(D, model=noise)
         up = X / np.linalg.norm(X, axis=1, keepdims=True)
         uv = np.array([[float(r["u_centre_px"]), float(r["v_centre_px"])] for r in rows])
         sig = np.array([float(r["sigma_det_px"]) for r in rows])
