@@ -44,6 +44,12 @@ bench: $(STAMP_TEST)
 	done
 	$(BIN)/python scripts/make_bench_figures.py --results $(BENCH_OUT) --out $(BENCH_FIGURES)
 
+# the learned crater detector from scratch on CPU (docs/detector-model.md): data/models/
+.PHONY: train-detector
+train-detector: $(STAMP)
+	$(BIN)/python -m pip install --quiet -e ".[train]"
+	$(BIN)/python scripts/train_detector.py $(TRAIN_ARGS)
+
 lint: $(STAMP_TEST)
 	$(BIN)/ruff check .
 
