@@ -10,11 +10,11 @@ there, else a seeded synthetic pair of the same size. For the degree-2 (T = 10 t
 subsets) and degree-3 (T = 20 terms, 1,048,576 subsets) pools of monomials, three responses
 (dx, dy, dz):
 
-* ``tree``: :func:`pipeline.science.subset_enumeration.enumerate_subsets` (Gram matrix once, then one rank-1
-  Schur update per subset, batched with numpy), all 2^T subsets;
+* ``tree``: :func:`pipeline.science.subset_enumeration.enumerate_subsets` (Gram matrix once,
+  then one rank-1 Schur update per subset, batched with numpy), all 2^T subsets;
 * ``naive``: one weighted ``numpy.linalg.lstsq`` on the N x k design per subset
-  (:func:`pipeline.science.subset_enumeration.naive_subset_rss`), timed on a random sample of subsets and
-  extrapolated to 2^T;
+  (:func:`pipeline.science.subset_enumeration.naive_subset_rss`), timed on a random sample of
+  subsets and extrapolated to 2^T;
 * ``gram_solve``: a smarter loop, ``numpy.linalg.solve`` on the k x k Gram sub-matrix per
   subset (Python loop), sampled and extrapolated likewise.
 

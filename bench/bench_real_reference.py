@@ -52,7 +52,7 @@ def angle_deg(Ra, Rb) -> float:
 
 # crater fixes compared: the default configuration, the same with the 2 GSD sigma cap lifted
 # (what the estimate is when refused), and with the systematic nuisances (common image shift
-# and height) at the magnitudes measured against SPICE (resect.md, version 2)
+# and height) at the magnitudes measured against SPICE (resect.md, the nuisances' table)
 FIX_VARIANTS = {"default": [],
                 "uncapped": ["--set", "resect.max_position_sigma_gsd=1000"],
                 "nuisance_8px_1km": ["--set", "resect.bias_sigma_px=8", "--set",

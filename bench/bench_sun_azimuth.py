@@ -39,7 +39,8 @@ VARIANTS = {"axis": {}, "12_azimuths": {"axis_min_coherence": float("inf")}}
 
 def rendered(suite: str, n: int, cache: Path) -> list[Path]:
     """The first ``n`` renders of ``suite`` (seed 0) in ``cache/img``, rendered there when
-    they are missing or from an older simulator (as ``bench_fix.py`` does)."""
+    they are missing or another simulator's (its fingerprint differs; as ``bench_fix.py``
+    does)."""
     from pipeline.cli.main import main as cli_main
     from pipeline.simulate.simulate import suite_is_current
 

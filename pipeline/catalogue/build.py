@@ -442,8 +442,8 @@ def build_catalogue(
     sources : mapping
         kind (a key of :data:`SOURCE_SPECS`) -> CSV path.
     dem : pipeline.geometry.dem.Dem
-        Height model sampled at every centre (``height_km(lat, lon)``, km above the reference sphere;
-        ``path`` and ``digest`` enter the provenance).
+        Height model sampled at every centre (``height_km(lat, lon)``, km above the reference
+        sphere; ``path`` and ``digest`` enter the provenance).
     k, max_diameter_ratio : float, optional
         Match thresholds, see :func:`cross_match`.
     priority : sequence of str, optional

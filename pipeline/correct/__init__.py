@@ -2,6 +2,7 @@
 
 Owns: interior orientation, distortion removal and the corrected-to-raw mapping
 (``correction``, with its kornia backend), the photometric models (``photometry``, which
-the simulator also renders with).
-May import: ``core``, ``geometry``.
+the simulator also renders with), and one frame through all of them with its options
+(``frame``: ``correct_frame``, ``CorrectOptions``).
+May import: ``core``, ``geometry``, ``io``.
 """

@@ -11,8 +11,8 @@ Pixel coordinates follow CONVENTIONS: (u, v) = (sample, line), the centre of pix
 corrected image is ``raw(map_u, map_v)`` and a point found in the corrected image goes back to
 the raw image by interpolating the maps at it (:func:`corrected_to_raw`).
 
-The default backend is OpenCV/NumPy; :mod:`pipeline.correct.correction_kornia` does the same resampling
-and normalisation with kornia (batched, on a GPU when there is one).
+The default backend is OpenCV/NumPy; :mod:`pipeline.correct.correction_kornia` does the same
+resampling and normalisation with kornia (batched, on a GPU when there is one).
 """
 
 from __future__ import annotations

@@ -2,8 +2,8 @@
 
 All functions are vectorised over numpy arrays of any (broadcastable) shape and take the
 cosines of the incidence and emission angles and the phase angle in degrees, the way the
-renderer (:mod:`pipeline.simulate.render`) and the photometric normalisation of the ``correct`` stage
-use them. :func:`photometric_angles` computes the three angles from surface normals and the
+renderer (:mod:`pipeline.simulate.render`) and the photometric normalisation of the ``correct``
+stage use them. :func:`photometric_angles` computes the three angles from surface normals and the
 directions to the Sun and the camera.
 
 The values returned are reflectances ``I/F`` for a unit albedo parameter (lunar-Lambert,

@@ -1,8 +1,9 @@
 """Small synthetic shaded crater scenes with known craters, for tests and benchmarks of detect.
 
-A flat plain (optionally rough) with craters of :func:`pipeline.simulate.crater_profile.crater_profile`
-shapes at known (u, v, D) in pixels, lit by a Sun at a given azimuth (in the image, as in
-:mod:`pipeline.detect.crater_detection`) and elevation: Lambert shading with cast shadows, then
+A flat plain (optionally rough) with craters of
+:func:`pipeline.simulate.crater_profile.crater_profile` shapes at known (u, v, D) in pixels,
+lit by a Sun at a given azimuth (in the image, as in :mod:`pipeline.detect.crater_detection`)
+and elevation: Lambert shading with cast shadows, then
 Gaussian blur (point spread) and noise. It is a plane-parallel image (1 px = 1 ground unit),
 independent of the camera and simulator code, so the detector can be tested on its own.
 """

@@ -4,12 +4,12 @@ The Apollo 15 SPICE poses (1971 tracking) are the only "truth" shipped with the 
 the crater fixes disagree with them by 1.9-2.1 km and 0.6-0.7 deg. This module gives a second,
 independent reference that does not use the crater catalogue: the LROC WAC global mosaic
 (LOLA-controlled) draped on the LOLA DEM is rendered through the frame's own camera model at a
-trial pose (:mod:`pipeline.simulate.simulate`, ``shading="mosaic"``), the real frame is registered to
-that rendering by OpenCV's enhanced correlation coefficient (``cv2.findTransformECC``, a
-homography, on band-passed images), and the registration is turned into tie points
-(frame pixel <-> ground point: the rendering pixel's ray at the trial pose, intersected with
-the DEM) from which the pose is re-fitted through the full camera model
-(``scipy.optimize.least_squares``).
+trial pose (:mod:`pipeline.simulate.simulate`, ``shading="mosaic"``), the real frame is
+registered to that rendering by OpenCV's enhanced correlation coefficient
+(``cv2.findTransformECC``, a homography, on band-passed images), and the registration is
+turned into tie points (frame pixel <-> ground point: the rendering pixel's ray at the trial
+pose, intersected with the DEM) from which the pose is re-fitted through the full camera
+model (``scipy.optimize.least_squares``).
 
 A homography is the right motion model here: the two views share the camera centre to within
 the pose error (a few km at 100+ km range), so the parallax of the relief between them is a
@@ -44,8 +44,8 @@ def render_mosaic_drape(camera, pose: Pose, sun, *, mosaic: str = "wac") -> np.n
     sun : array_like, shape (3,)
         Unit vector towards the Sun (ME); the drape keeps the mosaic's own shading.
     mosaic : str, optional
-        A name of :data:`pipeline.simulate.simulate.ALBEDO_FILES` (``wac``: the project's half-resolution
-        WAC copy; ``wac_full``: the full mosaic beside the checkout) or a path.
+        A name of :data:`pipeline.simulate.simulate.ALBEDO_FILES` (``wac``: the project's
+        half-resolution WAC copy; ``wac_full``: the full mosaic beside the checkout) or a path.
 
     Returns
     -------

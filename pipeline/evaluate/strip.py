@@ -108,7 +108,8 @@ def enu_axes(X) -> np.ndarray:
     Parameters
     ----------
     X : array_like, shape (M, 3)
-        Points, ME km (east and north: :func:`pipeline.science.regression_diagnostics.tangent_basis`).
+        Points, ME km (east and north:
+        :func:`pipeline.science.regression_diagnostics.tangent_basis`).
 
     Returns
     -------

@@ -1,9 +1,9 @@
 """Synthetic orbital views of crater fields with known answers, for tests and benchmarks of
 identification and resection (geometry only; rendered images are :mod:`pipeline.simulate.simulate`).
 
-A view is an ideal pinhole at some altitude above the reference sphere (``R_MOON_KM``) looking roughly at
-nadir; crater centres are points on the sphere (plus a height); detections are their exact
-projections plus Gaussian noise, with some missing and some spurious ones.
+A view is an ideal pinhole at some altitude above the reference sphere (``R_MOON_KM``) looking
+roughly at nadir; crater centres are points on the sphere (plus a height); detections are
+their exact projections plus Gaussian noise, with some missing and some spurious ones.
 """
 
 from __future__ import annotations

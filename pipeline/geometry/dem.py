@@ -52,12 +52,12 @@ def lunar_geographic_crs() -> CRS:
     -------
     rasterio.crs.CRS
         ``IAU_2015:30100`` (GDAL >= 3.5 ships the IAU_2015 authority); if the local PROJ
-        database lacks it, the equivalent ``+proj=longlat +R=1737400``.
+        database lacks it, the equivalent ``+proj=longlat`` on the sphere ``R_MOON_KM``.
     """
     try:
         return CRS.from_string("IAU_2015:30100")
     except rasterio.errors.CRSError:  # pragma: no cover - older PROJ databases
-        return CRS.from_proj4("+proj=longlat +R=1737400 +no_defs")
+        return CRS.from_proj4(f"+proj=longlat +R={R_MOON_KM * 1000.0:.0f} +no_defs")
 
 
 def file_digest(paths) -> str:

@@ -5,8 +5,8 @@ camera: every cell of a map grid is a ground point (its latitude and longitude, 
 height there), projected through the image's own camera model at the fix's pose and sampled
 from the raw image (bilinear). The map projection is the spherical equirectangular one of
 the Moon sphere ``R_MOON_KM`` (PROJ ``eqc``, ``+R`` in metres), centred on the footprint:
-``x = R (lon - lon0) cos(lat_ts)``, ``y = R lat`` (radians), metres. Occlusion by relief is not modelled
-(orbital views look down at angles the relief does not hide at these scales).
+``x = R (lon - lon0) cos(lat_ts)``, ``y = R lat`` (radians), metres. Occlusion by relief is not
+modelled (orbital views look down at angles the relief does not hide at these scales).
 """
 
 from __future__ import annotations
@@ -168,8 +168,8 @@ def overlap_shift(a: np.ndarray, b: np.ndarray, *, band_cells=(1.0, 8.0),
     """How far ortho ``b`` lies from ortho ``a`` (same grid) in their overlap.
 
     Phase correlation (OpenCV ``phaseCorrelate``, Hanning window) of the two band-passed
-    images (:func:`pipeline.evaluate.mosaic_registration.band_pass`, ``band_cells``) over the largest
-    box of cells that are finite in both, ``margin_cells`` from the overlap's edge.
+    images (:func:`pipeline.evaluate.mosaic_registration.band_pass`, ``band_cells``) over the
+    largest box of cells that are finite in both, ``margin_cells`` from the overlap's edge.
 
     Parameters
     ----------

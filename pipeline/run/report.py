@@ -57,7 +57,7 @@ def _residual_figure(residuals: list[dict[str, str]], craters: list[dict[str, st
     """The fix's inliers: residual in px and in the noise model's sigmas against the crater's
     detected diameter, with the chi2 (2 dof) test resect admits and drops inliers by
     (``readmit_alpha``, else ``snoop_alpha``, of ``resect_config``) drawn in the same units
-    (``residuals.csv`` of resect version 4 and later; None for older ones)."""
+    (None when ``residuals.csv`` has no ``normalised`` column)."""
     from matplotlib.ticker import LogLocator, NullFormatter, ScalarFormatter
 
     from pipeline.core.chisquare import chi2_isf

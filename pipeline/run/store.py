@@ -177,8 +177,8 @@ def changed_outputs(stage_dir: str | Path, manifest: Mapping[str, Any]) -> list[
     stage_dir : path
         A ``v<version>-<key>`` directory.
     manifest : mapping
-        Its manifest; one written before the digests were recorded (no ``file_sha256``)
-        is taken as it is.
+        Its manifest; one without ``file_sha256`` (no digests to check against) is taken
+        as it is.
 
     Returns
     -------

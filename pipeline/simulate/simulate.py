@@ -379,8 +379,9 @@ def file_sha256(path: Path) -> str:
 
 #: What a rendering depends on besides its scene and configuration: the simulator's code and
 #: the data it draws (paths relative to the repository).
-FINGERPRINT_SOURCES = ("pipeline/simulate/simulate.py", "pipeline/simulate/render.py", "pipeline/simulate/crater_profile.py",
-                       "pipeline/correct/photometry.py", "pipeline/geometry/camera.py", "pipeline/geometry/dem.py",
+FINGERPRINT_SOURCES = ("pipeline/simulate/simulate.py", "pipeline/simulate/render.py",
+                       "pipeline/simulate/crater_profile.py", "pipeline/correct/photometry.py",
+                       "pipeline/geometry/camera.py", "pipeline/geometry/dem.py",
                        "pipeline/catalogue/catalogue.py", "pipeline/geometry/selenography.py")
 FINGERPRINT_DATA = ("data/albedo", "data/catalogue", "data/dem", "data/photometry")
 

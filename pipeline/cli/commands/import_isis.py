@@ -1,9 +1,10 @@
 """``selenofix import-isis CUBE``: write a ``selenofix.image/1`` sidecar from an ISIS3 cube.
 
 The pose comes from the cube's SPICE tables (:func:`pipeline.io.isis.read_cube_geometry`), the
-camera from its NaifKeywords and AlphaCube (:mod:`pipeline.geometry.apollo_metric`). ``--image`` names
-another rendering of the same exposure (e.g. the 1012 px full-frame PNG): the camera is then
-rescaled through that rendering's own AlphaCube (the whole scan, resampled uniformly).
+camera from its NaifKeywords and AlphaCube (:mod:`pipeline.geometry.apollo_metric`).
+``--image`` names another rendering of the same exposure (e.g. the 1012 px full-frame PNG):
+the camera is then rescaled through that rendering's own AlphaCube (the whole scan, resampled
+uniformly).
 ``--perturb-km/--perturb-deg --seed`` turn the SPICE pose into a noisy prior (for tests and
 samples) and ``--truth FILE`` keeps the unperturbed pose beside it.
 """

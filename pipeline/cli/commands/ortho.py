@@ -1,10 +1,11 @@
 """``selenofix ortho OUT...``: each fixed image orthorectified onto the DEM with its fix, as a
 GeoTIFF in a lunar equirectangular CRS (``OUT/<image_id>/ortho.tif``).
 
-The map is :mod:`pipeline.geometry.ortho`'s: cells of ``--cell-m`` metres (default the fix's nadir GSD)
-over the footprint, each cell's ground point (the DEM's height, bilinear) projected through
-the sidecar's camera model at the fix's pose and sampled from the raw image. Open it in QGIS
-over a lunar basemap to see the fix; two frames of a strip should line up in their overlap.
+The map is :mod:`pipeline.geometry.ortho`'s: cells of ``--cell-m`` metres (default the fix's
+nadir GSD) over the footprint, each cell's ground point (the DEM's height, bilinear)
+projected through the sidecar's camera model at the fix's pose and sampled from the raw image.
+Open it in QGIS over a lunar basemap to see the fix; two frames of a strip should line up in
+their overlap.
 See ``docs/outputs.md``.
 """
 

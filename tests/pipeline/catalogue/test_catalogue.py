@@ -1,4 +1,4 @@
-"""Tests of pipeline.catalogue.catalogue: the shipped catalogue, selections, footprints, the loader."""
+"""Tests of pipeline.catalogue.catalogue: the shipped catalogue, selections, footprints, loading."""
 
 from __future__ import annotations
 

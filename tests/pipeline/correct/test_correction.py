@@ -1,4 +1,4 @@
-"""Tests of pipeline.correct.correction (and its kornia backend): synthetic cases and real frames."""
+"""pipeline.correct.correction (and its kornia backend): synthetic cases and real frames."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Tests of pipeline.correct.photometry: known values, limits, reciprocity, the WAC parameter table."""
+"""pipeline.correct.photometry: known values, limits, reciprocity, the WAC parameter table."""
 
 from __future__ import annotations
 

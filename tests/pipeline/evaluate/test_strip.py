@@ -1,4 +1,4 @@
-"""pipeline.evaluate.strip: the joint fix of a strip of frames, on synthetic strips with known poses."""
+"""pipeline.evaluate.strip: the joint fix of a strip of frames, on synthetic strips, poses known."""
 
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
-"""pipeline.geometry.ortho on a synthetic camera: the map grid against PROJ, the sampling convention,
-the coverage of the footprint."""
+"""pipeline.geometry.ortho on a synthetic camera: the map grid against PROJ, the sampling
+convention, the coverage of the footprint."""
 
 from __future__ import annotations
 

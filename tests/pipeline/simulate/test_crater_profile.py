@@ -1,4 +1,4 @@
-"""Tests of pipeline.simulate.crater_profile: shape, depth laws (against the Wu et al. depths), SFD."""
+"""pipeline.simulate.crater_profile: shape, depth laws (against the Wu et al. depths), SFD."""
 
 from __future__ import annotations
 

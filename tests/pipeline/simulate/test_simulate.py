@@ -1,4 +1,4 @@
-"""Tests of pipeline.simulate.simulate and `selenofix simulate`: poses, truth, reproducibility, CLI."""
+"""pipeline.simulate.simulate and `selenofix simulate`: poses, truth, reproducibility, CLI."""
 
 from __future__ import annotations
 
