@@ -11,15 +11,16 @@ STAMP_TEST := $(VENV)/.installed-test
 
 .PHONY: install install-test run test bench lint clean
 
-$(STAMP): pyproject.toml
+# constraints.txt: the exact tested versions within pyproject.toml's ranges
+$(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e .
+	$(BIN)/python -m pip install --quiet -c constraints.txt -e .
 	touch $@
 
 # tests also exercise the kornia backend: torch pinned to the CPU build (see README).
-$(STAMP_TEST): $(STAMP) pyproject.toml
-	$(BIN)/python -m pip install --quiet -e ".[dev,gpu]"
+$(STAMP_TEST): $(STAMP) pyproject.toml constraints.txt
+	$(BIN)/python -m pip install --quiet -c constraints.txt -e ".[dev,gpu]"
 	touch $@
 
 install: $(STAMP)

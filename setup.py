@@ -26,8 +26,12 @@ class BuildPyWithResources(build_py):
     """``build_py`` that also copies :data:`RESOURCES` under :data:`TARGET` of the build."""
 
     def run(self) -> None:
+        editable = getattr(self, "editable_mode", False)
+        if not editable:  # a module removed from the source leaves no copy in the wheel
+            for package in ("pipeline", "stages"):
+                shutil.rmtree(Path(self.build_lib) / package, ignore_errors=True)
         super().run()
-        if getattr(self, "editable_mode", False):
+        if editable:
             return
         for name in RESOURCES:
             source = HERE / name
