@@ -34,15 +34,15 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from pipeline.core.config import resource_path
 from pipeline.detect.crater_detection import Craters
 
 __all__ = ["MODEL_PATH", "BAND_PX", "TILE_PX", "MARGIN_PX", "ALIGN_PX", "normalise_image",
            "reduce_level", "pyramid_levels", "CraterNet", "load_net", "infer_tiled",
            "heatmap_peaks", "suppress_duplicates", "detect_craters_learned", "model_info"]
 
-REPO = Path(__file__).resolve().parents[2]
 #: the shipped network (ONNX) and its card (threshold, training record) beside it
-MODEL_PATH = REPO / "data" / "models" / "crater_unet.onnx"
+MODEL_PATH = resource_path("data/models/crater_unet.onnx")
 #: crater diameters (px) the network finds at one pyramid level
 BAND_PX = (8.0, 40.0)
 #: diameters kept at one level (px): the band with a tolerance at both ends
