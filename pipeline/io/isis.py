@@ -42,6 +42,10 @@ __all__ = [
     "geometry_from_isd",
     "read_control_network",
     "isis_time_string",
+    "read_linescan_camera",
+    "read_pvl_file",
+    "instrument_id",
+    "LINESCAN_INSTRUMENTS",
 ]
 
 _FIELD_TYPES = {"Double": "f8", "Integer": "i4", "Real": "f4", "Text": "S", "Byte": "u1"}
@@ -595,3 +599,196 @@ def read_control_network(path: str | Path) -> list[dict]:
 
 def _value(v):
     return v.value if hasattr(v, "value") else v
+
+
+# --------------------------------------------------------------------------------------------
+# Line-scan cubes (LRO NAC)
+# --------------------------------------------------------------------------------------------
+
+#: ISIS ``InstrumentId`` of the line-scan cameras :func:`read_linescan_camera` models.
+LINESCAN_INSTRUMENTS = ("NACL", "NACR")
+
+_POSITION_CACHES = {"linear": "linear", "hermitespline": "hermite", "lagrange": "lagrange",
+                    "polyfunction": "polynomial"}
+
+
+def instrument_id(label: dict) -> str:
+    """The label's ``Instrument.InstrumentId``, upper case ('' when absent)."""
+    return str(label.get("IsisCube", {}).get("Instrument", {}).get("InstrumentId", "")).upper()
+
+
+def _naif_number(naif: dict, key: str, path, *, index: int | None = None,
+                 default: float | None = None) -> float:
+    if key not in naif:
+        if default is not None:
+            return default
+        raise InputError(path, f"NaifKeywords has no {key} (run spiceinit)")
+    v = naif[key]
+    v = v[index] if index is not None else v
+    try:
+        return float(_value(v))
+    except (TypeError, ValueError):
+        raise InputError(path, f"NaifKeywords {key} is not a number: {v!r}") from None
+
+
+def _position_cache(table: dict, path, name: str):
+    from pipeline.geometry.linescan import PositionCache
+
+    f, kw = table["fields"], table["keywords"]
+    kind = _POSITION_CACHES.get(str(kw.get("CacheType", "Linear")).lower())
+    if kind is None:
+        raise InputError(path, f"table {name}: CacheType {kw.get('CacheType')!r} is not read "
+                               f"(Linear, HermiteSpline, PolyFunction are)")
+    try:
+        if kind == "polynomial":
+            rec = np.c_[f["J2000SVX"], f["J2000SVY"], f["J2000SVZ"]]
+            base, scale, _degree = rec[-1]
+            return PositionCache(et=[base], position_km=[[np.nan] * 3], kind=kind,
+                                 coefficients=rec[:-1], base_time=base, time_scale=scale)
+        vel = np.c_[f["J2000XV"], f["J2000YV"], f["J2000ZV"]] if "J2000XV" in f else None
+        return PositionCache(et=f["ET"], position_km=np.c_[f["J2000X"], f["J2000Y"],
+                                                            f["J2000Z"]],
+                             velocity_km_s=vel, kind=kind)
+    except (KeyError, ValueError) as exc:
+        raise InputError(path, f"table {name}: {exc}") from None
+
+
+def _rotation_cache(table: dict, path, name: str):
+    from pipeline.geometry.linescan import RotationCache
+
+    f, kw = table["fields"], table["keywords"]
+    if "J2000Q0" not in f:
+        raise InputError(path, f"table {name}: only quaternion tables are read (this one holds "
+                               "polynomial angles)")
+    return RotationCache(et=f["ET"], quaternions=np.c_[f["J2000Q0"], f["J2000Q1"],
+                                                        f["J2000Q2"], f["J2000Q3"]],
+                         constant=_constant_rotation(kw))
+
+
+def _clock_et(naif: dict, sclk_code: int, count: str) -> float | None:
+    """The ET ISIS cached for a clock count (``CLOCK_ET_<sclk>_<count>_COMPUTED``, hex)."""
+    for key, value in naif.items():
+        if key.startswith(f"CLOCK_ET_{sclk_code}_") and key.endswith("_COMPUTED") and \
+                key[len(f"CLOCK_ET_{sclk_code}_"):-len("_COMPUTED")] == count:
+            return float(np.frombuffer(bytes.fromhex(str(value)), dtype="<f8")[0])
+    return None
+
+
+def read_linescan_camera(path: str | Path):
+    """The line-scan camera of an spiceinit-ed LRO NAC cube (ISIS's ``LroNarrowAngleCamera``).
+
+    Time of the top edge of the full image's first line: the ``SpacecraftClockPrerollCount``
+    (the ET ISIS cached for it in NaifKeywords, else ``PrerollTime`` as UTC) plus
+    ``CONSTANT_TIME_OFFSET`` plus ``ADDITIONAL_PREROLL`` line times; line time
+    ``LineExposureDuration (1 + MULTIPLI_LINE_ERROR) + ADDITIVE_LINE_ERROR``. Detector:
+    ``FOCAL_LENGTH``, ``TRANSX``/``TRANSY``, ``BORESIGHT_SAMPLE``/``LINE``, ``OD_K`` (one-term
+    distortion along the detector), ``SpatialSumming``, ``SampleFirstPixel``; the crop or
+    reduction from the AlphaCube group.
+
+    Returns
+    -------
+    pipeline.geometry.linescan.LineScanCamera
+
+    Raises
+    ------
+    InputError
+        Not an LRO NAC cube, missing keywords or tables.
+    """
+    from pipeline.geometry.linescan import LineScanCamera, LineScanDetector
+
+    path = Path(path)
+    label = read_label(path)
+    cube = label.get("IsisCube")
+    if cube is None:
+        raise InputError(path, "not an ISIS3 cube (no IsisCube object)")
+    inst = cube.get("Instrument", {})
+    if instrument_id(label) not in LINESCAN_INSTRUMENTS:
+        raise InputError(path, f"instrument {inst.get('InstrumentId', '?')} is not a line-scan "
+                               f"camera selenofix models ({', '.join(LINESCAN_INSTRUMENTS)})")
+    naif_obj = label.get("NaifKeywords")
+    if naif_obj is None:
+        raise InputError(path, "label has no NaifKeywords (run spiceinit)")
+    naif = dict(naif_obj)
+    ik = int(cube.get("Kernels", {}).get("NaifFrameCode", -85600))
+    p = f"INS{ik}_"
+    line_rate = float(_value(inst["LineExposureDuration"])) / 1000.0
+    line_rate *= 1.0 + _naif_number(naif, p + "MULTIPLI_LINE_ERROR", path, default=0.0)
+    line_rate += _naif_number(naif, p + "ADDITIVE_LINE_ERROR", path, default=0.0)
+    sclk = ik // 1000
+    count = str(inst.get("SpacecraftClockPrerollCount", "NULL")).strip()
+    et0 = _clock_et(naif, sclk, count) if count.upper() != "NULL" else None
+    if et0 is None:
+        if "PrerollTime" not in inst:
+            raise InputError(path, "label has neither a cached preroll clock ET nor PrerollTime")
+        et0 = utc_to_et(isis_time_string(inst["PrerollTime"]))
+    et0 += _naif_number(naif, p + "ADDITIONAL_PREROLL", path, default=0.0) * line_rate
+    et0 += _naif_number(naif, p + "CONSTANT_TIME_OFFSET", path, default=0.0)
+    od_k = _naif_number(naif, p + "OD_K", path, default=0.0)
+    try:
+        detector = LineScanDetector(
+            focal_length_mm=_naif_number(naif, p + "FOCAL_LENGTH", path),
+            transx=tuple(_naif_number(naif, p + "TRANSX", path, index=i) for i in range(3)),
+            transy=tuple(_naif_number(naif, p + "TRANSY", path, index=i) for i in range(3)),
+            boresight_sample=_naif_number(naif, p + "BORESIGHT_SAMPLE", path),
+            boresight_line=_naif_number(naif, p + "BORESIGHT_LINE", path),
+            sample_summing=float(inst.get("SpatialSumming", 1)),
+            starting_sample=float(inst.get("SampleFirstPixel", 0)) + 1.0,
+            z_direction=1.0, distortion="lro_nac", od_k=(od_k,))
+    except ValueError as exc:
+        raise InputError(path, f"NaifKeywords: {exc}") from None
+    dims = cube["Core"]["Dimensions"]
+    w, h = int(dims["Samples"]), int(dims["Lines"])
+    alpha = (0.0, 1.0, 0.0, 1.0)
+    if "AlphaCube" in cube:
+        a = cube["AlphaCube"]
+        su = (float(a["AlphaEndingSample"]) - float(a["AlphaStartingSample"])) / \
+            float(a["BetaSamples"])
+        sv = (float(a["AlphaEndingLine"]) - float(a["AlphaStartingLine"])) / \
+            float(a["BetaLines"])
+        alpha = (float(a["AlphaStartingSample"]) - 0.5, su,
+                 float(a["AlphaStartingLine"]) - 0.5, sv)
+    tables = {n: read_table(path, n, label=label)
+              for n in ("InstrumentPointing", "InstrumentPosition", "BodyRotation")}
+    try:
+        sun_table = read_table(path, "SunPosition", label=label)
+    except InputError:
+        sun_table = None
+    frame_code = int(_naif_number(naif, "BODY_FRAME_CODE", path, default=0))
+    const = _tuple(tables["BodyRotation"]["keywords"].get("ConstantFrames", []))
+    if const and frame_code and int(const[0]) != frame_code:
+        raise InputError(path, f"BodyRotation constant frames {const} do not end in the body "
+                               f"frame {frame_code}")
+    craft = " ".join(str(inst.get("SpacecraftName", "")).split())
+    return LineScanCamera(
+        width=w, height=h, detector=detector, et_start=et0, line_rate_s=line_rate,
+        position=_position_cache(tables["InstrumentPosition"], path, "InstrumentPosition"),
+        pointing=_rotation_cache(tables["InstrumentPointing"], path, "InstrumentPointing"),
+        body=_rotation_cache(tables["BodyRotation"], path, "BodyRotation"),
+        sun=None if sun_table is None else _position_cache(sun_table, path, "SunPosition"),
+        alpha=alpha, name=f"{craft} {instrument_id(label)}")
+
+
+def read_pvl_file(path: str | Path) -> dict:
+    """A detached ISIS PVL file (parameter files such as ``NAC_PHO_LROC_Empirical.0003.pvl``).
+
+    ISIS also accepts ``EndObject``/``EndGroup`` for ``End_Object``/``End_Group``; the ``pvl``
+    package does not, so those spellings are normalised first.
+
+    Raises
+    ------
+    InputError
+        Missing or unparsable file.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "file not found")
+    text = path.read_text(encoding="latin-1")
+    text = re.sub(r"(?im)^(\s*)End(Object|Group)\b", r"\1End_\2", text)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", PendingDeprecationWarning)
+            import pvl
+
+            return pvl.loads(text)
+    except Exception as exc:  # pvl raises several parser exceptions
+        raise InputError(path, f"cannot parse the PVL file ({type(exc).__name__})") from None
