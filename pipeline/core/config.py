@@ -205,6 +205,10 @@ def _type_name(tp: Any) -> str:
 _FLOAT_TEXT = re.compile(r"[-+]?((\d+\.?\d*|\.\d+)([eE][-+]?\d+)?|inf)", re.IGNORECASE)
 
 
+#: The largest integer an int key takes (64-bit signed).
+MAX_INT = 2**63 - 1
+
+
 def _coerce(value: Any, tp: Any, key: str, source: str) -> Any:
     """Check ``value`` against the annotation ``tp``; convert ints to floats and lists to tuples."""
 
@@ -250,6 +254,8 @@ def _coerce(value: Any, tp: Any, key: str, source: str) -> Any:
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
             raise bad()
+        if abs(value) > MAX_INT:  # numpy and the range checks take 64-bit integers
+            raise ConfigError(source, f"key '{key}' is too large an integer (over 2**63 - 1)")
         return value
     if tp is float:
         if isinstance(value, str) and _FLOAT_TEXT.fullmatch(value.strip()):
@@ -258,7 +264,10 @@ def _coerce(value: Any, tp: Any, key: str, source: str) -> Any:
             value = float(value)
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise bad()
-        value = float(value)
+        try:
+            value = float(value)
+        except OverflowError:  # an integer of hundreds of digits
+            raise ConfigError(source, f"key '{key}' is too large a number") from None
         if value != value:
             raise ConfigError(source, f"key '{key}' is NaN")
         return value
@@ -339,7 +348,7 @@ def read_config_file(path: str | Path) -> dict[str, Any]:
         raise ConfigError(path, "config file not found")
     try:
         doc = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+    except (yaml.YAMLError, UnicodeDecodeError, ValueError, RecursionError) as exc:
         first = str(exc).splitlines()[0]
         raise ConfigError(path, f"not valid YAML ({first})") from None
     if doc is None:
@@ -364,6 +373,8 @@ def parse_override(text: str) -> tuple[str, str, Any]:
         value = yaml.safe_load(rhs) if rhs.strip() else ""
     except yaml.YAMLError:
         value = rhs
+    except (ValueError, RecursionError) as exc:  # an integer of over 4300 digits, deep nesting
+        raise ConfigError(f"--set {lhs.strip()}", f"value not read ({exc})"[:200]) from None
     return parts[0], parts[1], value
 
 

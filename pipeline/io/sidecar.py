@@ -95,7 +95,10 @@ def _number(doc: dict, key: str, where: str, path: Path, *, positive: bool = Fal
     value = doc[key]
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise InputError(path, f"key '{where}{key}' must be a number, got {type(value).__name__}")
-    value = float(value)
+    try:
+        value = float(value)
+    except OverflowError:  # an integer of hundreds of digits
+        raise InputError(path, f"key '{where}{key}' is too large a number") from None
     if not math.isfinite(value):
         raise InputError(path, f"key '{where}{key}' is not a finite number ({value})")
     if positive and value <= 0:
@@ -124,7 +127,7 @@ def _array(doc: dict, key: str, where: str, path: Path, shape: tuple[int, ...]) 
         raise InputError(path, f"missing key '{where}{key}'")
     try:
         arr = np.array(doc[key], dtype=float)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError, RecursionError):
         raise InputError(path, f"key '{where}{key}' must be numbers of shape {shape}") from None
     if arr.shape != shape:
         raise InputError(path, f"key '{where}{key}' must have shape {shape}, got {arr.shape}")
@@ -166,8 +169,9 @@ def validate_sidecar(doc: Any, path: str | Path) -> Sidecar:
     if schema != SCHEMA:
         raise InputError(path, f"key 'schema' must be '{SCHEMA}', got {schema!r}")
     image_id = _string(doc, "image_id", "", path)
-    if "/" in image_id or image_id in (".", ".."):
-        raise InputError(path, f"key 'image_id' must be a plain name, got {image_id!r}")
+    problem = image_id_problem(image_id)
+    if problem:
+        raise InputError(path, f"key 'image_id' {problem}")
     time_utc = _string(doc, "time_utc", "", path)
     try:  # ISO 8601 (a trailing Z or an offset accepted), as SPICE-like tools read it
         datetime.fromisoformat(time_utc.strip().rstrip("Z").replace(" ", "T"))
@@ -219,6 +223,40 @@ def validate_sidecar(doc: Any, path: str | Path) -> Sidecar:
                    sun_direction=sun / norm, extra=extra, raw=doc)
 
 
+#: Most bytes (UTF-8) of an ``image_id``: it names a folder, and file systems take 255.
+MAX_IMAGE_ID_BYTES = 128
+#: Names an ``image_id`` cannot take: the files and folders a batch keeps beside the images'
+#: folders in ``OUT`` (the batch index, its report, unpacked archives, shared caches).
+RESERVED_IMAGE_IDS = ("index.html", "index.sqlite", "index.sqlite-wal", "index.sqlite-shm",
+                      "index.sqlite-journal", "_cache")
+
+
+def image_id_problem(image_id: str) -> str:
+    """What makes ``image_id`` unfit to name a result folder, or ``""``.
+
+    A plain name (no ``/`` or ``\\``, not ``.`` or ``..``, not starting with ``.``: hidden
+    and kept for the batch's ``.inputs``), of printable characters (no control character:
+    NUL, newline, tab...; no lone surrogate), at most :data:`MAX_IMAGE_ID_BYTES` bytes in
+    UTF-8, and none of :data:`RESERVED_IMAGE_IDS` (compared without case).
+    """
+    try:
+        size = len(image_id.encode("utf-8"))
+    except UnicodeEncodeError:
+        return "holds a lone surrogate (not valid Unicode text)"
+    if "/" in image_id or "\\" in image_id or image_id in (".", ".."):
+        return f"must be a plain name (no / or \\), got {image_id!r}"
+    bad = next((c for c in image_id if not c.isprintable()), None)
+    if bad is not None:
+        return f"holds the control character {bad!r}, got {image_id!r}"
+    if size > MAX_IMAGE_ID_BYTES:
+        return f"is {size} bytes long, over the {MAX_IMAGE_ID_BYTES} taken (it names a folder)"
+    if image_id.startswith("."):
+        return f"must not start with '.' (hidden; '.inputs' is the batch's), got {image_id!r}"
+    if image_id.lower() in RESERVED_IMAGE_IDS:
+        return f"{image_id!r} is reserved for the batch's own files in OUT"
+    return ""
+
+
 def _reject_constant(name: str):
     raise ValueError(f"{name} is not valid JSON")
 
@@ -247,6 +285,8 @@ def load_sidecar(path: str | Path) -> Sidecar:
         doc = json.loads(path.read_text(encoding="utf-8"), parse_constant=_reject_constant)
     except (UnicodeDecodeError, ValueError) as exc:
         raise InputError(path, f"not a valid JSON sidecar ({exc})") from None
+    except RecursionError:
+        raise InputError(path, "not a valid JSON sidecar (nested too deeply)") from None
     return validate_sidecar(doc, path)
 
 

@@ -227,7 +227,7 @@ def make_executor(jobs: int, dask: str | None) -> Iterator[cf.Executor]:
     else:
         try:
             client = Client(dask, timeout=30)
-        except OSError as exc:
+        except (OSError, ValueError, TypeError) as exc:  # no answer; an address it cannot use
             raise InputError(None, f"--dask {dask}: no scheduler answers ({exc})") from None
         try:
             yield client.get_executor(pure=False)
@@ -289,6 +289,10 @@ def run_batch(
     con = open_index(out / INDEX_NAME)
     done = {r[0]: r[1] for r in con.execute(
         "SELECT input_path, input_key FROM images WHERE status IN (?, ?, ?)", TERMINAL)}
+    # an image whose report was not written (a full disk) is redone: its stages are reused
+    unreported = {r[0] for r in con.execute(
+        "SELECT input_path, image_id FROM images WHERE status IN (?, ?)", TERMINAL[:2])
+        if reports and not (out / str(r[1]) / "report.html").is_file()}
     todo, skipped = [], 0
     for image in images:
         key_path = str(Path(image).resolve())
@@ -296,7 +300,7 @@ def run_batch(
             key = input_key(Path(image), settings_text)
         except OSError:
             key = None
-        if key is not None and done.get(key_path) == key:
+        if key is not None and done.get(key_path) == key and key_path not in unreported:
             skipped += 1
         else:
             todo.append(Path(image))

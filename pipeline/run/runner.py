@@ -244,7 +244,7 @@ def run_image(
                 checked.add(name)
 
     image_dir.mkdir(parents=True, exist_ok=True)
-    _write_text_atomic(image_dir / "config.yaml", dump_settings(settings))
+    _write_unless_same(image_dir / "config.yaml", dump_settings(settings))
     result = ImageResult(image_id=image_id, status="partial", image_dir=image_dir)
     inputs: dict[str, Path] = {}
     outcome = Outcome.ok()
@@ -265,7 +265,7 @@ def run_image(
                "image": str(prep.image_path.resolve()), "meta": str(prep.meta_path.resolve()),
                "selenofix_version": __version__, "finished_utc": _utc_now(),
                "config_sources": list(settings.sources), "stages": stage_keys}
-    write_json_atomic(image_dir / "run.json", run_doc)
+    _write_unless_same(image_dir / "run.json", run_doc, ignore=("finished_utc",))
 
     if not outcome:
         result.status, result.reason = "no_fix", outcome.reason
@@ -323,15 +323,42 @@ def _write_fix(image_dir: Path, fix: dict[str, Any], fix_dir: Path | None) -> No
     no camera from an earlier run behind."""
     tsai = None if fix_dir is None or fix.get("status") != "fixed" else fix_dir / "camera.tsai"
     if tsai is not None and tsai.is_file():
-        _write_text_atomic(image_dir / "camera.tsai", tsai.read_text(encoding="utf-8"))
-    else:
-        (image_dir / "camera.tsai").unlink(missing_ok=True)
-    write_json_atomic(image_dir / "fix.json", fix)
+        _write_unless_same(image_dir / "camera.tsai", tsai.read_text(encoding="utf-8"))
+    elif (image_dir / "camera.tsai").exists():
+        (image_dir / "camera.tsai").unlink()
+    _write_unless_same(image_dir / "fix.json", fix)
 
 
 def _write_text_atomic(path: Path, text: str) -> None:
     with atomic_write(path) as fh:
         fh.write(text)
+
+
+def _write_unless_same(path: Path, content: str | dict[str, Any], *,
+                       ignore: tuple[str, ...] = ()) -> None:
+    """Write a text or JSON file atomically; where it cannot be written (a read-only or full
+    ``OUT``) and already holds this content (JSON: but for the keys ``ignore``), keep it, so
+    a finished result is reused from a folder that cannot be written."""
+    try:
+        if isinstance(content, str):
+            _write_text_atomic(path, content)
+        else:
+            write_json_atomic(path, content)
+    except OSError:
+        if not _holds(path, content, ignore):
+            raise
+
+
+def _holds(path: Path, content: str | dict[str, Any], ignore: tuple[str, ...]) -> bool:
+    try:
+        if isinstance(content, str):
+            return path.read_text(encoding="utf-8") == content
+        old = _read_json(path)
+    except (OSError, ValueError, RecursionError):
+        return False
+    new = json.loads(json.dumps(content, default=str))
+    return ({k: v for k, v in old.items() if k not in ignore}
+            == {k: v for k, v in new.items() if k not in ignore})
 
 
 def _run_stage(stage: type[Stage], store: StageStore, key: str, *, prep: PreparedImage,

@@ -61,10 +61,10 @@ def image_status(image_dir: str | Path, *, stages=None) -> list[dict[str, Any]]:
                                "modified": []}
         if latest is not None:
             m = read_manifest(latest)
-            row.update(key=m["key"], version=m["version"], elapsed_s=m.get("elapsed_s"),
+            row.update(key=m.get("key"), version=m.get("version"), elapsed_s=m.get("elapsed_s"),
                        finished_utc=m.get("finished_utc"),
                        outcome=m.get("outcome", {}).get("status"),
-                       current=planned.get(stage.name) == m["key"],
+                       current=planned.get(stage.name) == m.get("key"),
                        modified=changed_outputs(latest, m))
         if problem:
             row["problem"] = problem

@@ -103,7 +103,7 @@ class StageStore:
     def find_complete(self, version: int, key: str) -> Path | None:
         """The complete directory for (version, key), or None."""
         d = self.version_dir(version, key)
-        return d if (d / MANIFEST).is_file() else None
+        return d if manifest_ok(d) else None
 
     @contextlib.contextmanager
     def lock(self) -> Iterator[None]:
@@ -159,7 +159,7 @@ class StageStore:
         if not link.is_symlink() and not link.exists():
             return None
         target = link.resolve()
-        return target if (target / MANIFEST).is_file() else None
+        return target if manifest_ok(target) else None
 
 
 def output_digests(stage_dir: str | Path) -> dict[str, str]:
@@ -204,6 +204,15 @@ def write_manifest(path: Path, manifest: Mapping[str, Any]) -> None:
         fh.write("\n")
         fh.flush()
         os.fsync(fh.fileno())
+
+
+def manifest_ok(stage_dir: Path) -> bool:
+    """Whether ``stage_dir`` holds a manifest that reads as a JSON object: one cut short or
+    damaged (a full disk, an edit) leaves the stage not computed, to be computed again."""
+    try:
+        return isinstance(read_manifest(stage_dir), dict)
+    except (OSError, ValueError, RecursionError):
+        return False
 
 
 def read_manifest(stage_dir: Path) -> dict[str, Any]:

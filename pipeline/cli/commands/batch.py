@@ -10,6 +10,8 @@ from pathlib import Path
 from pipeline.cli.commands._paths import output_folder
 from pipeline.cli.commands.run import add_config_arguments
 
+#: Protocols of a Dask scheduler in another process (``inproc`` is within one process).
+DASK_PROTOCOLS = ("tcp", "tls", "ws", "wss")
 #: Memory of one batch worker on the sample's catalogue and DEM, MiB (docs/batch.md)
 WORKER_MIB = 465
 
@@ -49,9 +51,14 @@ def _dask_address(text: str) -> str:
     if text.startswith("local:"):
         if _count(text.split(":", 1)[1]) < 1:
             raise argparse.ArgumentTypeError(f"expected local:N with N >= 1, got {text!r}")
-    elif "://" not in text:
-        raise argparse.ArgumentTypeError(f"expected local:N or a scheduler address such as "
-                                         f"tcp://HOST:PORT, got {text!r}")
+        return text
+    protocol, sep, rest = text.partition("://")
+    host, _, port = rest.rpartition(":")
+    if not sep or protocol not in DASK_PROTOCOLS or not host or not port.isdigit() \
+            or not 0 < int(port) < 65536:
+        raise argparse.ArgumentTypeError(
+            f"expected local:N or a scheduler address {'|'.join(DASK_PROTOCOLS)}://HOST:PORT "
+            f"(a port in 1..65535), got {text!r}")
     return text
 
 

@@ -55,26 +55,40 @@ def main(args: argparse.Namespace) -> int:
         print(f"note: this version has no stage(s) {', '.join(missing)} yet; the pipeline "
               "ends before them", file=sys.stderr)
     status = 0
+    counts: dict[str, int] = {}
     for image in images:
         t0 = time.perf_counter()
         try:
-            result = run_image(image, settings=settings, out_dir=args.out, meta_path=args.meta,
-                               from_stage=args.from_stage, to_stage=args.to_stage,
-                               force=args.force, show_progress=not args.quiet
-                               and sys.stderr.isatty())
+            try:
+                result = run_image(image, settings=settings, out_dir=args.out,
+                                   meta_path=args.meta, from_stage=args.from_stage,
+                                   to_stage=args.to_stage, force=args.force,
+                                   show_progress=not args.quiet and sys.stderr.isatty())
+            except OSError as exc:  # OUT read-only or full: the folder, not the code
+                raise InputError(exc.filename or args.out,
+                                 f"cannot write the results ({exc.strerror or exc})") from None
         except InputError as exc:
             if len(images) == 1:
                 raise
-            print(f"selenofix: error: {exc}", file=sys.stderr)
+            print(f"selenofix: error: {exc}", file=sys.stderr)  # the other images go on
             status = 2
+            counts["bad_input"] = counts.get("bad_input", 0) + 1
             continue
         if not args.no_report:
             from pipeline.run.report import write_image_report
 
-            write_image_report(result.image_dir)
+            try:
+                write_image_report(result.image_dir)
+            except OSError as exc:  # a report is a view: the result stands without it
+                print(f"selenofix: warning: {result.image_dir}: report not written "
+                      f"({exc.strerror or exc})", file=sys.stderr)
         _print_result(result, time.perf_counter() - t0, quiet=args.quiet)
+        counts[result.status] = counts.get(result.status, 0) + 1
         if result.status not in ("fixed", "no_fix") and args.to_stage is None and not missing:
             status = max(status, 1)
+    if len(images) > 1:
+        parts = ", ".join(f"{n} {s}" for s, n in sorted(counts.items()))
+        print(f"{len(images)} images: {parts}")
     return status
 
 
