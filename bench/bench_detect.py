@@ -258,7 +258,7 @@ def aggregate(rows):
         [np.nan_to_num(r["ours"]["precision"]) * r["ours"]["n_det"] for r in rows],
         [r["ours"]["n_det"] for r in rows], seed=BOOTSTRAP_SEED)
     for k in ("centre_err_px_median", "diameter_err_pct_median"):
-        # (the median of the per-image medians, as version 1 reported it)
+        # (the median of the per-image medians, beside the pooled headline numbers)
         out[k + "_of_images"] = float(np.nanmedian([r["ours"][k] for r in rows]))
     # pooled over every matched truth crater of the set: the headline numbers
     ce = np.concatenate([np.asarray(r["ours"]["centre_err_px"]) for r in rows])
@@ -352,7 +352,8 @@ def run_simulated(folder: Path, row: dict, suite: str, cache: Path) -> dict:
 
 
 def confidence_features_of_run(det_dir: Path, amplitude_ref: float):
-    """Design matrix of :func:`pipeline.detect.crater_detection.rim_confidence` from a craters.csv."""
+    """Design matrix of :func:`pipeline.detect.crater_detection.rim_confidence` from a
+    craters.csv."""
     from pipeline.detect.crater_detection import confidence_features
 
     rows = list(csv.DictReader(open(det_dir / "craters.csv")))
@@ -370,12 +371,14 @@ def confidence_features_of_run(det_dir: Path, amplitude_ref: float):
 
 
 def fit_confidence(rows) -> dict:
-    """Refit :data:`pipeline.detect.crater_detection.CONFIDENCE_WEIGHTS` on these frames' detections.
+    """Refit :data:`pipeline.detect.crater_detection.CONFIDENCE_WEIGHTS` on these frames'
+    detections.
 
     ``rows`` are results of :func:`run_simulated` of a run at ``min_confidence`` 0 (the
     ``--fit-confidence`` mode): every detection of at least 10 px, labelled 1 when it
     matches a visible catalogue crater or a hidden (distractor) one one-to-one
-    (:func:`pipeline.evaluate.detect_eval.detection_labels`, as :func:`pipeline.evaluate.detect_eval.score`).
+    (:func:`pipeline.evaluate.detect_eval.detection_labels`, as
+    :func:`pipeline.evaluate.detect_eval.score`).
     """
     from pipeline.detect.crater_detection import CONFIDENCE_FEATURES, CONFIDENCE_WEIGHTS
     from pipeline.evaluate.detect_eval import fit_logistic

@@ -223,13 +223,14 @@ def _identify_cfg():
 def suite_tracking(cat_xyz, cat_d, n, seed, *, methods=METHODS, min_seen: int = 0,
                    noise_px: float = 1.0, configured_px: float | None = None):
     """Tracking mode (prior 5 km / 1 deg) on ``n`` views (with >= ``min_seen`` craters seen)
-    whose detections have ``noise_px`` of noise; identify (its ``sigma_px`` and the inlier
-    threshold that follows from it) and the integrity checks assume ``configured_px``
-    (default: ``noise_px``, a user who configured the noise of the detections right)."""
+    whose detections have ``noise_px`` of noise; identify (its ``gate_sigma_px`` and the
+    inlier threshold that follows from it) and the integrity checks assume ``configured_px``
+    (default: ``noise_px``, a user who configured the noise of the detections right). The
+    detections are projected centres: no rim-ellipse offset."""
     import dataclasses
 
     configured_px = noise_px if configured_px is None else configured_px
-    cfg = dataclasses.replace(_identify_cfg(), sigma_px=configured_px)
+    opts = dataclasses.replace(_identify_cfg(), gate_sigma_px=configured_px).options()
     rng = np.random.default_rng(seed)
     rows = {m: [] for m in methods}
     views = _views(cat_xyz, cat_d, n, rng, min_seen=min_seen, noise_px=noise_px)
@@ -239,14 +240,11 @@ def suite_tracking(cat_xyz, cat_d, n, seed, *, methods=METHODS, min_seen: int = 
                      prior_attitude_sigma_deg=1.0)
         for m in methods:
             t0 = time.perf_counter()
+            match = dataclasses.replace(opts.match, method=m, seed=k, rim_centre=False)
             res = identify_tracking(v.uv, v.diameter_px, cat_xyz[near], cat_d[near], K,
                                     width=W, height=H, prior_R=Rp, prior_C=Cp,
                                     position_sigma_km=5.0, attitude_sigma_deg=1.0,
-                                    sigma_px=cfg.sigma_px, gate_alpha=cfg.gate_alpha,
-                                    size_sigma=cfg.size_sigma,
-                                    size_gate_sigma=cfg.size_gate_sigma,
-                                    max_error_px=cfg.inlier_px, error_rel=cfg.gate_rel,
-                                    min_inliers=cfg.min_inliers, method=m, seed=k)
+                                    options=opts.tracking, match=match)
             rows[m].append(_score(res, v, near, cat_xyz, alt, prior,
                                   time.perf_counter() - t0, m, noise_px=noise_px,
                                   configured_px=configured_px))
@@ -254,8 +252,11 @@ def suite_tracking(cat_xyz, cat_d, n, seed, *, methods=METHODS, min_seen: int = 
 
 
 def suite_lost(cat_xyz, cat_d, n, seed, *, index=None, min_seen: int = 0):
-    """Lost-in-space (prior 100 km, attitude unknown) with the stage's ``lost_*`` settings."""
-    cfg = _identify_cfg()
+    """Lost-in-space (prior 100 km, attitude unknown) with the stage's ``lost_*`` settings
+    (the detections are projected centres: no rim-ellipse offset)."""
+    import dataclasses
+
+    opts = _identify_cfg().options()
     rng = np.random.default_rng(seed)
     t0 = time.perf_counter()
     if index is None:
@@ -267,17 +268,10 @@ def suite_lost(cat_xyz, cat_d, n, seed, *, index=None, min_seen: int = 0):
         Cp = v.C + rng.normal(0, 100.0, 3)
         prior = dict(prior_center_km=Cp, prior_position_sigma_km=100.0)
         t0 = time.perf_counter()
+        match = dataclasses.replace(opts.match, seed=k, rim_centre=False)
         res = identify_lost(v.uv, v.diameter_px, cat_xyz, cat_d, K, index, width=W, height=H,
-                            prior_C=Cp, position_sigma_km=100.0,
-                            n_det_max=cfg.lost_n_det_max, ratio_tol=cfg.lost_ratio_tol,
-                            size_log_tol=cfg.lost_size_log_tol,
-                            max_hypotheses=cfg.lost_max_hypotheses,
-                            verify_px=cfg.lost_verify_px, nadir_tol_km=cfg.lost_nadir_tol_km,
-                            max_error_px=cfg.inlier_px, min_inliers=cfg.min_inliers,
-                            method=cfg.method, seed=k,
-                            n_det_first=cfg.lost_n_det_first, neighbours=cfg.lost_neighbours,
-                            max_tilt_deg=cfg.lost_max_tilt_deg,
-                            tilt_step_deg=cfg.lost_tilt_step_deg, error_rel=cfg.gate_rel)
+                            prior_C=Cp, position_sigma_km=100.0, options=opts.lost,
+                            match=match)
         dt = time.perf_counter() - t0
         # express the pairs in the 'near' rows for scoring
         if res:

@@ -53,7 +53,7 @@ def stats(values) -> dict:
 
 
 def detector_offsets(r: sim.Rendering) -> dict:
-    from pipeline.detect.crater_detection import detect_craters, match_craters
+    from pipeline.detect.crater_detection import DetectOptions, detect_craters, match_craters
 
     vis = [c for c in r.craters if c["visible"] and c["rim_visible_fraction"] > 0.9
            and 8.0 <= c["diameter_px"] <= 0.5 * r.image.shape[0]]
@@ -62,7 +62,7 @@ def detector_offsets(r: sim.Rendering) -> dict:
     sun = r.truth["sun"]
     det = detect_craters(r.image.astype(np.float32), sun_azimuth_deg=sun["image_azimuth_deg"],
                          sun_elevation_deg=max(sun["elevation_deg_at_target"], 2.0),
-                         min_diameter_px=8.0)
+                         options=DetectOptions(min_diameter_px=8.0))
     tu = np.array([[c["ellipse_u_px"], c["ellipse_v_px"]] for c in vis])
     td = np.array([c["diameter_px"] for c in vis])
     pairs = match_craters(np.stack([det.u_px, det.v_px], -1), det.diameter_px, tu, td)

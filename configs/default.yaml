@@ -51,8 +51,8 @@ detect:
 identify:
   mode: auto                         # auto | tracking | lost
   max_shift_fraction: 0.25           # auto: tracking while 3-sigma prior shift < this x width
-  sigma_px: 1.0                      # detection centre noise floor per coordinate, px
-  max_error_px: null                 # RANSAC / guided matching threshold, px (null: 4 x sigma_px)
+  gate_sigma_px: 1.0                 # scale of identify's gates per coordinate, px: the tracking gates' detection term, x 4 the RANSAC / guided matching threshold (wider than the detection noise resect.sigma_px)
+  max_error_px: null                 # RANSAC / guided matching threshold, px (null: 4 x gate_sigma_px)
   match_sigma_rel: 0.03              # a match's centre noise grows by this x its diameter (catalogue + detection): the guided-matching gate grows with it (0: one threshold)
   gate_alpha: 0.0001                 # tracking: chi2 p-value of the position gates
   size_sigma: 0.2                    # sigma of log(detected / predicted diameter)

@@ -3,8 +3,8 @@
 Runs ``correct`` + ``detect`` at ``min_confidence`` 0 on the detection benchmark's simulated
 and low-Sun frames of the given seeds (``bench/bench_detect.py``'s suites and cache), labels
 every rim fit of at least 10 px (1: a visible catalogue crater, 2: a hidden one, 0: neither;
-``pipeline.evaluate.detect_eval.detection_labels``), then compares on the test seed, by the recall of
-catalogue craters at precision 0.90 and 0.85:
+``pipeline.evaluate.detect_eval.detection_labels``), then compares on the test seed, by the
+recall of catalogue craters at precision 0.90 and 0.85:
 
 * the shipped ``CONFIDENCE_WEIGHTS``;
 * the same logistic model refitted on the training seeds (``detect_eval.fit_logistic``);
@@ -81,7 +81,7 @@ def _run_polar(run: Path) -> np.ndarray:
     import csv
     import json
 
-    from pipeline.detect.crater_detection import _standardise
+    from pipeline.detect.crater_detection import standardise
     from pipeline.io.imageio import read_image
 
     rows = list(csv.DictReader(open(run / "02_detect" / "latest" / "craters.csv")))
@@ -90,8 +90,8 @@ def _run_polar(run: Path) -> np.ndarray:
     uv = np.array([[float(r["u_px"]), float(r["v_px"])] for r in rows])
     d = np.array([float(r["diameter_px"]) for r in rows])
     cor = run / "01_correct" / "latest"
-    std, _, _ = _standardise(read_image(cor / "corrected.tif")[0],
-                             read_image(cor / "mask.tif")[0] > 0)
+    std, _, _ = standardise(read_image(cor / "corrected.tif")[0],
+                            read_image(cor / "mask.tif")[0] > 0)
     sun = json.loads((cor / "mapping.json").read_text())["sun_azimuth_deg"]
     k = d >= 10
     return polar_features(std, uv[k], d[k] / 2, sun)

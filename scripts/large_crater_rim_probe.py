@@ -64,7 +64,7 @@ def probe(iid: str, tmp: Path, *, min_diameter_px: float) -> list[dict]:
     try:
         cd.detect_craters(img, sun_azimuth_deg=meta["sun_azimuth_deg"],
                           sun_elevation_deg=meta["sun_elevation_deg"], mask=mask > 0,
-                          min_confidence=0.0)
+                          options=cd.DetectOptions(min_confidence=0.0))
     finally:
         cd._fit_rims = fit
     uv, d, _ = real_truth(iid, "wac_reference")

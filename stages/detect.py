@@ -27,35 +27,41 @@ import numpy as np
 
 from pipeline.core.config import plain_config
 from pipeline.core.errors import StageError
-from pipeline.detect.crater_detection import Craters, detect_craters, estimate_sun_azimuth
+from pipeline.detect.crater_detection import (
+    Craters,
+    DetectOptions,
+    detect_craters,
+    estimate_sun_azimuth,
+)
 from pipeline.io.stagefiles import CRATER_COLUMNS, CRATER_EXTRA_COLUMNS, write_craters
 from pipeline.run.stage import Outcome, Stage, StageContext
 
 
 @dataclass(frozen=True)
 class DetectConfig:
-    """Options of stage ``detect`` (section ``detect`` of the configuration)."""
+    """Options of stage ``detect`` (section ``detect`` of the configuration); the detector's
+    defaults are those of :class:`pipeline.detect.crater_detection.DetectOptions`."""
 
-    min_diameter_px: float = 6.0
-    max_diameter_fraction: float = 0.8
-    scales_per_octave: int = 4
-    ncc_threshold: float = 0.3
-    ncc_sigma: float = 6.0
-    min_confidence: float = 0.5
-    max_candidates: int = 4000
-    fit_ellipse: bool = True
-    n_rays: int = 48
+    min_diameter_px: float = DetectOptions.min_diameter_px
+    max_diameter_fraction: float = DetectOptions.max_diameter_fraction
+    scales_per_octave: int = DetectOptions.scales_per_octave
+    ncc_threshold: float = DetectOptions.ncc_threshold
+    ncc_sigma: float = DetectOptions.ncc_sigma
+    min_confidence: float = DetectOptions.min_confidence
+    max_candidates: int = DetectOptions.max_candidates
+    fit_ellipse: bool = DetectOptions.fit_ellipse
+    n_rays: int = DetectOptions.n_rays
     max_craters: int = 0
     rectify: Literal["auto", "always", "never"] = "auto"
     rectify_min_tilt_deg: float = 5.0
     rectify_max_mpx: float = 4.0
-    template_depth_ratios: tuple[float, ...] = (0.2,)
-    shallow_depth_ratios: tuple[float, ...] = (0.05,)
-    shallow_min_diameter_px: float = 16.0
-    min_valid_fraction: float = 0.6
-    amplitude_ref: float = 0.8
-    vote_min_diameter_px: float = 16.0
-    vote_threshold: float = 0.5
+    template_depth_ratios: tuple[float, ...] = DetectOptions.template_depth_ratios
+    shallow_depth_ratios: tuple[float, ...] = DetectOptions.shallow_depth_ratios
+    shallow_min_diameter_px: float = DetectOptions.shallow_min_diameter_px
+    min_valid_fraction: float = DetectOptions.min_valid_fraction
+    amplitude_ref: float = DetectOptions.amplitude_ref
+    vote_min_diameter_px: float = DetectOptions.vote_min_diameter_px
+    vote_threshold: float = DetectOptions.vote_threshold
     sun_azimuth: Literal["auto", "prior", "image"] = "auto"
 
     #: the interval each number must lie in (pipeline.core.config: checked when loaded)
@@ -69,42 +75,29 @@ class DetectConfig:
         "min_valid_fraction": "[0, 1]", "amplitude_ref": "(0, inf)",
         "vote_min_diameter_px": "[0, inf]", "vote_threshold": "[0, inf]"}
 
-
-def detect_options(cfg: DetectConfig, *, shape) -> dict:
-    """Keyword options of :func:`pipeline.detect.crater_detection.detect_craters` from the config.
-
-    Parameters
-    ----------
-    cfg : DetectConfig
-    shape : tuple of int
-        (H, W) of the corrected image (for the largest diameter).
-
-    Returns
-    -------
-    dict
-    """
-    return dict(
-        min_diameter_px=cfg.min_diameter_px,
-        max_diameter_px=cfg.max_diameter_fraction * min(shape),
-        scales_per_octave=cfg.scales_per_octave, ncc_threshold=cfg.ncc_threshold,
-        ncc_sigma=cfg.ncc_sigma, min_confidence=cfg.min_confidence,
-        max_candidates=cfg.max_candidates, fit_ellipse=cfg.fit_ellipse, n_rays=cfg.n_rays,
-        template_depth_ratios=cfg.template_depth_ratios,
-        shallow_depth_ratios=cfg.shallow_depth_ratios,
-        shallow_min_diameter_px=cfg.shallow_min_diameter_px,
-        min_valid_fraction=cfg.min_valid_fraction, amplitude_ref=cfg.amplitude_ref,
-        # (keys added in version 2; read with defaults while a configuration lacks them)
-        vote_min_diameter_px=cfg.vote_min_diameter_px,
-        vote_threshold=cfg.vote_threshold)
+    def options(self, *, shape: tuple[int, int]) -> DetectOptions:
+        """The detector's options for a corrected image of ``shape`` (H, W): the largest
+        diameter is ``max_diameter_fraction`` of its smaller side (also when detection runs
+        on its nadir view, whose shape differs)."""
+        return DetectOptions(
+            min_diameter_px=self.min_diameter_px,
+            max_diameter_px=self.max_diameter_fraction * min(shape),
+            max_diameter_fraction=self.max_diameter_fraction,
+            scales_per_octave=self.scales_per_octave, ncc_threshold=self.ncc_threshold,
+            ncc_sigma=self.ncc_sigma, min_confidence=self.min_confidence,
+            max_candidates=self.max_candidates, fit_ellipse=self.fit_ellipse,
+            n_rays=self.n_rays, template_depth_ratios=tuple(self.template_depth_ratios),
+            shallow_depth_ratios=tuple(self.shallow_depth_ratios),
+            shallow_min_diameter_px=self.shallow_min_diameter_px,
+            min_valid_fraction=self.min_valid_fraction, amplitude_ref=self.amplitude_ref,
+            vote_min_diameter_px=self.vote_min_diameter_px, vote_threshold=self.vote_threshold)
 
 
 class Detect(Stage):
     """Crater detection in the corrected image; results in raw-image pixels."""
 
     name = "detect"
-    version = 3  # 3: attitude unknown, the Sun's azimuth from the two ends of the shading
-    #             axis (3x faster; tracking-mode output unchanged); 2: Sun-signed
-    #             gradient voting, logistic confidence
+    version = 3  # bump when craters.csv or detect.json change meaning or numbers
     needs = ("correct",)
     Config = DetectConfig
     uses = ("image", "meta")
@@ -157,7 +150,7 @@ class Detect(Stage):
             craters = detect_craters(
                 np.where(dmask, dimg, np.nan), sun_azimuth_deg=view["sun_azimuth_deg"],
                 sun_elevation_deg=el, mask=dmask, gsd_km=view["gsd_km"],
-                **detect_options(cfg, shape=img.shape))
+                options=cfg.options(shape=img.shape))
         t_detect = time.perf_counter() - t0
         if cfg.max_craters > 0 and len(craters) > cfg.max_craters:
             craters = craters.take(np.arange(cfg.max_craters))
@@ -196,9 +189,10 @@ def _no_valid_pixel(meta: dict) -> str:
 
 def sun_source(cfg: DetectConfig, meta: dict) -> str:
     """Where the Sun's azimuth in the image comes from: ``"prior"`` (the prior pose, through
-    stage ``correct``) or ``"image"`` (:func:`pipeline.detect.crater_detection.estimate_sun_azimuth`;
-    ``auto`` chooses it when ``correct`` had no azimuth to give: the attitude unknown, its
-    ``max_attitude_sigma_deg``, or the image centre's ray off the Moon)."""
+    stage ``correct``) or ``"image"``
+    (:func:`pipeline.detect.crater_detection.estimate_sun_azimuth`; ``auto`` chooses it when
+    ``correct`` had no azimuth to give: the attitude unknown, its ``max_attitude_sigma_deg``,
+    or the image centre's ray off the Moon)."""
     if cfg.sun_azimuth not in ("auto", "prior", "image"):
         from pipeline.core.errors import ConfigError
 

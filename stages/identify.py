@@ -24,16 +24,16 @@ from typing import ClassVar, Literal
 
 import numpy as np
 
-from pipeline.catalogue.catalogue import catalogue_near, load_catalogue
+from pipeline.catalogue.catalogue import load_catalogue
 from pipeline.core.config import plain_config
-from pipeline.core.errors import ConfigError
-from pipeline.geometry.camera import footprint_reach_km
-from pipeline.geometry.selenography import R_MOON_KM
-from pipeline.identify.identification import (
-    choose_mode,
-    identify_lost,
-    identify_tracking,
-    predict_catalogue,
+from pipeline.core.errors import ConfigError, InputError
+from pipeline.identify.frame import FrameIdentification, frame_mode, identify_frame
+from pipeline.identify.identification import predict_catalogue
+from pipeline.identify.options import (
+    IdentifyOptions,
+    LostOptions,
+    MatchOptions,
+    TrackingOptions,
 )
 from pipeline.identify.triad_index import (
     INDEX_VERSION,
@@ -43,86 +43,116 @@ from pipeline.identify.triad_index import (
     save_index,
 )
 from pipeline.io.stagefiles import write_matches
-from pipeline.resect.resection import project_points, rim_centre_offset_px
 from pipeline.run.stage import Outcome, Stage, StageContext
 from stages._fix_inputs import camera_of, detections_of, intrinsics_of, require_prior
 
 
 @dataclass(frozen=True)
 class IdentifyConfig:
-    """Options of the identify stage (config section ``identify``)."""
+    """Options of the identify stage (config section ``identify``); the defaults are those of
+    :mod:`pipeline.identify.options` (and of the triad index's ``IndexParams``)."""
 
-    mode: Literal["auto", "tracking", "lost"] = "auto"
-    max_shift_fraction: float = 0.25   # auto: tracking while 3-sigma prior shift < this x width
-    sigma_px: float = 1.0              # detection centre noise floor per coordinate, px
-    max_error_px: float | None = None  # RANSAC / guided matching threshold, px (None: 4 sigma_px)
-    match_sigma_rel: float = 0.03      # a match's centre noise grows by this x its diameter
-    #                                    (catalogue + detection; guided matching's gate grows
-    #                                    with it: docs/identify.md)
-    gate_alpha: float = 1e-4           # tracking: chi2 p-value of the position gates
-    size_sigma: float = 0.2            # sigma of log(detected / predicted diameter)
-    size_gate_sigma: float = 3.5       # size gate in those sigmas
-    min_inliers: int = 8
-    min_diameter_km: float = 0.0       # catalogue craters smaller than this are ignored
+    mode: Literal["auto", "tracking", "lost"] = IdentifyOptions.mode
+    #: auto: tracking while the 3-sigma prior shift < this x width
+    max_shift_fraction: float = IdentifyOptions.max_shift_fraction
+    #: scale of identify's gates per coordinate, px: the tracking gates' detection term, and
+    #: x 4 the RANSAC / guided matching threshold (wider than the detection noise that
+    #: resect.sigma_px measures, so that the gates keep a noisier detector's matches)
+    gate_sigma_px: float = MatchOptions.gate_sigma_px
+    #: RANSAC / guided matching threshold, px (None: 4 gate_sigma_px)
+    max_error_px: float | None = MatchOptions.max_error_px
+    #: a match's centre noise grows by this x its diameter (catalogue + detection): guided
+    #: matching's gate grows with it (docs/identify.md)
+    match_sigma_rel: float = MatchOptions.match_sigma_rel
+    gate_alpha: float = TrackingOptions.gate_alpha  # tracking: chi2 p-value of the gates
+    size_sigma: float = TrackingOptions.size_sigma  # sigma of log(detected / predicted D)
+    size_gate_sigma: float = TrackingOptions.size_gate_sigma  # size gate in those sigmas
+    min_inliers: int = MatchOptions.min_inliers
+    #: catalogue craters smaller than this are ignored
+    min_diameter_km: float = IdentifyOptions.min_diameter_km
+    #: RANSAC over poses (OpenCV: the baseline)
     method: Literal["pycolmap", "opencv-usac_magsac", "opencv-usac_default",
-                    "opencv-ransac"] = "pycolmap"  # RANSAC over poses (OpenCV: the baseline)
-    seed: int = 0
-    index_path: str = ""               # lost: a prebuilt index; "" = built and cached in OUT
-    index_d_min_km: float = 4.0
-    index_d_max_km: float = 80.0
-    index_side_min_km: float = 10.0
-    index_side_max_km: float = 70.0
-    index_max_neighbours: int = 20
-    lost_n_det_max: int = 100
-    lost_neighbours: int = 10          # lost: triads with pairs of each one's nearest (0: all)
-    lost_max_tilt_deg: float = 18.0    # lost: camera tilts tried when the nadir model fails
-    lost_tilt_step_deg: float = 6.0
-    lost_ratio_tol: float = 0.015
-    lost_size_log_tol: float = 0.35
-    lost_max_hypotheses: int = 4000
-    lost_verify_px: float = 6.0
-    lost_nadir_tol_km: float = 15.0
-    lost_n_det_first: int = 0          # lost: a first pass with this many largest (0: none)
-    rim_centre_correction: bool = True # guided matching with the rim-ellipse centre offset
+                    "opencv-ransac"] = MatchOptions.method
+    seed: int = MatchOptions.seed
+    index_path: str = ""  # lost: a prebuilt index; "" = built and cached in OUT
+    index_d_min_km: float = IndexParams.d_min_km
+    index_d_max_km: float = IndexParams.d_max_km
+    index_side_min_km: float = IndexParams.side_min_km
+    index_side_max_km: float = IndexParams.side_max_km
+    index_max_neighbours: int = IndexParams.max_neighbours
+    lost_n_det_max: int = LostOptions.n_det_max
+    #: lost: triads with pairs of each one's nearest neighbours (0: all)
+    lost_neighbours: int = LostOptions.neighbours
+    #: lost: camera tilts tried when the nadir model fails
+    lost_max_tilt_deg: float = LostOptions.max_tilt_deg
+    lost_tilt_step_deg: float = LostOptions.tilt_step_deg
+    lost_ratio_tol: float = LostOptions.ratio_tol
+    lost_size_log_tol: float = LostOptions.size_log_tol
+    lost_max_hypotheses: int = LostOptions.max_hypotheses
+    lost_verify_px: float = LostOptions.verify_px
+    lost_nadir_tol_km: float = LostOptions.nadir_tol_km
+    #: lost: a first pass with this many largest detections (0: none)
+    lost_n_det_first: int = LostOptions.n_det_first
+    #: guided matching with the rim-ellipse centre offset
+    rim_centre_correction: bool = MatchOptions.rim_centre
     debug_picture: bool = True
 
     #: the interval each number must lie in (pipeline.core.config: checked when loaded)
     RANGES: ClassVar[dict[str, str]] = {
-        "max_shift_fraction": "(0, inf)", "sigma_px": "(0, inf)", "max_error_px": "(0, inf)",
-        "match_sigma_rel": "[0, inf)", "gate_alpha": "(0, 1)", "size_sigma": "(0, inf)",
-        "size_gate_sigma": "(0, inf]", "min_inliers": "[3, inf)", "min_diameter_km": "[0, inf)",
-        "seed": "[0, inf)", "index_d_min_km": "[0, inf)", "index_d_max_km": "(0, inf]",
-        "index_side_min_km": "[0, inf)", "index_side_max_km": "(0, inf)",
-        "index_max_neighbours": "[2, inf)", "lost_n_det_max": "[3, inf)",
-        "lost_neighbours": "[0, inf)", "lost_max_tilt_deg": "[0, 90)",
-        "lost_tilt_step_deg": "(0, 90]", "lost_ratio_tol": "(0, inf)",
-        "lost_size_log_tol": "(0, inf)", "lost_max_hypotheses": "[1, inf)",
-        "lost_verify_px": "(0, inf)", "lost_nadir_tol_km": "(0, inf]",
-        "lost_n_det_first": "[0, inf)"}
+        "max_shift_fraction": "(0, inf)", "gate_sigma_px": "(0, inf)",
+        "max_error_px": "(0, inf)", "match_sigma_rel": "[0, inf)", "gate_alpha": "(0, 1)",
+        "size_sigma": "(0, inf)", "size_gate_sigma": "(0, inf]", "min_inliers": "[3, inf)",
+        "min_diameter_km": "[0, inf)", "seed": "[0, inf)", "index_d_min_km": "[0, inf)",
+        "index_d_max_km": "(0, inf]", "index_side_min_km": "[0, inf)",
+        "index_side_max_km": "(0, inf)", "index_max_neighbours": "[2, inf)",
+        "lost_n_det_max": "[3, inf)", "lost_neighbours": "[0, inf)",
+        "lost_max_tilt_deg": "[0, 90)", "lost_tilt_step_deg": "(0, 90]",
+        "lost_ratio_tol": "(0, inf)", "lost_size_log_tol": "(0, inf)",
+        "lost_max_hypotheses": "[1, inf)", "lost_verify_px": "(0, inf)",
+        "lost_nadir_tol_km": "(0, inf]", "lost_n_det_first": "[0, inf)"}
     #: pairs of keys whose first must not exceed the second (checked when loaded)
     ORDERED: ClassVar[tuple[tuple[str, str], ...]] = (
         ("index_d_min_km", "index_d_max_km"), ("index_side_min_km", "index_side_max_km"))
+    #: keys of earlier configurations and the key that holds their value now
+    RENAMED: ClassVar[dict[str, str]] = {"sigma_px": "gate_sigma_px"}
 
-    @property
-    def inlier_px(self) -> float:
-        """The RANSAC / guided matching threshold, px: ``max_error_px``, or by default 4
-        ``sigma_px`` (measured: a fixed 4 px truncates 2 px noise, whose covariances come out
-        too small, docs/identify.md)."""
-        return float(self.max_error_px) if self.max_error_px is not None else 4.0 * self.sigma_px
+    def options(self) -> IdentifyOptions:
+        """The options of :func:`pipeline.identify.frame.identify_frame` this section sets."""
+        match = MatchOptions(
+            gate_sigma_px=self.gate_sigma_px, max_error_px=self.max_error_px,
+            match_sigma_rel=self.match_sigma_rel, min_inliers=self.min_inliers,
+            method=self.method, seed=self.seed, rim_centre=self.rim_centre_correction)
+        tracking = TrackingOptions(gate_alpha=self.gate_alpha, size_sigma=self.size_sigma,
+                                   size_gate_sigma=self.size_gate_sigma)
+        lost = LostOptions(
+            n_det_max=self.lost_n_det_max, neighbours=self.lost_neighbours,
+            ratio_tol=self.lost_ratio_tol, size_log_tol=self.lost_size_log_tol,
+            max_hypotheses=self.lost_max_hypotheses, verify_px=self.lost_verify_px,
+            nadir_tol_km=self.lost_nadir_tol_km, n_det_first=self.lost_n_det_first,
+            max_tilt_deg=self.lost_max_tilt_deg, tilt_step_deg=self.lost_tilt_step_deg)
+        return IdentifyOptions(mode=self.mode, max_shift_fraction=self.max_shift_fraction,
+                               min_diameter_km=self.min_diameter_km, match=match,
+                               tracking=tracking, lost=lost)
 
-    @property
-    def gate_rel(self) -> float:
-        """Growth of the guided matching's gate with the predicted diameter ``D`` (px): the
-        gate is ``hypot(inlier_px, gate_rel * D)``, the same number of sigmas for every match
-        under the noise ``hypot(sigma_px, match_sigma_rel * D)``."""
-        return self.inlier_px / self.sigma_px * self.match_sigma_rel
+    def index_params(self) -> IndexParams:
+        """The triad index parameters this section sets."""
+        return IndexParams(d_min_km=self.index_d_min_km, d_max_km=self.index_d_max_km,
+                           side_min_km=self.index_side_min_km,
+                           side_max_km=self.index_side_max_km,
+                           max_neighbours=self.index_max_neighbours)
 
 
-def index_params(cfg: IdentifyConfig) -> IndexParams:
-    """The triad index parameters of a config."""
-    return IndexParams(d_min_km=cfg.index_d_min_km, d_max_km=cfg.index_d_max_km,
-                       side_min_km=cfg.index_side_min_km, side_max_km=cfg.index_side_max_km,
-                       max_neighbours=cfg.index_max_neighbours)
+def check_settings(cfg: IdentifyConfig, mode: str) -> None:
+    """What the intervals of ``RANGES`` cannot say (a section built in code skips them):
+    ConfigError naming the key."""
+    if not cfg.gate_sigma_px > 0 or cfg.match_sigma_rel < 0:
+        raise ConfigError(None, f"identify.gate_sigma_px must be > 0 and "
+                          f"identify.match_sigma_rel >= 0, got {cfg.gate_sigma_px} and "
+                          f"{cfg.match_sigma_rel}")
+    if mode == "lost" and cfg.lost_max_tilt_deg > 0 and cfg.min_inliers < 8:
+        raise ConfigError(None, f"identify.min_inliers is {cfg.min_inliers}: lost-in-space "
+                          "with the tilt search (lost_max_tilt_deg > 0) needs at least 8 "
+                          "(with 6 it identified random detections: docs/identify.md)")
 
 
 def index_cache_key(params: IndexParams, catalogue_digest: str) -> str:
@@ -133,13 +163,19 @@ def index_cache_key(params: IndexParams, catalogue_digest: str) -> str:
 
 
 def get_index(cfg: IdentifyConfig, cat, cat_path: Path, cache_root: Path, log):
-    """Load the configured index, or the cached one for this catalogue, or build and cache it."""
+    """The configured index, or the cached one for this catalogue, or one built and cached;
+    InputError when a prebuilt index was built from another catalogue."""
     if cfg.index_path:
-        return load_index(cfg.index_path)
+        index = load_index(cfg.index_path)
+        ids = cat.column("id")
+        if len(index.ids) and len(index.ids) == len(ids) and not np.array_equal(
+                index.ids.astype(object), ids):
+            raise InputError(cfg.index_path, "triad index built from another catalogue")
+        return index
     from pipeline.run.store import resource_digest
 
     digest = resource_digest(cat_path)
-    params = index_params(cfg)
+    params = cfg.index_params()
     name = f"v{INDEX_VERSION}-{index_cache_key(params, digest)}.npz"
     path = cache_root / "_cache" / "triad_index" / name
     if path.is_file():
@@ -158,14 +194,7 @@ class Identify(Stage):
     """Identify detected craters in the catalogue (tracking or lost-in-space)."""
 
     name = "identify"
-    version = 11  # 11: tracking stops trying pre-alignments once a pose explains half of
-    #              its candidates' detections (trn_dense stage time about halved; the same
-    #              matches on every benchmark frame); 10: debug.png drawn with OpenCV in raw
-    #              pixels (AS15-M-0297: stage 0.39 -> 0.17 s; matches as in 9); 9: tracking
-    #              pre-alignment by a Hough vote too, the pose with the most inliers kept;
-    #              8: the tracking footprint at the prior's attitude; 7: guided matching's
-    #              gate grows with D; 6: inlier threshold 4 sigma_px by default; 5: lost
-    #              query of local triads, tilts
+    version = 11  # bump when matches.csv or identify.json change meaning or numbers
     needs = ("detect",)
     Config = IdentifyConfig
     uses = ("image", "meta", "catalogue")
@@ -178,111 +207,45 @@ class Identify(Stage):
 
     def run(self, ctx: StageContext) -> Outcome | None:
         cfg: IdentifyConfig = ctx.config
-        if not cfg.sigma_px > 0 or cfg.match_sigma_rel < 0:
-            from pipeline.core.errors import ConfigError
-
-            raise ConfigError(None, f"identify.sigma_px must be > 0 and identify.match_sigma_rel "
-                              f">= 0, got {cfg.sigma_px} and {cfg.match_sigma_rel}")
+        opts = cfg.options()
         camera = camera_of(ctx)
         K = intrinsics_of(camera)
         W, H = int(camera.width), int(camera.height)
         det = detections_of(ctx, camera, K)
         prior = require_prior(ctx)
+        radius = ctx.settings.body.radius_km
         C0 = np.asarray(prior.position_km, float)
         R0 = np.asarray(prior.cam_from_world_rotation, float)
-        alt = float(np.linalg.norm(C0) - R_MOON_KM)
-        mode = cfg.mode
-        if mode == "auto":
-            mode = choose_mode(prior.position_sigma_km, prior.attitude_sigma_deg,
-                               altitude_km=alt, f_px=K[0, 0], width=W,
-                               max_shift_fraction=cfg.max_shift_fraction)
+        mode = frame_mode(opts, K, width=W, prior_C=C0, position_sigma_km=prior.position_sigma_km,
+                          attitude_sigma_deg=prior.attitude_sigma_deg, radius_km=radius)
+        check_settings(cfg, mode)
         cat = load_catalogue(ctx.resources["catalogue"])
-        ids = cat.column("id")
-        # (tracking: the footprint at the prior's attitude, whose far side reaches beyond a
-        # nadir view's when the camera is tilted; lost: a nadir view tilted as the query's
-        # tilt search allows)
-        reach = footprint_reach_km(
-            C0, K, W, H, extra_km=4 * prior.position_sigma_km,
-            cam_from_world=R0 if mode == "tracking" else None,
-            tilt_deg=cfg.lost_max_tilt_deg if mode == "lost" else 0.0)
-        rows = catalogue_near(cat, C0, reach_km=reach, min_diameter_km=cfg.min_diameter_km)
-        xyz = cat.xyz_km[rows]
-        dkm = np.asarray(cat.column("diameter_km"), float)[rows]
-        summary = {"mode": mode, "n_detected": len(det), "n_catalogue_near": int(len(rows)),
-                   "inlier_px": cfg.inlier_px, "gate_rel": cfg.gate_rel,
-                   "config": plain_config(ctx.config)}
-        if len(det) < cfg.min_inliers:
-            res = None
-            reason = f"only {len(det)} craters detected (< {cfg.min_inliers})"
-        elif mode == "tracking":
-            res = identify_tracking(
-                det.uv, det.diameter_px, xyz, dkm, K, width=W, height=H, prior_R=R0,
-                prior_C=C0, position_sigma_km=prior.position_sigma_km,
-                attitude_sigma_deg=prior.attitude_sigma_deg, sigma_px=cfg.sigma_px,
-                gate_alpha=cfg.gate_alpha, size_sigma=cfg.size_sigma,
-                size_gate_sigma=cfg.size_gate_sigma, max_error_px=cfg.inlier_px,
-                min_inliers=cfg.min_inliers, method=cfg.method, seed=cfg.seed,
-                rim_centre=cfg.rim_centre_correction, error_rel=cfg.gate_rel)
-            reason = res.reason
-        else:
-            if cfg.lost_max_tilt_deg > 0 and cfg.min_inliers < 8:
-                from pipeline.core.errors import ConfigError
-
-                raise ConfigError(None, f"identify.min_inliers is {cfg.min_inliers}: lost-in-space "
-                                  "with the tilt search (lost_max_tilt_deg > 0) needs at least 8 "
-                                  "(with 6 it identified random detections: docs/identify.md)")
+        index = None
+        if mode == "lost" and len(det) >= cfg.min_inliers:
             index = get_index(cfg, cat, ctx.resources["catalogue"], ctx.out.parents[2], ctx.log)
-            if len(index.ids) and len(index.ids) == len(ids) and not np.array_equal(
-                    index.ids.astype(object), ids):
-                from pipeline.core.errors import InputError
-
-                raise InputError(cfg.index_path, "triad index built from another catalogue")
-            res = identify_lost(
-                det.uv, det.diameter_px, cat.xyz_km, np.asarray(cat.column("diameter_km"),
-                                                                float), K, index,
-                width=W, height=H, prior_C=C0, position_sigma_km=prior.position_sigma_km,
-                n_det_max=cfg.lost_n_det_max, ratio_tol=cfg.lost_ratio_tol,
-                size_log_tol=cfg.lost_size_log_tol, max_hypotheses=cfg.lost_max_hypotheses,
-                verify_px=cfg.lost_verify_px, nadir_tol_km=cfg.lost_nadir_tol_km,
-                max_error_px=cfg.inlier_px,
-                min_inliers=cfg.min_inliers, method=cfg.method, seed=cfg.seed,
-                rim_centre=cfg.rim_centre_correction,
-                n_det_first=cfg.lost_n_det_first, neighbours=cfg.lost_neighbours,
-                max_tilt_deg=cfg.lost_max_tilt_deg, tilt_step_deg=cfg.lost_tilt_step_deg,
-                error_rel=cfg.gate_rel)
-            rows = np.arange(len(cat))  # lost mode indexes the whole catalogue
-            xyz = cat.xyz_km
-            dkm = np.asarray(cat.column("diameter_km"), float)
-            reason = res.reason
-        if res is not None and res:
-            pairs, inl, pose = res.pairs, res.inlier, res.pose
-            pred = project_points(K, pose.R, pose.t, xyz[pairs[:, 1]])[0]
-            if cfg.rim_centre_correction:
-                pred = pred + rim_centre_offset_px(xyz[pairs[:, 1]], dkm[pairs[:, 1]], K,
-                                                   pose.R, pose.t)
-            resid = np.linalg.norm(det.uv[pairs[:, 0]] - pred, axis=1)
-            write_matches(ctx.out / "matches.csv", pairs[:, 0], ids[rows[pairs[:, 1]]], inl,
+        fr = identify_frame(det.uv, det.diameter_px, cat, K, width=W, height=H, prior_R=R0,
+                            prior_C=C0, position_sigma_km=prior.position_sigma_km,
+                            attitude_sigma_deg=prior.attitude_sigma_deg, mode=mode,
+                            options=opts, index=index, radius_km=radius)
+        if fr:
+            pairs = fr.result.pairs
+            write_matches(ctx.out / "matches.csv", pairs[:, 0],
+                          cat.column("id")[fr.rows[pairs[:, 1]]], fr.result.inlier,
                           {"u_ideal_px": det.uv[pairs[:, 0], 0],
-                           "v_ideal_px": det.uv[pairs[:, 0], 1], "residual_px": resid})
-            summary.update({"n_candidates": res.n_candidates, "n_matches": int(len(pairs)),
-                            "n_inliers": res.n_inliers, "time_s": res.time_s,
-                            "info": res.info, "status": "ok"})
+                           "v_ideal_px": det.uv[pairs[:, 0], 1], "residual_px": fr.residual_px})
         else:
             write_matches(ctx.out / "matches.csv", np.zeros(0, int), np.zeros(0, object),
                           np.zeros(0, bool))
-            summary.update({"status": "no_fix", "reason": reason,
-                            "info": {} if res is None else res.info})
+        summary = {"mode": mode, "n_detected": len(det), "n_catalogue_near": fr.n_catalogue_near,
+                   "inlier_px": opts.match.inlier_px, "gate_rel": opts.match.gate_rel,
+                   "config": plain_config(cfg), **fr.outcome()}
         (ctx.out / "identify.json").write_text(json.dumps(summary, indent=2, default=float))
         if cfg.debug_picture:
-            pose = res.pose if (res is not None and res) else None
-            _debug_picture(ctx, camera, det, xyz, dkm, K, R0, C0, pose,
-                           res.pairs if pose is not None else None)
-        if res is None or not res:
-            return Outcome.no_fix(f"identify: {reason}")
-        return None
+            _debug_picture(ctx, camera, det, fr, K, R0, C0)
+        return None if fr else Outcome.no_fix(f"identify: {fr.reason}")
 
 
-def _debug_picture(ctx, camera, det, xyz, dkm, K, R0, C0, pose, pairs) -> None:
+def _debug_picture(ctx, camera, det, fr: FrameIdentification, K, R0, C0) -> None:
     """debug.png at the image's resolution, in its raw pixels: the detections (red circles
     of their diameter), the catalogue craters projected with the identify pose, or the prior
     without one (cyan +), and the matched ones (green x)."""
@@ -297,8 +260,11 @@ def _debug_picture(ctx, camera, det, xyz, dkm, K, R0, C0, pose, pairs) -> None:
     except Exception:  # noqa: BLE001 - a debug picture never fails the stage
         img = np.zeros((H, W))
     rgb = np.ascontiguousarray(cv2.cvtColor(stretch_u8(img), cv2.COLOR_GRAY2RGB))
+    pose = fr.result.pose if fr else None
+    pairs = fr.result.pairs if fr else None
+    xyz = fr.xyz_km
     R, C = (pose.R, pose.center_km) if pose is not None else (R0, C0)
-    idx, _, _ = predict_catalogue(xyz, dkm, K, R, C, width=W, height=H)
+    idx, _, _ = predict_catalogue(xyz, fr.diameter_km, K, R, C, width=W, height=H)
 
     view = Pose.from_center(R, C)
 

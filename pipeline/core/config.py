@@ -331,6 +331,9 @@ def _build_section(cls: type, values: Mapping[str, tuple[Any, str]], section: st
     fields = {f.name for f in dataclasses.fields(cls)}
     kwargs = {}
     for key, (value, source) in values.items():
+        if key in getattr(cls, "RENAMED", {}):
+            raise ConfigError(source, f"key '{section}.{key}' is now "
+                                      f"'{section}.{cls.RENAMED[key]}'")
         if key not in fields:
             known = ", ".join(sorted(fields)) or "none"
             raise ConfigError(source, f"unknown key '{section}.{key}' (known: {known})")

@@ -37,8 +37,8 @@ import numpy as np
 from pipeline.geometry.camera import sun_direction_in_image
 from pipeline.io.stagefiles import CRATER_COLUMNS
 
-__all__ = ["Craters", "detect_craters", "crater_template", "sun_direction_in_image",
-           "estimate_sun_azimuth",
+__all__ = ["Craters", "DetectOptions", "detect_craters", "standardise", "crater_template",
+           "sun_direction_in_image", "estimate_sun_azimuth",
            "match_craters", "nadir_homography", "warp_homography", "apply_homography",
            "rim_confidence", "confidence_features", "CONFIDENCE_WEIGHTS", "CONFIDENCE_FEATURES"]
 
@@ -101,6 +101,77 @@ class Craters:
         return Craters(*(getattr(self, c)[index] for c in CRATER_COLUMNS),
                        warnings=list(self.warnings),
                        extra={k: v[index] for k, v in self.extra.items()})
+
+
+@dataclass(frozen=True)
+class DetectOptions:
+    """Options of :func:`detect_craters` (the stage's configuration builds them).
+
+    Attributes
+    ----------
+    min_diameter_px : float
+        Smallest rim diameter, px.
+    max_diameter_px : float or None
+        Largest rim diameter, px (at most 0.95 times the image's smaller side); None:
+        ``max_diameter_fraction`` times the image's smaller side.
+    max_diameter_fraction : float
+    scales_per_octave : int
+        Template radii per factor 2.
+    ncc_threshold : float
+        Lowest correlation of a candidate; the threshold used is
+        ``max(ncc_threshold, ncc_sigma / sqrt(template pixels))`` (noise rejection for the
+        smallest templates).
+    ncc_sigma : float
+    min_confidence : float
+        Lowest confidence of a reported crater (0..1; :func:`rim_confidence`).
+    max_candidates : int
+        Candidates kept for the rim fit, best first.
+    fit_ellipse : bool
+        Fit an ellipse to the rim points when they cover the rim well (else a circle).
+    n_rays : int
+        Rays of the rim fit.
+    template_depth_ratios : tuple of float
+        Depth/diameter of the template craters; several give one correlation each per scale
+        (the best is kept), e.g. (0.2, 0.08) for fresh and degraded craters.
+    shallow_depth_ratios : tuple of float
+        Further templates of degraded craters (depth/diameter, with a rim of a fifth of the
+        depth), correlated only for craters of at least ``shallow_min_diameter_px`` (on the
+        coarser pyramid levels, where they cost little).
+    shallow_min_diameter_px : float
+    min_valid_fraction : float
+        Candidates whose bounding square of the rim holds fewer valid pixels (inside the
+        image and the mask) than this fraction are dropped; 0.6 keeps craters cut by the
+        image edge up to about their centre.
+    amplitude_ref : float
+        Reference of the pattern amplitude (correlation x window contrast / the median window
+        contrast at that scale): the confidence model sees ``amplitude / amplitude_ref``.
+    vote_min_diameter_px : float
+        Smallest diameter, px, for which Sun-signed gradient voting
+        (:mod:`pipeline.detect.crater_candidates`) adds candidates.
+    vote_threshold : float
+        Lowest vote score of a vote candidate (``inf``: no vote candidates).
+    confidence_weights : tuple of float or None
+        Weights of the confidence model (None: :data:`CONFIDENCE_WEIGHTS`).
+    """
+
+    min_diameter_px: float = 6.0
+    max_diameter_px: float | None = None
+    max_diameter_fraction: float = 0.8
+    scales_per_octave: int = 4
+    ncc_threshold: float = 0.3
+    ncc_sigma: float = 6.0
+    min_confidence: float = 0.5
+    max_candidates: int = 4000
+    fit_ellipse: bool = True
+    n_rays: int = 48
+    template_depth_ratios: tuple[float, ...] = (0.2,)
+    shallow_depth_ratios: tuple[float, ...] = (0.05,)
+    shallow_min_diameter_px: float = 16.0
+    min_valid_fraction: float = 0.6
+    amplitude_ref: float = 0.8
+    vote_min_diameter_px: float = 16.0
+    vote_threshold: float = 0.5
+    confidence_weights: tuple[float, ...] | None = None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -178,7 +249,26 @@ def _cached_template(radius_px, sun_azimuth_deg, sun_elevation_deg, depth_ratio=
 # Detection
 
 
-def _standardise(image, mask):
+def standardise(image, mask=None) -> tuple[np.ndarray | None, np.ndarray, str]:
+    """The image as robust z-scores, the detector's input: ``(I - median) / (1.4826 MAD)``
+    over the valid pixels, clipped to +-8, 0 elsewhere (the standard deviation where the MAD
+    is 0).
+
+    Parameters
+    ----------
+    image : ndarray, shape (H, W)
+        Brightness, any units (NaN = invalid).
+    mask : ndarray, shape (H, W), bool, optional
+        Valid pixels (besides the finite ones).
+
+    Returns
+    -------
+    std : ndarray (H, W) float32, or None
+        None when fewer than 16 pixels are valid or the image has no contrast.
+    valid : ndarray (H, W) bool
+    why : str
+        Why ``std`` is None ("" otherwise).
+    """
     img = np.asarray(image, np.float32)
     valid = np.isfinite(img)
     if mask is not None:
@@ -309,9 +399,9 @@ def estimate_sun_azimuth(image, *, sun_elevation_deg: float, mask=None, n_azimut
        image. The score is the mean of the ``n_peaks`` highest local maxima of the
        correlation, refined by a parabola.
 
-    (Templates alone, over the whole circle, were tried first. They mistake the raised
-    rims of a sparse scene, lit from the opposite side, for bowls, and on `crater_scene`
-    test scenes of 40 craters they came out 155-180 deg off.)
+    (The templates alone, over the whole circle, do not do: they mistake the raised rims of
+    a sparse scene, lit from the opposite side, for bowls, and on `crater_scene` test scenes
+    of 40 craters come out 155-180 deg off.)
 
     Parameters
     ----------
@@ -365,7 +455,7 @@ def estimate_sun_azimuth(image, *, sun_elevation_deg: float, mask=None, n_azimut
         for k, a in enumerate(az):
             c = detect_craters(np.where(small_valid, small, np.nan), sun_azimuth_deg=float(a),
                                sun_elevation_deg=sun_elevation_deg, mask=small_valid,
-                               min_confidence=0.5)
+                               options=DetectOptions(min_confidence=0.5))
             scores[k] = float(np.sum(c.confidence)) if len(c) else 0.0
         if scores.max() > 0:
             break
@@ -374,7 +464,7 @@ def estimate_sun_azimuth(image, *, sun_elevation_deg: float, mask=None, n_azimut
     best = az[int(np.argmax(scores))]
     step = 360.0 / n_azimuths
     fine = best + np.arange(-step, step + 1e-9, fine_step_deg)
-    std, _, _ = _standardise(small, small_valid)
+    std, _, _ = standardise(small, small_valid)
     if std is None:
         return float(best % 360.0), az, scores
     fscore = np.zeros(len(fine))
@@ -401,15 +491,8 @@ def estimate_sun_azimuth(image, *, sun_elevation_deg: float, mask=None, n_azimut
 
 
 def detect_craters(image, *, sun_azimuth_deg: float, sun_elevation_deg: float = 30.0,
-                   mask=None, gsd_km: float | None = None, min_diameter_px: float = 6.0,
-                   max_diameter_px: float | None = None, scales_per_octave: int = 4,
-                   ncc_threshold: float = 0.3, ncc_sigma: float = 6.0,
-                   min_confidence: float = 0.5, max_candidates: int = 4000,
-                   fit_ellipse: bool = True, n_rays: int = 48,
-                   template_depth_ratios=(0.2,), shallow_depth_ratios=(0.05,),
-                   shallow_min_diameter_px: float = 16.0, min_valid_fraction: float = 0.6,
-                   amplitude_ref: float = 0.8, vote_min_diameter_px: float = 16.0,
-                   vote_threshold: float = 0.5, confidence_weights=None) -> Craters:
+                   mask=None, gsd_km: float | None = None,
+                   options: DetectOptions | None = None) -> Craters:
     """Detect craters in an image lit from a known direction.
 
     Parameters
@@ -421,48 +504,11 @@ def detect_craters(image, *, sun_azimuth_deg: float, sun_elevation_deg: float = 
     sun_elevation_deg : float, optional
         The Sun's elevation above the local horizontal, degrees (shapes the templates).
     mask : ndarray, shape (H, W), bool, optional
-        Valid pixels (True); see ``min_valid_fraction``.
+        Valid pixels (True); see ``DetectOptions.min_valid_fraction``.
     gsd_km : float, optional
         Ground sample distance, km/px, for ``diameter_km`` (NaN without it).
-    min_diameter_px, max_diameter_px : float, optional
-        Diameter range, px; the maximum defaults to 0.8 times the image's smaller side.
-    scales_per_octave : int, optional
-        Template radii per factor 2.
-    ncc_threshold : float, optional
-        Lowest correlation of a candidate; the threshold used is
-        ``max(ncc_threshold, ncc_sigma / sqrt(template pixels))`` (noise rejection for the
-        smallest templates).
-    ncc_sigma : float, optional
-    min_confidence : float, optional
-        Lowest confidence of a reported crater (0..1; :func:`rim_confidence`).
-    max_candidates : int, optional
-        Candidates kept for the rim fit, best first.
-    fit_ellipse : bool, optional
-        Fit an ellipse to the rim points when they cover the rim well (else a circle).
-    n_rays : int, optional
-        Rays of the rim fit.
-    template_depth_ratios : sequence of float, optional
-        Depth/diameter of the template craters; several give one correlation each per scale
-        (the best is kept), e.g. (0.2, 0.08) for fresh and degraded craters.
-    shallow_depth_ratios : sequence of float, optional
-        Further templates of degraded craters (depth/diameter, with a rim of a fifth of the
-        depth), correlated only for craters of at least ``shallow_min_diameter_px`` (on the
-        coarser pyramid levels, where they cost little).
-    shallow_min_diameter_px : float, optional
-    min_valid_fraction : float, optional
-        Candidates whose bounding square of the rim holds fewer valid pixels (inside the
-        image and the mask) than this fraction are dropped; 0.6 keeps craters cut by the
-        image edge up to about their centre.
-    amplitude_ref : float, optional
-        Reference of the pattern amplitude (correlation x window contrast / the median window
-        contrast at that scale): the confidence model sees ``amplitude / amplitude_ref``.
-    vote_min_diameter_px : float, optional
-        Smallest diameter, px, for which Sun-signed gradient voting
-        (:mod:`pipeline.detect.crater_candidates`) adds candidates.
-    vote_threshold : float, optional
-        Lowest vote score of a vote candidate (``inf``: no vote candidates).
-    confidence_weights : sequence of float, optional
-        Weights of the confidence model (default :data:`CONFIDENCE_WEIGHTS`).
+    options : DetectOptions, optional
+        The detector's settings (default ``DetectOptions()``).
 
     Returns
     -------
@@ -475,6 +521,8 @@ def detect_craters(image, *, sun_azimuth_deg: float, sun_elevation_deg: float = 
     Runtime is dominated by the template correlations, about ``1.3 * scales_per_octave``
     full-resolution correlations with templates of at most 27 x 27 px.
     """
+    o = DetectOptions() if options is None else options
+    min_diameter_px = o.min_diameter_px
     img = np.asarray(image)
     if img.ndim != 2:
         raise ValueError(f"image must have shape (H, W), got {img.shape}")
@@ -491,17 +539,18 @@ def detect_craters(image, *, sun_azimuth_deg: float, sun_elevation_deg: float = 
     top = float(vals.max())
     if np.mean(vals >= top) > 0.5 and np.ptp(vals) > 0:
         return Craters.empty("image is saturated (more than half the pixels at the maximum)")
-    std, valid, why = _standardise(img, mask)
+    std, valid, why = standardise(img, mask)
     if std is None:
         return Craters.empty(why)
+    max_diameter_px = o.max_diameter_px
     if max_diameter_px is None:
-        max_diameter_px = 0.8 * min(h, w)
+        max_diameter_px = o.max_diameter_fraction * min(h, w)
     max_diameter_px = min(max_diameter_px, 0.95 * min(h, w))
     if max_diameter_px < min_diameter_px:
         return Craters.empty(f"image too small for craters >= {min_diameter_px} px")
 
     level_rmax = 8.0
-    radii = _radii(min_diameter_px, max_diameter_px, scales_per_octave)
+    radii = _radii(min_diameter_px, max_diameter_px, o.scales_per_octave)
     levels = {0: _make_level(std, valid, 0)}
     if levels[0]["gref"] < _MIN_TEXTURE:
         # (e.g. a blank frame after a flat-field correction: smooth ramps only, whose
@@ -517,9 +566,9 @@ def detect_craters(image, *, sun_azimuth_deg: float, sun_elevation_deg: float = 
         lim, lvalid_frac = levels[lev]["image"], levels[lev]["valid"]
         rl = r / 2.0**lev
         score = None
-        family = [(float(dr), 0.04) for dr in template_depth_ratios]
-        if 2.0 * r >= shallow_min_diameter_px:
-            family += [(float(dr), 0.2 * float(dr)) for dr in shallow_depth_ratios]
+        family = [(float(dr), 0.04) for dr in o.template_depth_ratios]
+        if 2.0 * r >= o.shallow_min_diameter_px:
+            family += [(float(dr), 0.2 * float(dr)) for dr in o.shallow_depth_ratios]
         for dr, rr in family:
             tmpl = _cached_template(round(rl, 3), round(sun_azimuth_deg % 360.0, 2),
                                     round(sun_elevation_deg, 2), round(dr, 4), round(rr, 4))
@@ -531,7 +580,7 @@ def detect_craters(image, *, sun_azimuth_deg: float, sun_elevation_deg: float = 
         if score is None:
             continue
         maps[float(r)] = (lev, score, None)
-        thr = max(ncc_threshold, ncc_sigma / tmpl.shape[0])
+        thr = max(o.ncc_threshold, o.ncc_sigma / tmpl.shape[0])
         rad = max(1, int(round(0.5 * rl)))
         ker = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * rad + 1, 2 * rad + 1))
         peaks = (score >= cv2.dilate(score, ker)) & (score >= thr)
@@ -541,7 +590,7 @@ def detect_craters(image, *, sun_azimuth_deg: float, sun_elevation_deg: float = 
         # footprint validity (box mean of the valid fraction at the template's centre)
         kr = int(math.ceil(rl))
         vf = cv2.boxFilter(lvalid_frac, -1, (2 * kr + 1, 2 * kr + 1), normalize=True)
-        okv = vf[js, is_] >= min_valid_fraction
+        okv = vf[js, is_] >= o.min_valid_fraction
         js, is_ = js[okv], is_[okv]
         dx, dy = _subpixel_peaks(score, js, is_)
         scale = 2.0**lev
@@ -560,8 +609,9 @@ def detect_craters(image, *, sun_azimuth_deg: float, sun_elevation_deg: float = 
                            np.full(len(js), r), score[js, is_], amp, np.zeros(len(js)),
                            np.zeros(len(js))])
     cands = np.concatenate(cands) if cands else np.zeros((0, 7))
-    votes = _vote_candidates(levels, maps, sun_azimuth_deg, min_diameter_px=vote_min_diameter_px,
-                             threshold=vote_threshold, min_valid_fraction=min_valid_fraction)
+    votes = _vote_candidates(levels, maps, sun_azimuth_deg,
+                             min_diameter_px=o.vote_min_diameter_px, threshold=o.vote_threshold,
+                             min_valid_fraction=o.min_valid_fraction)
     if len(cands) and len(votes):
         # the template candidates' vote score (at their radius and position), for the confidence
         cands[:, 5] = _vote_at(levels, maps, cands)
@@ -569,25 +619,25 @@ def detect_craters(image, *, sun_azimuth_deg: float, sun_elevation_deg: float = 
         return Craters.empty("no craters detected: no crater-like pattern under this Sun")
     cands = cands[np.argsort(-cands[:, 3])]
     n_raw = len(cands)
-    cands = _nms(cands, dist_frac=0.5, ratio_max=1.8)[:max_candidates]
+    cands = _nms(cands, dist_frac=0.5, ratio_max=1.8)[:o.max_candidates]
     n_vote = len(votes)
     if n_vote:
         votes = _nms(votes[np.argsort(-votes[:, 5])][:, [0, 1, 2, 5, 3, 4, 6]],
                      dist_frac=0.5, ratio_max=1.8)[:, [0, 1, 2, 4, 5, 3, 6]]
-        cands = np.concatenate([cands, votes[:max_candidates]])
+        cands = np.concatenate([cands, votes[:o.max_candidates]])
 
-    fits = _fit_rims(std, valid, cands, sun_azimuth_deg, levels, n_rays=n_rays,
-                     fit_ellipse=fit_ellipse, min_diameter_px=min_diameter_px,
-                     max_diameter_px=max_diameter_px, amplitude_ref=amplitude_ref,
-                     conf_weights=confidence_weights)
+    fits = _fit_rims(std, valid, cands, sun_azimuth_deg, levels, n_rays=o.n_rays,
+                     fit_ellipse=o.fit_ellipse, min_diameter_px=min_diameter_px,
+                     max_diameter_px=max_diameter_px, amplitude_ref=o.amplitude_ref,
+                     conf_weights=o.confidence_weights)
     if len(fits) == 0:
         return Craters.empty("no craters detected: no candidate had a rim consistent with "
                              "the Sun")
     # a crater cut by the image edge is kept while its centre is inside the image
-    fits = fits[(fits[:, 6] >= min_confidence) & (fits[:, 0] >= 0) & (fits[:, 0] <= w)
+    fits = fits[(fits[:, 6] >= o.min_confidence) & (fits[:, 0] >= 0) & (fits[:, 0] <= w)
                 & (fits[:, 1] >= 0) & (fits[:, 1] <= h)]
     if len(fits) == 0:
-        return Craters.empty(f"no craters detected above confidence {min_confidence}")
+        return Craters.empty(f"no craters detected above confidence {o.min_confidence}")
     fits = fits[np.argsort(-fits[:, 6])]
     fits = _nms_fits(fits)
     u, v, a, b, ang, diam, conf, ncc, agree, amp, vote, src, balance, contrast = fits.T

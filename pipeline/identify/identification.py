@@ -32,7 +32,10 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from pipeline.core.chisquare import chi2_isf
-from pipeline.identify.triad_index import tangent_plane_many, triad_invariants
+from pipeline.geometry.selenography import R_MOON_KM
+from pipeline.identify.options import LostOptions, MatchOptions, TrackingOptions
+from pipeline.identify.triad_index import TriadIndex, tangent_plane_many, triad_invariants
+from pipeline.resect.noise import sigma_model
 from pipeline.resect.resection import (
     PoseEstimate,
     estimate_pose,
@@ -54,6 +57,11 @@ __all__ = [
     "identify_tracking",
     "identify_lost",
     "hypothesis_support",
+    "nadir_ground",
+    "tilt_hypotheses",
+    "image_triads",
+    "triad_hits",
+    "nadir_votes",
 ]
 
 
@@ -226,10 +234,10 @@ def prealign_similarity(det_uv, pred_uv, cand, *, tol_px: float = 20.0,
     A prior pose error moves the whole predicted pattern almost rigidly (translation from
     position and pitch/roll, scale from range, rotation from yaw). Two searches find it even
     when most candidates are wrong: the Hough vote of :func:`hough_similarity` (first), then
-    a 2-point RANSAC over the candidate pairs. (Identify version 9 added the vote: a dense
-    frame with 1.2 % true candidates left the RANSAC without one all-true sample, and its
-    three best similarities were chance patterns at scale 0.84, which the pose RANSAC turned
-    into a pose 26 km off with 33 inliers.)
+    a 2-point RANSAC over the candidate pairs. The vote comes first because it needs no
+    all-true sample: a dense frame with 1.2 % true candidates leaves the RANSAC without one,
+    and its three best similarities there were chance patterns at scale 0.84, which the pose
+    RANSAC turned into a pose 26 km off with 33 inliers (measured, docs/identify.md).
 
     Parameters
     ----------
@@ -240,9 +248,9 @@ def prealign_similarity(det_uv, pred_uv, cand, *, tol_px: float = 20.0,
     tol_px : float
         Residual under the similarity that counts as agreement (covers tilt and relief).
     n_samples : int
-        Random 2-point samples tried. (4000 before identify version 4: at the 3 % of true
-        candidates a 10 km / 1 deg prior leaves on a real Apollo frame, that draws about 3
-        all-true samples, and missed them all in one of the bench's draws.)
+        Random 2-point samples tried. At the 3 % of true candidates a 10 km / 1 deg prior
+        leaves on a real Apollo frame, 4,000 samples draw about 3 all-true ones and missed
+        them all in one of the bench's draws; 20,000 draw five times as many.
     max_log_scale, max_rotation_rad : float
         Similarities outside these bounds are not considered.
     n_hypotheses : int
@@ -455,10 +463,13 @@ def guided_matching(det_uv, det_d_px, cat_xyz, cat_d_km, K, R, C, *, width: int,
     ``hypot(max_error_px, error_rel * D)`` (``D`` the crater's predicted diameter, px: a gate
     that grows with the catalogue's centre error, a fraction of the diameter) whose
     diameters agree within ``size_log_gate`` (in log) is a candidate; pairs are taken in order
-    of increasing distance, each detection and each crater at most once. (Version 2 took
-    mutual nearest neighbours first and applied the size gate after, so a small detection
-    next to a matched crater, closer to its prediction, removed the match: frames at the
-    8-match minimum failed with RANSAC's inliers in hand.)
+    of increasing distance, each detection and each crater at most once. The size gate comes
+    before the pairing: a small detection next to a matched crater, closer to its prediction,
+    would otherwise take the match away (frames at the 8-match minimum then fail with the
+    RANSAC's inliers in hand). The gate is the noise model of :mod:`pipeline.resect.noise`
+    (:func:`~pipeline.resect.noise.sigma_model`) with ``max_error_px`` as its floor and
+    ``error_rel`` as its growth: ``max_error_px / s`` times the noise ``hypot(s, r D)`` for
+    ``error_rel = (max_error_px / s) r`` (:attr:`MatchOptions.gate_rel`).
 
     With ``rim_centre`` the catalogue craters are predicted at the centre of their projected
     rim ellipse (:func:`pipeline.resect.resection.rim_centre_offset_px`), where a detector that fits
@@ -477,7 +488,7 @@ def guided_matching(det_uv, det_d_px, cat_xyz, cat_d_km, K, R, C, *, width: int,
         return np.zeros((0, 2), int)
     if rim_centre:
         uv = uv + rim_centre_offset_px(cat_xyz[idx], cat_d_km[idx], K, R, -np.asarray(R) @ C)
-    gate = np.hypot(max_error_px, error_rel * d_px)
+    gate = sigma_model(d_px, sigma_px=max_error_px, sigma_rel=error_rel)
     near = cKDTree(det_uv).sparse_distance_matrix(cKDTree(uv), float(gate.max()),
                                                   output_type="ndarray")
     if len(near) == 0:
@@ -498,24 +509,26 @@ def guided_matching(det_uv, det_d_px, cat_xyz, cat_d_km, K, R, C, *, width: int,
 
 
 def _refine_with_guided(det_uv, det_d_px, cat_xyz, cat_d_km, K, est: PoseEstimate, *,
-                        width, height, max_error_px, size_log_gate, min_inliers, seed,
-                        method, n_rounds=2, rim_centre=False, error_rel=0.0):
-    """Alternate guided matching and resection from a first pose."""
+                        width: int, height: int, match: MatchOptions, size_log_gate: float,
+                        max_error_px: float | None = None, n_rounds: int = 2):
+    """Alternate guided matching and resection from a first pose, at ``max_error_px``
+    (default ``match.inlier_px``); the pairs and the last pose that succeeded."""
+    thr = match.inlier_px if max_error_px is None else max_error_px
     pairs = np.zeros((0, 2), int)
     for _ in range(n_rounds):
         new = guided_matching(det_uv, det_d_px, cat_xyz, cat_d_km, K, est.R, est.center_km,
-                              width=width, height=height, max_error_px=max_error_px,
-                              size_log_gate=size_log_gate, error_rel=error_rel,
-                              rim_centre=rim_centre)
-        if len(new) < min_inliers:
+                              width=width, height=height, max_error_px=thr,
+                              size_log_gate=size_log_gate, error_rel=match.gate_rel,
+                              rim_centre=match.rim_centre)
+        if len(new) < match.min_inliers:
             break
         uv_new = det_uv[new[:, 0]]
-        if rim_centre:  # resect the ellipse-centre offsets away
+        if match.rim_centre:  # resect the ellipse-centre offsets away
             uv_new = uv_new - rim_centre_offset_px(cat_xyz[new[:, 1]], cat_d_km[new[:, 1]], K,
                                                    est.R, est.t)
-        e2 = estimate_pose(uv_new, cat_xyz[new[:, 1]], K, method=method,
-                           width=width, height=height, max_error_px=max_error_px,
-                           min_inliers=min_inliers, seed=seed)
+        e2 = estimate_pose(uv_new, cat_xyz[new[:, 1]], K, method=match.method,
+                           width=width, height=height, max_error_px=thr,
+                           min_inliers=match.min_inliers, seed=match.seed)
         if not e2:
             break
         same = len(new) == len(pairs) and np.array_equal(new, pairs)
@@ -525,13 +538,29 @@ def _refine_with_guided(det_uv, det_d_px, cat_xyz, cat_d_km, K, est: PoseEstimat
     return pairs, est
 
 
+def _checked_detections(det_uv, det_d_px) -> tuple[np.ndarray, np.ndarray]:
+    """``det_uv`` (D, 2) and ``det_d_px`` (D,) as float, or ValueError."""
+    det_uv = np.asarray(det_uv, float)
+    if det_uv.ndim != 2 or det_uv.shape[1] != 2:
+        raise ValueError(f"det_uv must be (D, 2), got {det_uv.shape}")
+    det_d_px = np.asarray(det_d_px, float)
+    if det_d_px.shape != (len(det_uv),):
+        raise ValueError(f"det_d_px must be ({len(det_uv)},), got {det_d_px.shape}")
+    return det_uv, det_d_px
+
+
+def _finished(out: Identification, t0: float, reason: str | None = None) -> Identification:
+    """``out`` with its time (and, when given, why it failed)."""
+    if reason is not None:
+        out.reason = reason
+    out.time_s = time.perf_counter() - t0
+    return out
+
+
 def identify_tracking(
     det_uv, det_d_px, cat_xyz, cat_d_km, K, *, width: int, height: int, prior_R, prior_C,
-    position_sigma_km: float, attitude_sigma_deg: float, sigma_px: float = 1.0,
-    gate_alpha: float = 1e-4, size_sigma: float = 0.2, size_gate_sigma: float = 3.5,
-    max_error_px: float = 4.0, min_inliers: int = 6, method: str = "pycolmap", seed: int = 0,
-    prealign_tol_px: float = 20.0, rim_centre: bool = False, error_rel: float = 0.0,
-    sure_fraction: float = 0.5,
+    position_sigma_km: float, attitude_sigma_deg: float, options: TrackingOptions | None = None,
+    match: MatchOptions | None = None, radius_km: float = R_MOON_KM,
 ) -> Identification:
     """Identify detections from a good prior pose (tracking mode).
 
@@ -550,102 +579,144 @@ def identify_tracking(
         Prior ``cam_from_world`` rotation and camera centre (km).
     position_sigma_km, attitude_sigma_deg : float
         Prior standard deviations (isotropic, per axis).
-    sigma_px : float
-        Detection noise per coordinate, pixels.
-    gate_alpha, size_sigma, size_gate_sigma
-        See :func:`gate_candidates`; the size sigma is combined with the relative range
-        uncertainty ``position_sigma / range``.
-    max_error_px : float
-        RANSAC and guided-matching threshold, pixels.
-    error_rel : float
-        The guided matching's gate grows with the predicted crater diameter ``D`` (px):
-        ``hypot(max_error_px, error_rel * D)`` (:func:`guided_matching`; 0: one threshold).
-    min_inliers : int
-    method : str
-        Resection method (see :func:`pipeline.resect.resection.estimate_pose`).
-    seed : int
-    prealign_tol_px : float
-        Tolerance of the 2D similarity pre-alignment (:func:`prealign_similarity`) that
-        thins the candidates before the pose RANSAC.
-    rim_centre : bool
-        Guided matching predicts rim-ellipse centres (see :func:`guided_matching`); for
-        detections that are ellipse centres (the detect stage), not projected points.
-    sure_fraction : float
-        The pose RANSAC runs on up to four pre-alignments (the Hough vote's first) and keeps
-        the pose with the most inliers; once a pose's inliers are at least this fraction of
-        the distinct detections among its candidates, the remaining pre-alignments are not
-        tried (a pose from a chance pattern explains a few per cent: 3 % for the one of
-        identify version 8 that this search replaced; the right ones 0.92-1.2 of the
-        correspondence views' and 0.48-1.25 of the rendered frames', above 1 where a
-        detection pairs with two catalogue rows of one crater; identify version 11).
+    options : TrackingOptions, optional
+        The gates, the pre-alignment and when to stop trying pre-alignments (default
+        ``TrackingOptions()``).
+    match : MatchOptions, optional
+        The gates' noise scale, RANSAC and guided matching (default ``MatchOptions()``).
+    radius_km : float, optional
+        The Moon's radius (``body.radius_km``), for the prior's altitude.
 
     Returns
     -------
     Identification
         ``pairs`` index the detections and the rows of ``cat_xyz``.
     """
+    opt = TrackingOptions() if options is None else options
+    mo = MatchOptions() if match is None else match
     t0 = time.perf_counter()
-    det_uv = np.asarray(det_uv, float)
-    if det_uv.ndim != 2 or det_uv.shape[1] != 2:
-        raise ValueError(f"det_uv must be (D, 2), got {det_uv.shape}")
-    det_d_px = np.asarray(det_d_px, float)
-    if det_d_px.shape != (len(det_uv),):
-        raise ValueError(f"det_d_px must be ({len(det_uv)},), got {det_d_px.shape}")
+    det_uv, det_d_px = _checked_detections(det_uv, det_d_px)
     cat_xyz = np.asarray(cat_xyz, float)
     cat_d_km = np.asarray(cat_d_km, float)
     prior_R = np.asarray(prior_R, float)
     prior_C = np.asarray(prior_C, float)
+    out = Identification(mode="tracking")
+    idx, pred_uv, cand, size_sig, rel_range = _tracking_candidates(
+        det_uv, det_d_px, cat_xyz, cat_d_km, K, width=width, height=height, prior_R=prior_R,
+        prior_C=prior_C, position_sigma_km=position_sigma_km,
+        attitude_sigma_deg=attitude_sigma_deg, options=opt, match=mo, radius_km=radius_km,
+        info=out.info)
+    if len(idx) < mo.min_inliers:
+        return _finished(out, t0, f"only {len(idx)} catalogue craters predicted in the image")
+    out.n_candidates = len(cand)
+    if len(cand) < mo.min_inliers:
+        return _finished(out, t0, f"only {len(cand)} candidate pairs inside the gates")
+    # the similarity a prior error can cause: scale from the range error, rotation from the
+    # yaw error (4 sigma each; never wider than the function's defaults)
+    hyps = iter_prealignments(
+        det_uv, pred_uv, cand, tol_px=opt.prealign_tol_px,
+        max_log_scale=min(0.3, 4.0 * rel_range + 0.02),
+        max_rotation_rad=min(0.3, 4.0 * np.radians(attitude_sigma_deg) + 0.01),
+        n_hypotheses=4, seed=mo.seed, centre=K[:2, 2])
+    h, keep, m, cand, est, n_tried = _best_prealigned_pose(
+        hyps, det_uv, cat_xyz[idx], cand, K, width=width, height=height, match=mo,
+        sure_fraction=opt.sure_fraction)
+    out.info.update({"prealign_hypothesis": h, "n_prealign_hypotheses": n_tried,
+                     "n_prealigned": int(keep.sum()), "prealign_scale": float(abs(m)),
+                     "prealign_rotation_deg": float(np.degrees(np.angle(m)))})
+    if not est:
+        out.pose = est
+        more = f" (and at the {n_tried - 1} next pre-alignments)" if n_tried > 1 else ""
+        return _finished(out, t0, f"RANSAC over {len(cand)} candidates: {est.reason}{more}")
+    pairs, est = _refine_with_guided(
+        det_uv, det_d_px, cat_xyz, cat_d_km, K, est, width=width, height=height, match=mo,
+        size_log_gate=opt.size_gate_sigma * size_sig)
+    if len(pairs) == 0:
+        # (a detection may pair with two catalogue rows of one crater, an unmerged
+        # cross-source duplicate: RANSAC counts both, the one-to-one matching one)
+        n_det_in = len(np.unique(cand[est.inliers, 0]))
+        out.reason = (f"guided matching at the RANSAC pose ({est.n_inliers} inliers of "
+                      f"{len(cand)} candidates, {n_det_in} distinct detections) found fewer "
+                      f"than {mo.min_inliers} one-to-one matches")
+        out.pose = PoseEstimate(method=est.method, reason=out.reason)
+        return _finished(out, t0)
+    out.pairs, out.inlier, out.pose = pairs, est.inliers.copy(), est
+    out.info["n_ransac_inliers"] = int(est.n_inliers)
+    return _finished(out, t0)
+
+
+def _tracking_candidates(det_uv, det_d_px, cat_xyz, cat_d_km, K, *, width, height, prior_R,
+                         prior_C, position_sigma_km, attitude_sigma_deg,
+                         options: TrackingOptions, match: MatchOptions, radius_km: float,
+                         info: dict):
+    """The catalogue craters the prior predicts in the image and the (detection, prediction)
+    pairs inside their gates.
+
+    The prior covariance propagated to each predicted position plus the detection term
+    ``gate_sigma_px^2 I`` gives the position gate; the size gate's sigma combines
+    ``size_sigma`` with the relative range uncertainty. Fills ``info`` with the counts.
+
+    Returns
+    -------
+    idx : (M,) int
+        Rows of ``cat_xyz`` predicted in the image (grown by 4 sigma of the prior's shift).
+    pred_uv : (M, 2)
+    cand : (P, 2) int
+        ``(detection, prediction)`` pairs (empty when fewer than ``min_inliers``
+        predictions).
+    size_sig : float
+    rel_range : float
+        Median of ``position_sigma_km / range`` over the predictions.
+    """
     P = prior_covariance(position_sigma_km, attitude_sigma_deg)
     t_prior = -prior_R @ prior_C
     # margin: 4 sigma of the shift at the image centre
-    rng_km = max(np.linalg.norm(prior_C) - 1737.4, 1.0)
+    rng_km = max(np.linalg.norm(prior_C) - radius_km, 1.0)
     shift = K[0, 0] * (position_sigma_km / rng_km + np.radians(attitude_sigma_deg))
     idx, pred_uv, pred_d = predict_catalogue(cat_xyz, cat_d_km, K, prior_R, prior_C,
                                              width=width, height=height, margin_px=4 * shift)
-    out = Identification(mode="tracking")
-    if len(idx) < min_inliers:
-        out.reason = f"only {len(idx)} catalogue craters predicted in the image"
-        out.time_s = time.perf_counter() - t0
-        return out
+    if len(idx) < match.min_inliers:
+        return idx, pred_uv, np.zeros((0, 2), int), 0.0, 0.0
     J = reprojection_jacobian(cat_xyz[idx], K, prior_R, t_prior)
-    cov = J @ P @ np.transpose(J, (0, 2, 1)) + np.eye(2) * sigma_px**2
+    cov = J @ P @ np.transpose(J, (0, 2, 1)) + np.eye(2) * match.gate_sigma_px**2
     z = (cat_xyz[idx] @ prior_R.T + t_prior)[:, 2]
-    size_sig = np.hypot(size_sigma, np.median(position_sigma_km / z))
-    cand = gate_candidates(det_uv, det_d_px, pred_uv, pred_d, cov, gate_alpha=gate_alpha,
-                           size_sigma=size_sig, size_gate_sigma=size_gate_sigma)
-    out.n_candidates = len(cand)
-    out.info = {"n_predicted": int(len(idx)), "n_candidates": int(len(cand)),
-                "prior_shift_px": float(shift)}
-    if len(cand) < min_inliers:
-        out.reason = f"only {len(cand)} candidate pairs inside the gates"
-        out.time_s = time.perf_counter() - t0
-        return out
-    # the similarity a prior error can cause: scale from the range error, rotation from the
-    # yaw error (4 sigma each; never wider than the function's defaults); the pose RANSAC
-    # runs on the Hough vote's and the three best sampled distinct similarities, and the
-    # pose with the most inliers is kept (version 9; before: the first that succeeded);
-    # the next similarity is searched for only while no pose explains ``sure_fraction`` of
-    # its candidates' detections (version 11)
-    max_log_scale = min(0.3, 4.0 * float(np.median(position_sigma_km / z)) + 0.02)
-    max_rotation = min(0.3, 4.0 * np.radians(attitude_sigma_deg) + 0.01)
-    hyps = iter_prealignments(det_uv, pred_uv, cand, tol_px=prealign_tol_px,
-                              max_log_scale=max_log_scale, max_rotation_rad=max_rotation,
-                              n_hypotheses=4, seed=seed, centre=K[:2, 2])
+    rel_range = float(np.median(position_sigma_km / z))
+    size_sig = np.hypot(options.size_sigma, np.median(position_sigma_km / z))
+    cand = gate_candidates(det_uv, det_d_px, pred_uv, pred_d, cov,
+                           gate_alpha=options.gate_alpha, size_sigma=size_sig,
+                           size_gate_sigma=options.size_gate_sigma)
+    info.update({"n_predicted": int(len(idx)), "n_candidates": int(len(cand)),
+                 "prior_shift_px": float(shift)})
+    return idx, pred_uv, cand, size_sig, rel_range
+
+
+def _best_prealigned_pose(hyps, det_uv, pred_xyz, cand, K, *, width, height,
+                          match: MatchOptions, sure_fraction: float):
+    """The pose RANSAC on each pre-alignment of ``hyps`` (an iterator of ``(keep, m, c)``);
+    the pose with the most inliers is kept, and the next pre-alignment is asked for only
+    while no pose explains ``sure_fraction`` of its candidates' detections.
+
+    Returns
+    -------
+    h, keep, m, cand, est, n_tried
+        The chosen pre-alignment's rank, agreeing candidates and similarity, the candidates
+        the RANSAC ran on, its pose (else the first one's failure) and how many were tried.
+    """
     all_cand, chosen, n_best = cand, None, 0  # chosen: (h, keep, m, sub, est)
     n_tried = 0
     for h, (keep, m, _) in enumerate(hyps):
         n_tried = h + 1
-        if keep.sum() < min_inliers and h > 0:
+        if keep.sum() < match.min_inliers and h > 0:
             continue  # (only the first falls back to every candidate)
-        sub = all_cand[keep] if keep.sum() >= min_inliers else all_cand
+        sub = all_cand[keep] if keep.sum() >= match.min_inliers else all_cand
         n_det = len(np.unique(sub[:, 0]))
         if n_best >= n_det:
             continue  # cannot beat the best pose so far
         # only a pose with more inliers than the best so far matters: its inlier ratio
         # bounds the RANSAC's trials (pycolmap's min_inlier_ratio)
-        e = estimate_pose(det_uv[sub[:, 0]], cat_xyz[idx[sub[:, 1]]], K, method=method,
-                          width=width, height=height, max_error_px=max_error_px,
-                          min_inliers=min_inliers, seed=seed,
+        e = estimate_pose(det_uv[sub[:, 0]], pred_xyz[sub[:, 1]], K, method=match.method,
+                          width=width, height=height, max_error_px=match.inlier_px,
+                          min_inliers=match.min_inliers, seed=match.seed,
                           min_inlier_ratio=max(0.02, n_best / len(sub)))
         # the pose with the most inliers, else the first one's failure
         if chosen is None or (e and e.n_inliers > n_best):
@@ -653,46 +724,37 @@ def identify_tracking(
             n_best = e.n_inliers if e else 0
         if e and e.n_inliers >= sure_fraction * n_det:
             break  # this pose explains most of its detections: not a chance pattern
-    h, keep, m, cand, est = chosen
-    out.info.update({"prealign_hypothesis": h, "n_prealign_hypotheses": n_tried,
-                     "n_prealigned": int(keep.sum()), "prealign_scale": float(abs(m)),
-                     "prealign_rotation_deg": float(np.degrees(np.angle(m)))})
-    if not est:
-        out.reason = f"RANSAC over {len(cand)} candidates: {est.reason}"
-        if n_tried > 1:
-            out.reason += f" (and at the {n_tried - 1} next pre-alignments)"
-        out.pose = est
-        out.time_s = time.perf_counter() - t0
-        return out
-    pairs, est = _refine_with_guided(
-        det_uv, det_d_px, cat_xyz, cat_d_km, K, est, width=width, height=height,
-        max_error_px=max_error_px, size_log_gate=size_gate_sigma * size_sig,
-        min_inliers=min_inliers, seed=seed, method=method, rim_centre=rim_centre,
-        error_rel=error_rel)
-    if len(pairs) == 0:
-        # (a detection may pair with two catalogue rows of one crater, an unmerged
-        # cross-source duplicate: RANSAC counts both, the one-to-one matching one)
-        n_det_in = len(np.unique(cand[est.inliers, 0]))
-        out.reason = (f"guided matching at the RANSAC pose ({est.n_inliers} inliers of "
-                      f"{len(cand)} candidates, {n_det_in} distinct detections) found fewer "
-                      f"than {min_inliers} one-to-one matches")
-        out.pose = PoseEstimate(method=est.method, reason=out.reason)
-        out.time_s = time.perf_counter() - t0
-        return out
-    inl = est.inliers.copy()
-    out.pairs, out.inlier, out.pose = pairs, inl, est
-    out.info["n_ransac_inliers"] = int(est.n_inliers)
-    out.time_s = time.perf_counter() - t0
-    return out
+    return (*chosen, n_tried)
 
 
-def _nadir_ground(uv, K, alt_km: float, *, tilt_deg: float = 0.0,
-                  tilt_azimuth_deg: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-    """Ground points (N, 3) and ranges (N,) of pixels for a camera at ``alt_km`` over 0N 0E
-    looking at nadir (image right = east, down = south), or tilted from nadir by ``tilt_deg``
-    towards ``tilt_azimuth_deg`` (degrees from image right towards image down, i.e. the
-    boresight moves that way on the ground); NaN for rays that miss the sphere."""
-    r_moon = 1737.4
+def nadir_ground(uv, K, alt_km: float, *, tilt_deg: float = 0.0,
+                 tilt_azimuth_deg: float = 0.0,
+                 radius_km: float = R_MOON_KM) -> tuple[np.ndarray, np.ndarray]:
+    """Ground points of pixels seen by a camera over 0N 0E looking at nadir (or tilted).
+
+    The camera is ``alt_km`` above the sphere of ``radius_km`` over 0N 0E (ME), image right
+    = east, down = south; tilted from nadir by ``tilt_deg`` towards ``tilt_azimuth_deg``
+    (degrees from image right towards image down, i.e. the boresight moves that way on the
+    ground). The lost-in-space query compares triads on this ground, where most of the
+    sphere's curvature at wide angles is taken out.
+
+    Parameters
+    ----------
+    uv : array_like (N, 2)
+        Ideal pinhole pixels.
+    K : (3, 3)
+    alt_km : float
+    tilt_deg, tilt_azimuth_deg : float, optional
+    radius_km : float, optional
+        The Moon's radius (``body.radius_km``).
+
+    Returns
+    -------
+    ground : ndarray (N, 3)
+        ME km; NaN for rays that miss the sphere.
+    range_km : ndarray (N,)
+        Distance from the camera, km (NaN likewise).
+    """
     xy = (np.asarray(uv, float) - K[:2, 2]) / np.diag(K)[:2]
     d_cam = np.c_[xy, np.ones(len(xy))]
     d = np.c_[-d_cam[:, 2], d_cam[:, 0], -d_cam[:, 1]]  # camera -> world (fake frame)
@@ -703,9 +765,9 @@ def _nadir_ground(uv, K, alt_km: float, *, tilt_deg: float = 0.0,
         axis = np.cross(np.array([1.0, 0.0, 0.0]), toward)
         d = d @ Rotation.from_rotvec(-np.radians(tilt_deg) * axis).as_matrix().T
     d /= np.linalg.norm(d, axis=1, keepdims=True)
-    c = np.array([r_moon + alt_km, 0.0, 0.0])
+    c = np.array([radius_km + alt_km, 0.0, 0.0])
     b = d @ c
-    disc = b * b - (c @ c - r_moon**2)
+    disc = b * b - (c @ c - radius_km**2)
     with np.errstate(invalid="ignore"):
         s = -b - np.sqrt(disc)
     s[disc < 0] = np.nan
@@ -732,7 +794,7 @@ def tilt_hypotheses(max_tilt_deg: float, step_deg: float) -> list[tuple[float, f
     return out
 
 
-def _image_triads(det_xy, det_d, n_max: int, *, neighbours: int = 0) -> np.ndarray:
+def image_triads(det_xy, det_d, n_max: int, *, neighbours: int = 0) -> np.ndarray:
     """Triads of the ``n_max`` largest detections, shape (T, 3) of detection rows.
 
     Parameters
@@ -747,6 +809,11 @@ def _image_triads(det_xy, det_d, n_max: int, *, neighbours: int = 0) -> np.ndarr
         With ``k > 0``, each detection forms triads only with pairs of its ``k`` nearest
         neighbours among them (at most ``n_max * k (k - 1) / 2`` triads, local like the index's,
         whose craters pair with their nearest neighbours); 0: all ``C(n_max, 3)`` triads.
+
+    Returns
+    -------
+    ndarray (T, 3) int
+        Rows of ``det_xy``, each triad once (sorted rows of the ``n_max`` largest).
     """
     det_xy = np.asarray(det_xy, float)
     d = np.where(np.all(np.isfinite(det_xy), axis=1), np.asarray(det_d, float), -np.inf)
@@ -818,17 +885,19 @@ def hypothesis_support(det_uv, det_d_px, cat_xyz, cat_d_km, K, R, t, *, width: i
 
 
 def identify_lost(
-    det_uv, det_d_px, cat_xyz, cat_d_km, K, index, *, width: int, height: int, prior_C,
-    position_sigma_km: float, n_det_max: int = 30, ratio_tol: float = 0.02,
-    size_log_tol: float = 0.6, max_hypotheses: int = 4000, verify_px: float = 6.0,
-    accept_fraction: float = 0.5, max_error_px: float = 4.0, min_inliers: int = 6,
-    size_log_gate: float = 0.7, method: str = "pycolmap", seed: int = 0,
-    nadir_tol_km: float = 15.0, rim_centre: bool = False, max_clusters: int = 1,
-    n_det_first: int = 0, neighbours: int = 0, max_tilt_deg: float = 0.0,
-    tilt_step_deg: float = 8.0, tilt_deg: float = 0.0, tilt_azimuth_deg: float = 0.0,
-    error_rel: float = 0.0,
+    det_uv, det_d_px, cat_xyz, cat_d_km, K, index: TriadIndex, *, width: int, height: int,
+    prior_C, position_sigma_km: float, options: LostOptions | None = None,
+    match: MatchOptions | None = None, radius_km: float = R_MOON_KM,
 ) -> Identification:
     """Identify detections with a poor position prior and no attitude (lost-in-space mode).
+
+    The query runs in passes, the first identified wins: with ``n_det_first`` >= 3 a cheap
+    one on that many largest detections, then the nadir model with ``n_det_max``, then the
+    tilted cameras of :func:`tilt_hypotheses`. Each pass finds the image triads in the index
+    (:func:`triad_hits`), keeps the hits whose sub-camera point lies near the prior
+    (:func:`nadir_votes`), verifies the P3P poses of the densest vote cluster
+    (:func:`hypothesis_support`) and completes the best by guided matching and a RANSAC
+    resection.
 
     Parameters
     ----------
@@ -842,144 +911,250 @@ def identify_lost(
         Prior camera centre, km.
     position_sigma_km : float
         Its standard deviation (hundreds of km in this mode).
-    n_det_max : int
-        Triads are formed among this many largest detections (those whose rays meet the
-        sphere of the nadir model).
-    neighbours : int
-        Each of them pairs with its this many nearest neighbours on the ground (0: all
-        triads; see :func:`_image_triads`).
-    ratio_tol : float
-        Largest difference of each side ratio between image and catalogue triads.
-    size_log_tol : float
-        Largest difference of ``log(diameter / longest side)`` per vertex.
-    max_hypotheses : int
-        Hypotheses verified, best voted first.
-    verify_px : float
-        A detection supports a hypothesis when a projected catalogue crater is this close.
-    accept_fraction : float
-        Verification stops at a hypothesis supported by this fraction of the detections.
-    max_error_px, min_inliers, size_log_gate, method, error_rel
-        Final RANSAC / guided matching, as in :func:`identify_tracking`.
-    seed : int
-    nadir_tol_km : float
-        Radius of the vote on the sub-camera point implied by each triad hit (a nadir view
-        is assumed for the vote only; tilt moves it by about ``altitude * tilt``).
-    rim_centre : bool
-        Guided matching predicts rim-ellipse centres (:func:`guided_matching`).
-    n_det_first : int
-        When >= 3, a first pass with the ``n_det_first`` largest detections (a third of the
-        triads of 30), the full ``n_det_max`` one only when it fails (0: one pass).
-    max_clusters : int
-        Vote clusters tried, densest first, while no hypothesis reaches ``accept_fraction``
-        (``max_hypotheses`` counts over all of them; 3 instead of 1 fixed no more views in
-        the lost suite: measured, docs/identify.md).
-    max_tilt_deg, tilt_step_deg : float
-        When the nadir model fails, the query is repeated for the tilted cameras of
-        :func:`tilt_hypotheses` (``max_tilt_deg`` 0: nadir only); the first identified wins.
-        A tilted view distorts the triads of the nadir model by a few % (about 0.004 per
-        degree of tilt in the side ratios, measured), above ``ratio_tol``.
-    tilt_deg, tilt_azimuth_deg : float
-        The camera tilt assumed by one pass (see :func:`_nadir_ground`).
+    options : LostOptions, optional
+        The query's settings (default ``LostOptions()``).
+    match : MatchOptions, optional
+        The final RANSAC / guided matching, as in :func:`identify_tracking` (default
+        ``MatchOptions()``).
+    radius_km : float, optional
+        The Moon's radius (``body.radius_km``).
 
     Returns
     -------
     Identification
+        ``pairs`` index the detections and the rows of ``cat_xyz``; ``info`` names the pass
+        that identified (or the nadir pass's diagnostics when none did).
     """
-    import cv2  # local: only this mode uses the P3P solver directly
-
+    opt = LostOptions() if options is None else options
+    mo = MatchOptions() if match is None else match
     t0 = time.perf_counter()
-    det_uv = np.asarray(det_uv, float)
-    det_d_px = np.asarray(det_d_px, float)
-    if det_uv.ndim != 2 or det_uv.shape[1] != 2 or det_d_px.shape != (len(det_uv),):
-        raise ValueError("det_uv must be (D, 2) and det_d_px (D,)")
-    kw = dict(width=width, height=height, prior_C=prior_C,
-              position_sigma_km=position_sigma_km, ratio_tol=ratio_tol,
-              size_log_tol=size_log_tol, max_hypotheses=max_hypotheses,
-              verify_px=verify_px, accept_fraction=accept_fraction,
-              max_error_px=max_error_px, min_inliers=min_inliers,
-              size_log_gate=size_log_gate, method=method, seed=seed,
-              nadir_tol_km=nadir_tol_km, rim_centre=rim_centre, max_clusters=max_clusters,
-              neighbours=neighbours, error_rel=error_rel)
-    passes = []  # (n_det, tilt, azimuth) of each pass; the first identified wins
-    if 3 <= n_det_first < min(n_det_max, len(det_uv)):  # a cheap first pass, then the full one
-        passes.append((n_det_first, 0.0, 0.0))
-    passes += [(n_det_max, t, a) for t, a in tilt_hypotheses(max_tilt_deg, tilt_step_deg)]
-    if len(passes) > 1:
-        nadir = None  # what the full nadir pass found: the reason given when every pass fails
-        n_tried = 0
-        for n_det, t, a in passes:
-            n_tried += 1
-            out = identify_lost(det_uv, det_d_px, cat_xyz, cat_d_km, K, index, n_det_max=n_det,
-                                tilt_deg=t, tilt_azimuth_deg=a, **kw)
-            out.info.update(n_det_pass=n_det, tilt_deg=t, tilt_azimuth_deg=a)
-            if out:
-                break
-            if nadir is None and n_det == n_det_max:
-                nadir = out
-        else:
-            out = nadir
-        out.info["n_passes_tried"] = n_tried
-        out.time_s = time.perf_counter() - t0
-        return out
+    det_uv, det_d_px = _checked_detections(det_uv, det_d_px)
     cat_xyz = np.asarray(cat_xyz, float)
     cat_d_km = np.asarray(cat_d_km, float)
     prior_C = np.asarray(prior_C, float)
+    passes = []  # (n_det, tilt, azimuth) of each pass; the first identified wins
+    if 3 <= opt.n_det_first < min(opt.n_det_max, len(det_uv)):
+        passes.append((opt.n_det_first, 0.0, 0.0))
+    passes += [(opt.n_det_max, t, a) for t, a in tilt_hypotheses(opt.max_tilt_deg,
+                                                                 opt.tilt_step_deg)]
+    nadir = None  # what the full nadir pass found: the reason given when every pass fails
+    n_tried = 0
+    for n_det, t, a in passes:
+        n_tried += 1
+        out = _lost_pass(det_uv, det_d_px, cat_xyz, cat_d_km, K, index, width=width,
+                         height=height, prior_C=prior_C, position_sigma_km=position_sigma_km,
+                         n_det=n_det, tilt_deg=t, tilt_azimuth_deg=a, options=opt, match=mo,
+                         radius_km=radius_km)
+        if len(passes) > 1:
+            out.info.update(n_det_pass=n_det, tilt_deg=t, tilt_azimuth_deg=a)
+        if out:
+            break
+        if nadir is None and n_det == opt.n_det_max:
+            nadir = out
+    else:
+        out = nadir
+    if len(passes) > 1:
+        out.info["n_passes_tried"] = n_tried
+        out.time_s = time.perf_counter() - t0
+    return out
+
+
+def _lost_pass(det_uv, det_d_px, cat_xyz, cat_d_km, K, index: TriadIndex, *, width, height,
+               prior_C, position_sigma_km, n_det: int, tilt_deg: float,
+               tilt_azimuth_deg: float, options: LostOptions, match: MatchOptions,
+               radius_km: float) -> Identification:
+    """One pass of :func:`identify_lost`: triads of the ``n_det`` largest detections on the
+    ground of a camera at the prior altitude tilted by ``tilt_deg`` towards
+    ``tilt_azimuth_deg``."""
+    t0 = time.perf_counter()
     out = Identification(mode="lost")
-    r_moon = 1737.4
-    alt = max(np.linalg.norm(prior_C) - r_moon, 30.0)
-    f = K[0, 0]
-    half_fov = np.arctan(np.hypot(width, height) / 2 / f)
+    alt = max(np.linalg.norm(prior_C) - radius_km, 30.0)
+    half_fov = np.arctan(np.hypot(width, height) / 2 / K[0, 0])
     alt_hi = alt + 3 * position_sigma_km
     alt_lo = max(alt - 3 * position_sigma_km, 10.0)
     reach_km = 3 * position_sigma_km + alt_hi * np.tan(min(half_fov, np.radians(80)))
     up = prior_C / np.linalg.norm(prior_C)
-    region = index.center @ up >= np.cos(min(reach_km / r_moon, np.pi))
-    cat_region = np.flatnonzero(cat_xyz @ up >= np.linalg.norm(cat_xyz, axis=1)
-                                * np.cos(min(reach_km / r_moon, np.pi)))
+    cos_reach = np.cos(min(reach_km / radius_km, np.pi))
+    region = index.center @ up >= cos_reach
+    cat_region = np.flatnonzero(cat_xyz @ up >= np.linalg.norm(cat_xyz, axis=1) * cos_reach)
+    hits = triad_hits(det_uv, det_d_px, K, index, cat_d_km, alt_km=alt,
+                      scale_range=(alt_lo / alt, alt_hi / alt), region=region, n_det=n_det,
+                      options=options, tilt_deg=tilt_deg, tilt_azimuth_deg=tilt_azimuth_deg,
+                      radius_km=radius_km)
+    if hits.reason:
+        return _finished(out, t0, hits.reason)
+    out.info = {"n_image_triads": hits.n_image_triads, "n_hits": int(len(hits.q)),
+                "n_region_triads": int(region.sum())}
+    if len(hits.q) == 0:
+        return _finished(out, t0, "no triad of detections found in the index")
+    near, feat = nadir_votes(hits, index, cat_xyz, up=up, position_sigma_km=position_sigma_km,
+                             nadir_tol_km=options.nadir_tol_km, radius_km=radius_km)
+    if not near.any():
+        return _finished(out, t0, "no triad hit puts the nadir near the prior position")
+    support, pose = _verify_hypotheses(
+        det_uv, det_d_px, cat_xyz, cat_d_km, K, index, hits.tri_d, hits.q[near],
+        hits.e[near], feat[near], cat_region, width=width, height=height, prior_C=prior_C,
+        position_sigma_km=position_sigma_km, options=options, match=match,
+        radius_km=radius_km, info=out.info)
+    if pose is None or support < match.min_inliers:
+        return _finished(out, t0, f"no triad hypothesis verified (best support {support})")
+    R, t = pose
+    est0 = PoseEstimate(R=R, t=t, success=True, method="p3p-triad")
+    pairs, est = _refine_with_guided(
+        det_uv, det_d_px, cat_xyz, cat_d_km, K, est0, width=width, height=height, match=match,
+        size_log_gate=options.size_log_gate,
+        max_error_px=max(match.inlier_px, options.verify_px), n_rounds=3)
+    if est is est0 or len(pairs) == 0:
+        return _finished(out, t0, "guided matching after the triad hypothesis failed")
+    if options.verify_px > match.inlier_px:  # the final matches at the tracking threshold
+        p2, e2 = _refine_with_guided(
+            det_uv, det_d_px, cat_xyz, cat_d_km, K, est, width=width, height=height,
+            match=match, size_log_gate=options.size_log_gate, n_rounds=2)
+        if e2 is not est and len(p2):
+            pairs, est = p2, e2
+    out.pairs, out.inlier, out.pose = pairs, est.inliers.copy(), est
+    out.n_candidates = int(len(pairs))
+    return _finished(out, t0)
+
+
+@dataclass
+class TriadHits:
+    """Image triads found in a triad index (:func:`triad_hits`).
+
+    Attributes
+    ----------
+    tri_d : ndarray (T, 3) int
+        Detection rows of each image triad kept, vertices in the index's order.
+    ground_km : ndarray (D, 3)
+        Every detection on the ground of the assumed camera, ME km (NaN off the sphere).
+    plane_km : ndarray (T, 3, 2)
+        Each triad's vertices in the tangent plane at its centroid, km.
+    q, e : ndarray (H,) int
+        Each hit: an image triad (row of ``tri_d``) and an index triad (row of
+        ``index.tri``).
+    n_image_triads : int
+        Image triads compared (``len(tri_d)``).
+    reason : str
+        Why nothing was compared, when nothing was.
+    """
+
+    tri_d: np.ndarray
+    ground_km: np.ndarray
+    plane_km: np.ndarray
+    q: np.ndarray
+    e: np.ndarray
+    n_image_triads: int = 0
+    reason: str = ""
+
+
+def triad_hits(det_uv, det_d_px, K, index: TriadIndex, cat_d_km, *, alt_km: float,
+               scale_range: tuple[float, float], region, n_det: int, options: LostOptions,
+               tilt_deg: float = 0.0, tilt_azimuth_deg: float = 0.0,
+               radius_km: float = R_MOON_KM) -> TriadHits:
+    """The image triads whose similarity invariants, scale and sizes match index triads.
+
+    The detections are put on the ground of a camera at ``alt_km`` (:func:`nadir_ground`,
+    any yaw), their triads (:func:`image_triads` of the ``n_det`` largest, with
+    ``options.neighbours``) looked up in ``index`` within ``options.ratio_tol``; a hit is
+    kept when the index triad's scale over the image triad's lies in ``0.7 lo .. 1.3 hi``
+    (``scale_range``: the true over the assumed ground scale the prior's altitude range
+    allows) and every vertex's ``log(diameter / longest side)`` agrees within
+    ``options.size_log_tol``.
+
+    Parameters
+    ----------
+    det_uv : (D, 2); det_d_px : (D,)
+        Detections, ideal pixels.
+    K : (3, 3)
+    index : TriadIndex
+    cat_d_km : (N,)
+        Diameters of the catalogue the index was built from, km.
+    alt_km : float
+        The assumed altitude.
+    scale_range : (float, float)
+        ``(lo, hi)``, true over assumed ground scale.
+    region : (len(index),) bool
+        Index triads near the prior (the lookup's subset).
+    n_det : int
+    options : LostOptions
+    tilt_deg, tilt_azimuth_deg : float, optional
+        The assumed camera's tilt (:func:`nadir_ground`).
+    radius_km : float, optional
+
+    Returns
+    -------
+    TriadHits
+    """
     p = index.params
-    # detections on the ground of a nadir-looking camera at the prior altitude (any yaw): this
-    # removes most of the sphere's curvature effect at wide angles before comparing triads
-    g_km, rng_km = _nadir_ground(det_uv, K, alt, tilt_deg=tilt_deg,
-                                 tilt_azimuth_deg=tilt_azimuth_deg)
+    f = K[0, 0]
+    g_km, rng_km = nadir_ground(det_uv, K, alt_km, tilt_deg=tilt_deg,
+                                tilt_azimuth_deg=tilt_azimuth_deg, radius_km=radius_km)
     det_d_km = det_d_px * rng_km / f
-    tri_d = _image_triads(g_km, det_d_px, n_det_max, neighbours=neighbours)
-    if len(tri_d) == 0 or not region.any():
-        out.reason = "fewer than 3 detections" if len(tri_d) == 0 else "no index triads near prior"
-        out.time_s = time.perf_counter() - t0
-        return out
+    tri_d = image_triads(g_km, det_d_px, n_det, neighbours=options.neighbours)
+    none = np.zeros(0, int)
+    if len(tri_d) == 0 or not np.any(region):
+        why = "fewer than 3 detections" if len(tri_d) == 0 else "no index triads near prior"
+        return TriadHits(tri_d, g_km, np.zeros((0, 3, 2)), none, none, reason=why)
     pg = tangent_plane_many(g_km[tri_d], g_km[tri_d].mean(axis=1))
     order, ratios, orient, gap = triad_invariants(pg)
     tri_d = np.take_along_axis(tri_d, order, axis=1)
     pg = np.take_along_axis(pg, order[:, :, None], axis=1)
     side_g = np.max(np.linalg.norm(pg - np.roll(pg, 1, axis=1), axis=2), axis=1)
-    s_lo, s_hi = alt_lo / alt, alt_hi / alt  # true / assumed ground scale
+    s_lo, s_hi = scale_range
     ok = (gap >= p.min_ratio_gap) & (side_g * s_lo <= p.side_max_km) \
         & (side_g * s_hi >= p.side_min_km) & np.all(np.isfinite(pg), axis=(1, 2))
     tri_d, ratios, orient, side_g, pg = tri_d[ok], ratios[ok], orient[ok], side_g[ok], pg[ok]
-    q, e = index.lookup(ratios, orient, subset=region, tol=ratio_tol)
+    q, e = index.lookup(ratios, orient, subset=region, tol=options.ratio_tol)
     # scale and size consistency
     scale = index.side_km[e] / side_g[q]
     ok = (scale >= 0.7 * s_lo) & (scale <= 1.3 * s_hi)
-    q, e, scale = q[ok], e[ok], scale[ok]
-    dd = np.log(np.maximum(det_d_km[tri_d[q]], 1e-6) / side_g[q, None])
-    dc = np.log(cat_d_km[index.tri[e]] / index.side_km[e, None])
-    ok = np.all(np.abs(dd - dc) <= size_log_tol, axis=1)
     q, e = q[ok], e[ok]
-    out.info = {"n_image_triads": int(len(tri_d)), "n_hits": int(len(q)),
-                "n_region_triads": int(region.sum())}
-    if len(q) == 0:
-        out.reason = "no triad of detections found in the index"
-        out.time_s = time.perf_counter() - t0
-        return out
+    dd = np.log(np.maximum(det_d_km[tri_d[q]], 1e-6) / side_g[q, None])
+    dc = np.log(np.asarray(cat_d_km, float)[index.tri[e]] / index.side_km[e, None])
+    ok = np.all(np.abs(dd - dc) <= options.size_log_tol, axis=1)
+    return TriadHits(tri_d, g_km, pg, q[ok], e[ok], n_image_triads=int(len(tri_d)))
+
+
+def nadir_votes(hits: TriadHits, index: TriadIndex, cat_xyz, *, up, position_sigma_km: float,
+                nadir_tol_km: float,
+                radius_km: float = R_MOON_KM) -> tuple[np.ndarray, np.ndarray]:
+    """Where each triad hit puts the sub-camera point, and which hits put it near the prior.
+
+    Each hit's similarity (image triad's tangent plane onto the catalogue triad's) maps the
+    image's nadir, the ground point below the assumed camera, onto the catalogue; true hits
+    agree to a few km, false ones scatter.
+
+    Parameters
+    ----------
+    hits : TriadHits
+    index : TriadIndex
+    cat_xyz : (N, 3)
+        The catalogue the index was built from, ME km.
+    up : (3,)
+        Unit vector of the prior camera centre.
+    position_sigma_km : float
+        The prior's sigma: a nadir within ``3 sigma + nadir_tol_km`` of the prior's
+        sub-camera point is near it.
+    nadir_tol_km : float
+    radius_km : float, optional
+
+    Returns
+    -------
+    near : ndarray (H,) bool
+        Hits whose nadir lies near the prior's.
+    feature : ndarray (H, 6)
+        Each hit's vote ``(nadir km, 100 log scale, 60 cos rotation, 60 sin rotation)``:
+        true hits share all three, so they cluster within ``nadir_tol_km`` in it.
+    """
+    q, e = hits.q, hits.e
+    pg, g_km, tri_d = hits.plane_km, hits.ground_km, hits.tri_d
     ci = index.tri[e]
     cen = cat_xyz[ci].mean(axis=1)
     p2 = tangent_plane_many(cat_xyz[ci], cen)
-    # Vote on the nadir point: each hit maps the image's nadir (the sub-camera ground point
-    # of the nadir model) onto the catalogue; true hits agree to a few km, false ones scatter
     zi = pg[q, :, 0] + 1j * pg[q, :, 1]
     zc = p2[:, :, 0] + 1j * p2[:, :, 1]
     m = (zc[:, 1] - zc[:, 0]) / (zi[:, 1] - zi[:, 0])
-    g0 = np.array([[1737.4, 0.0, 0.0]])
+    g0 = np.array([[radius_km, 0.0, 0.0]])
     n_img = tangent_plane_many(np.repeat(g0[None], len(q), 0),
                                g_km[tri_d[q]].mean(axis=1))[:, 0]
     zn = m * (n_img[:, 0] + 1j * n_img[:, 1] - zi[:, 0]) + zc[:, 0]
@@ -987,32 +1162,48 @@ def identify_lost(
     ee = np.cross(np.array([0.0, 0.0, 1.0]), cu)
     ee /= np.maximum(np.linalg.norm(ee, axis=1, keepdims=True), 1e-12)
     nn = np.cross(cu, ee)
-    nadir = cu * r_moon + zn.real[:, None] * ee - zn.imag[:, None] * nn
-    # the nadir lies below the camera: within the prior's horizontal uncertainty
-    sub = up * r_moon
-    near_prior = np.linalg.norm(nadir - sub, axis=1) <= 3 * position_sigma_km + nadir_tol_km
-    # cluster in (nadir, log scale, rotation): true hits share all three
+    nadir = cu * radius_km + zn.real[:, None] * ee - zn.imag[:, None] * nn
+    near = np.linalg.norm(nadir - up * radius_km, axis=1) <= 3 * position_sigma_km + nadir_tol_km
     ang = np.angle(m)
     feat = np.c_[nadir, 100.0 * np.log(np.abs(m)), 60.0 * np.cos(ang), 60.0 * np.sin(ang)]
-    q, e, feat = q[near_prior], e[near_prior], feat[near_prior]
-    if len(q) == 0:
-        out.reason = "no triad hit puts the nadir near the prior position"
-        out.time_s = time.perf_counter() - t0
-        return out
+    return near, feat
+
+
+def _verify_hypotheses(det_uv, det_d_px, cat_xyz, cat_d_km, K, index: TriadIndex, tri_d, q, e,
+                       feat, cat_region, *, width, height, prior_C, position_sigma_km,
+                       options: LostOptions, match: MatchOptions, radius_km: float,
+                       info: dict):
+    """The best verified P3P pose of the triad hits ``(q, e)`` with vote features ``feat``.
+
+    The densest vote cluster first; when none of its hypotheses reaches the acceptance
+    support, the next densest (a false cluster can outvote the true one where the catalogue
+    is dense), up to ``max_clusters``. Within a cluster, hypotheses are ranked by the votes
+    of their (detection, catalogue) pairs; a pose counts when it lies near the prior, above
+    the surface, and its support beats chance by 5 sigma (:func:`hypothesis_support`).
+    Fills ``info`` with the votes and counts.
+
+    Returns
+    -------
+    support : int
+        The best verified support (0: none).
+    pose : (R, t) or None
+    """
+    import cv2  # local: only this mode uses the P3P solver directly
+
+    nadir_tol_km = options.nadir_tol_km
     dens = cKDTree(feat).query_ball_point(feat, nadir_tol_km, return_length=True)
     tree = cKDTree(det_uv)
     Xr = cat_xyz[cat_region]
     best = (0, None)
-    need = max(min_inliers, int(np.ceil(accept_fraction * min(len(det_uv), len(cat_region)))))
+    need = max(match.min_inliers, int(np.ceil(options.accept_fraction
+                                              * min(len(det_uv), len(cat_region)))))
     Kc = np.ascontiguousarray(K, dtype=np.float64)
     n_tried = 0
-    rng = np.random.default_rng(seed)
+    rng = np.random.default_rng(match.seed)
     q_all, e_all = q, e
     free = np.ones(len(q_all), bool)
-    # the densest cluster first; when none of its hypotheses is verified, the next densest
-    # (a false cluster can outvote the true one where the catalogue is dense)
-    for n_cluster in range(max(1, int(max_clusters))):
-        if not free.any() or n_tried >= max_hypotheses:
+    for n_cluster in range(max(1, int(options.max_clusters))):
+        if not free.any() or n_tried >= options.max_hypotheses:
             break
         best_h = int(np.argmax(np.where(free, dens, -1)))
         if n_cluster and dens[best_h] < 3:
@@ -1021,16 +1212,16 @@ def identify_lost(
         free &= ~keep
         q, e = q_all[keep], e_all[keep]
         if n_cluster == 0:
-            out.info["nadir_votes"] = int(dens[best_h])
-            out.info["n_voted_hits"] = int(len(q))
+            info["nadir_votes"] = int(dens[best_h])
+            info["n_voted_hits"] = int(len(q))
         # votes on (detection, catalogue) pairs; hypotheses ranked by the votes of their pairs
         pd = tri_d[q].reshape(-1)
         pc = index.tri[e].reshape(-1).astype(np.int64)
         code = pd.astype(np.int64) * (len(cat_xyz) + 1) + pc
         uniq, inv, cnt = np.unique(code, return_inverse=True, return_counts=True)
         score = cnt[inv].reshape(-1, 3).sum(axis=1)
-        rank = np.lexsort((rng.uniform(size=len(score)), -score))[:max_hypotheses - n_tried]
-        for h in rank:
+        rank = np.lexsort((rng.uniform(size=len(score)), -score))
+        for h in rank[:options.max_hypotheses - n_tried]:
             n_tried += 1
             di, ci = tri_d[q[h]], index.tri[e[h]]
             o = cat_xyz[ci].mean(axis=0)
@@ -1042,46 +1233,22 @@ def identify_lost(
                 t = tvecs[s].reshape(3) - R @ o
                 C = -R.T @ t
                 if np.linalg.norm(C - prior_C) > 4 * position_sigma_km + 1.0 or \
-                        np.linalg.norm(C) <= r_moon:
+                        np.linalg.norm(C) <= radius_km:
                     continue
                 support, lam, n_vis = hypothesis_support(
                     det_uv, det_d_px, Xr, cat_d_km[cat_region], K, R, t, width=width,
-                    height=height, verify_px=verify_px, size_log_gate=size_log_gate, tree=tree)
+                    height=height, verify_px=options.verify_px,
+                    size_log_gate=options.size_log_gate, tree=tree)
                 # a dense field meets the predictions of a wrong pose tens of times by chance
                 # (measured: support 22 against lam ~ 47, a fix 296 km off): 5 sigma above it
-                if n_vis < min_inliers or support < lam + 5.0 * np.sqrt(lam):
+                if n_vis < match.min_inliers or support < lam + 5.0 * np.sqrt(lam):
                     continue
                 if support > best[0]:
                     best = (support, (R, t))
             if best[0] >= need:
                 break
-        out.info["n_clusters_tried"] = n_cluster + 1
+        info["n_clusters_tried"] = n_cluster + 1
         if best[0] >= need:
             break
-    out.info.update({"n_hypotheses_tried": n_tried, "best_support": int(best[0])})
-    if best[1] is None or best[0] < min_inliers:
-        out.reason = f"no triad hypothesis verified (best support {best[0]})"
-        out.time_s = time.perf_counter() - t0
-        return out
-    R, t = best[1]
-    est0 = PoseEstimate(R=R, t=t, success=True, method="p3p-triad")
-    pairs, est = _refine_with_guided(
-        det_uv, det_d_px, cat_xyz, cat_d_km, K, est0, width=width, height=height,
-        max_error_px=max(max_error_px, verify_px), size_log_gate=size_log_gate,
-        min_inliers=min_inliers, seed=seed, method=method, n_rounds=3, rim_centre=rim_centre,
-        error_rel=error_rel)
-    if est is est0 or len(pairs) == 0:
-        out.reason = "guided matching after the triad hypothesis failed"
-        out.time_s = time.perf_counter() - t0
-        return out
-    if verify_px > max_error_px:  # the final matches at the tracking threshold, not 6 px
-        p2, e2 = _refine_with_guided(
-            det_uv, det_d_px, cat_xyz, cat_d_km, K, est, width=width, height=height,
-            max_error_px=max_error_px, size_log_gate=size_log_gate, min_inliers=min_inliers,
-            seed=seed, method=method, n_rounds=2, rim_centre=rim_centre, error_rel=error_rel)
-        if e2 is not est and len(p2):
-            pairs, est = p2, e2
-    out.pairs, out.inlier, out.pose = pairs, est.inliers.copy(), est
-    out.n_candidates = int(len(pairs))
-    out.time_s = time.perf_counter() - t0
-    return out
+    info.update({"n_hypotheses_tried": n_tried, "best_support": int(best[0])})
+    return best

@@ -32,6 +32,7 @@ __all__ = [
     "triad_invariants",
     "tangent_plane",
     "tangent_plane_many",
+    "closed_triangles",
     "build_triad_index",
     "save_index",
     "load_index",
@@ -218,13 +219,23 @@ class TriadIndex:
         return q, (e if sel is None else sel[e])
 
 
-def _triangles(pairs: np.ndarray, n: int) -> np.ndarray:
+def closed_triangles(pairs: np.ndarray, n: int) -> np.ndarray:
     """Every triad (i < j < k) whose three pairs are all in ``pairs``, in lexicographic order.
 
-    ``pairs``: (P, 2) int, each row ``i < j``, unique, sorted (``np.unique(..., axis=0)``),
-    over nodes ``0..n-1``. Each pair (i, j) is extended by every k above j paired with j (the
-    two-paths i-j-k), and kept when (i, k) is a pair too: all arrays, no Python loop over the
-    million triads of the catalogue. Returns (T, 3) int64.
+    Each pair (i, j) is extended by every k above j paired with j (the two-paths i-j-k), and
+    kept when (i, k) is a pair too: all arrays, no Python loop over the million triads of the
+    catalogue.
+
+    Parameters
+    ----------
+    pairs : ndarray (P, 2) int
+        Each row ``i < j``, unique, sorted (``np.unique(..., axis=0)``).
+    n : int
+        Nodes ``0..n-1``.
+
+    Returns
+    -------
+    ndarray (T, 3) int64
     """
     i, j = pairs[:, 0].astype(np.int64), pairs[:, 1].astype(np.int64)
     start = np.searchsorted(i, np.arange(n + 1))  # pairs (a, .) are rows start[a]:start[a+1]
@@ -279,7 +290,7 @@ def build_triad_index(xyz_km, diameter_km, ids=None, *, params: IndexParams = In
     pairs = np.unique(np.sort(np.c_[a[ok], b[ok]], axis=1), axis=0)
     if len(pairs) == 0:
         raise ValueError("no crater pairs within side_max_km: catalogue too sparse")
-    tri = sel[_triangles(pairs, len(sel))]
+    tri = sel[closed_triangles(pairs, len(sel))]
     P = X[tri]  # (T, 3, 3)
     cen = P.mean(axis=1)
     cen /= np.linalg.norm(cen, axis=1, keepdims=True)
@@ -307,14 +318,21 @@ def build_triad_index(xyz_km, diameter_km, ids=None, *, params: IndexParams = In
 
 
 def save_index(index: TriadIndex, path: str | Path) -> None:
-    """Write an index as ``.npz`` (atomically: a temporary file renamed into place)."""
+    """Write an index as ``.npz`` (atomically: a temporary file of this process's own renamed
+    into place, so processes building the same index at once do not write one file)."""
+    import os
+    import secrets
+
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez_compressed(tmp, tri=index.tri, key=index.key, ratios=index.ratios,
-                        center=index.center, side_km=index.side_km, ids=index.ids,
-                        meta=np.array(json.dumps(index.meta)))
-    tmp.replace(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}-{secrets.token_hex(4)}.tmp.npz")
+    try:
+        np.savez_compressed(tmp, tri=index.tri, key=index.key, ratios=index.ratios,
+                            center=index.center, side_km=index.side_km, ids=index.ids,
+                            meta=np.array(json.dumps(index.meta)))
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def load_index(path: str | Path) -> TriadIndex:

@@ -139,3 +139,53 @@ def test_attitude_unknown_takes_the_sun_from_the_image(tmp_path):
     # the nadir GSD (km per px of the detection view; raw diameters differ by the correction)
     assert np.allclose(d_km / d_px, cor["gsd_km"], rtol=0.05)
     assert 0.15 < cor["gsd_km"] < 0.2
+
+
+def test_detect_options_defaults_are_the_configs():
+    """The section's defaults are the detector's (written once, in ``DetectOptions``); the
+    largest diameter follows the corrected image's smaller side."""
+    import dataclasses
+
+    from pipeline.detect.crater_detection import DetectOptions
+
+    cfg = Detect.Config()
+    opts = cfg.options(shape=(1000, 800))
+    assert opts.max_diameter_px == pytest.approx(0.8 * 800)
+    assert dataclasses.replace(opts, max_diameter_px=None) == DetectOptions()
+    from pipeline.run.registry import load_settings as shipped_settings
+
+    assert shipped_settings().section("detect").options(shape=(1000, 800)) == opts
+    for f in dataclasses.fields(DetectOptions):
+        if f.name not in ("max_diameter_px", "confidence_weights"):
+            assert getattr(cfg, f.name) == f.default, f.name
+
+
+@pytest.mark.parametrize("setting, name, value", [
+    ("min_diameter_px=8", "min_diameter_px", 8.0), ("n_rays=32", "n_rays", 32),
+    ("vote_threshold=.inf", "vote_threshold", float("inf")),
+    ("template_depth_ratios=[0.2, 0.08]", "template_depth_ratios", (0.2, 0.08)),
+    ("min_confidence=0.7", "min_confidence", 0.7), ("fit_ellipse=false", "fit_ellipse", False),
+    ("max_diameter_fraction=0.5", "max_diameter_px", 300.0),
+])
+def test_a_detect_override_reaches_the_options(setting, name, value):
+    opts = _settings(f"detect.{setting}").section("detect").options(shape=(600, 900))
+    assert getattr(opts, name) == value
+
+
+def test_detector_honours_its_options():
+    """The options reach the detector: a diameter cap and a confidence floor bound what it
+    reports on a scene of craters up to 100 px."""
+    from pipeline.detect.crater_detection import DetectOptions, detect_craters
+    from pipeline.evaluate.crater_scene import crater_scene, random_craters
+
+    rng = np.random.default_rng(11)
+    cr = random_craters((400, 400), 40, min_diameter_px=8, max_diameter_px=100, rng=rng)
+    img = crater_scene((400, 400), cr, sun_azimuth_deg=140.0, sun_elevation_deg=25.0,
+                       roughness=0.4, noise=0.02, albedo_variation=0.05, seed=3)
+    kw = dict(sun_azimuth_deg=140.0, sun_elevation_deg=25.0)
+    every = detect_craters(img, **kw)
+    assert every.diameter_px.max() > 40
+    capped = detect_craters(img, options=DetectOptions(max_diameter_px=30.0), **kw)
+    assert len(capped) and capped.diameter_px.max() < 30.0 * 1.5
+    sure = detect_craters(img, options=DetectOptions(min_confidence=0.9), **kw)
+    assert 0 < len(sure) < len(every) and sure.confidence.min() >= 0.9

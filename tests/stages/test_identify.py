@@ -97,13 +97,113 @@ def test_bad_mode_is_a_config_error():
                       default_file=None)
 
 
-def test_inlier_threshold_defaults_to_four_sigma():
-    """``max_error_px`` unset: 4 x ``sigma_px``; set: itself."""
+def test_inlier_threshold_defaults_to_four_gate_sigmas():
+    """``max_error_px`` unset: 4 x ``gate_sigma_px``; set: itself."""
     from stages.identify import IdentifyConfig
 
-    assert IdentifyConfig().inlier_px == 4.0
-    assert IdentifyConfig(sigma_px=2.0).inlier_px == 8.0
-    assert IdentifyConfig(sigma_px=2.0, max_error_px=5.0).inlier_px == 5.0
+    assert IdentifyConfig().options().match.inlier_px == 4.0
+    assert IdentifyConfig(gate_sigma_px=2.0).options().match.inlier_px == 8.0
+    assert IdentifyConfig(gate_sigma_px=2.0, max_error_px=5.0).options().match.inlier_px == 5.0
+
+
+def test_config_defaults_are_the_options_defaults():
+    """The section's defaults, the shipped configs/default.yaml and the options classes agree:
+    a default is written in the options only."""
+    from pipeline.identify.options import IdentifyOptions
+    from pipeline.identify.triad_index import IndexParams
+    from pipeline.run.registry import load_settings
+    from stages.identify import IdentifyConfig
+
+    assert IdentifyConfig().options() == IdentifyOptions()
+    assert load_settings().section("identify").options() == IdentifyOptions()
+    assert IdentifyConfig().index_params() == IndexParams()
+    # every field of every options object is set by the section or left at its default
+    opts = IdentifyOptions()
+    assert opts.match.min_inliers == 8 and opts.lost.n_det_max == 100
+
+
+@pytest.mark.parametrize("setting, where, value", [
+    ("gate_sigma_px=1.5", ("match", "gate_sigma_px"), 1.5),
+    ("max_error_px=5.0", ("match", "max_error_px"), 5.0),
+    ("match_sigma_rel=0.05", ("match", "match_sigma_rel"), 0.05),
+    ("min_inliers=10", ("match", "min_inliers"), 10),
+    ("method=opencv-ransac", ("match", "method"), "opencv-ransac"),
+    ("seed=7", ("match", "seed"), 7),
+    ("rim_centre_correction=false", ("match", "rim_centre"), False),
+    ("gate_alpha=0.001", ("tracking", "gate_alpha"), 0.001),
+    ("size_sigma=0.3", ("tracking", "size_sigma"), 0.3),
+    ("size_gate_sigma=4.0", ("tracking", "size_gate_sigma"), 4.0),
+    ("lost_n_det_max=60", ("lost", "n_det_max"), 60),
+    ("lost_neighbours=0", ("lost", "neighbours"), 0),
+    ("lost_max_tilt_deg=12.0", ("lost", "max_tilt_deg"), 12.0),
+    ("lost_tilt_step_deg=4.0", ("lost", "tilt_step_deg"), 4.0),
+    ("lost_ratio_tol=0.02", ("lost", "ratio_tol"), 0.02),
+    ("lost_size_log_tol=0.5", ("lost", "size_log_tol"), 0.5),
+    ("lost_max_hypotheses=100", ("lost", "max_hypotheses"), 100),
+    ("lost_verify_px=5.0", ("lost", "verify_px"), 5.0),
+    ("lost_nadir_tol_km=20.0", ("lost", "nadir_tol_km"), 20.0),
+    ("lost_n_det_first=30", ("lost", "n_det_first"), 30),
+    ("mode=lost", ("mode",), "lost"),
+    ("max_shift_fraction=0.3", ("max_shift_fraction",), 0.3),
+    ("min_diameter_km=2.0", ("min_diameter_km",), 2.0),
+])
+def test_a_config_override_reaches_the_options(setting, where, value):
+    """``--set identify.KEY=VALUE`` changes that option, and only it."""
+    import dataclasses
+
+    from pipeline.identify.options import IdentifyOptions
+    from pipeline.run.registry import load_settings
+
+    opts = load_settings(overrides=[f"identify.{setting}"]).section("identify").options()
+    part = opts
+    for name in where[:-1]:
+        part = getattr(part, name)
+    assert getattr(part, where[-1]) == value
+    default = IdentifyOptions()
+    if len(where) == 1:
+        expected = dataclasses.replace(default, **{where[0]: value})
+    else:
+        sub = dataclasses.replace(getattr(default, where[0]), **{where[1]: value})
+        expected = dataclasses.replace(default, **{where[0]: sub})
+    assert opts == expected
+
+
+def test_the_old_noise_key_names_the_new_one(tmp_path):
+    """``identify.sigma_px`` (the gates' scale, now ``gate_sigma_px``): one line naming the
+    new key, from a config file and from --set."""
+    from pipeline.core.errors import ConfigError
+    from pipeline.run.registry import load_settings
+
+    cfg = tmp_path / "old.yaml"
+    cfg.write_text("identify:\n  sigma_px: 1.5\n")
+    with pytest.raises(ConfigError, match=r"'identify.sigma_px' is now 'identify.gate_sigma_px'"
+                       ) as exc:
+        load_settings([cfg])
+    assert "old.yaml" in str(exc.value) and "\n" not in str(exc.value)
+    with pytest.raises(ConfigError, match=r"is now 'identify.gate_sigma_px'"):
+        load_settings(overrides=["identify.sigma_px=1.5"])
+    # the resect section's sigma_px (the measured detection noise) is its own key
+    assert load_settings(overrides=["resect.sigma_px=0.6"]).section("resect").sigma_px == 0.6
+
+
+def test_the_body_radius_reaches_the_mode_choice():
+    """``body.radius_km`` is the radius of the mode choice: the same prior over a sphere 90 km
+    larger is 90 km lower, where its uncertainty shifts the scene too far for tracking."""
+    import dataclasses
+
+    from pipeline.geometry.selenography import R_MOON_KM
+    from pipeline.identify.frame import frame_mode
+    from pipeline.identify.options import IdentifyOptions
+
+    K = np.array([[672.2, 0, 506], [0, 672.2, 506], [0, 0, 1]])
+    C = np.array([R_MOON_KM + 110.0, 0.0, 0.0])
+    kw = dict(width=1012, prior_C=C, position_sigma_km=12.0, attitude_sigma_deg=0.5)
+    # 3 sigma shift f (12 / alt + 0.5 deg) against 0.25 x 1012 px: tracking at 110 km,
+    # lost 20 km above a sphere 90 km larger
+    assert frame_mode(IdentifyOptions(), K, **kw) == "tracking"
+    assert frame_mode(IdentifyOptions(), K, radius_km=R_MOON_KM + 90.0, **kw) == "lost"
+    assert frame_mode(dataclasses.replace(IdentifyOptions(), mode="tracking"), K,
+                      radius_km=R_MOON_KM + 90.0, **kw) == "tracking"
 
 
 def test_tilt_search_refuses_too_few_inliers(tmp_path):
@@ -123,12 +223,12 @@ def test_tilt_search_refuses_too_few_inliers(tmp_path):
 
 
 def test_noise_settings_must_be_valid(tmp_path):
-    """``sigma_px`` <= 0 (the gates divide by it) or a negative ``match_sigma_rel``: a
+    """``gate_sigma_px`` <= 0 (the gates divide by it) or a negative ``match_sigma_rel``: a
     configuration error naming the key, before anything is written."""
     from pipeline.core.errors import ConfigError
 
     make_scene(tmp_path, seed=2)
-    for bad in ({"sigma_px": 0.0}, {"match_sigma_rel": -0.01}):
+    for bad in ({"gate_sigma_px": 0.0}, {"match_sigma_rel": -0.01}):
         ctx = context(tmp_path, Identify, "identify", debug_picture=False, **bad)
         with pytest.raises(ConfigError, match=next(iter(bad))):
             Identify().run(ctx)
@@ -138,7 +238,7 @@ def test_noise_settings_must_be_valid(tmp_path):
 def test_tracking_footprint_follows_the_tilt():
     """The catalogue search reach of tracking mode: for a nadir view it is the nadir formula;
     tilted 30 deg, the far edge's ground point (cast at that attitude) lies within it, beyond
-    the nadir reach (version 7 took the nadir reach and lost the far side of tilted frames)."""
+    the nadir reach (which would lose the far side of tilted frames)."""
     from scipy.spatial.transform import Rotation
 
     from pipeline.geometry.camera import footprint_reach_km

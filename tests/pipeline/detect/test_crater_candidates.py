@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from pipeline.detect.crater_candidates import sun_gradient_votes, vote_peaks
-from pipeline.detect.crater_detection import detect_craters, match_craters
+from pipeline.detect.crater_detection import DetectOptions, detect_craters, match_craters
 from pipeline.evaluate.crater_scene import crater_scene, random_craters
 
 RADII = 8.0 * 2.0 ** (np.arange(14) / 4.0)  # 8 .. 90 px
@@ -83,7 +83,8 @@ def test_detector_uses_the_votes(degraded):
     img, cr = degraded
 
     def found(**kw):
-        det = detect_craters(img, sun_azimuth_deg=140.0, sun_elevation_deg=25.0, **kw)
+        det = detect_craters(img, sun_azimuth_deg=140.0, sun_elevation_deg=25.0,
+                             options=DetectOptions(**kw))
         pairs = match_craters(np.c_[det.u_px, det.v_px], det.diameter_px, cr[:, :2], cr[:, 2])
         return det, pairs
 

@@ -1,4 +1,4 @@
-"""Tests of pipeline.detect.crater_detection on synthetic scenes with known craters and on a real frame."""
+"""Tests of pipeline.detect.crater_detection: synthetic scenes with known craters, a real frame."""
 
 from __future__ import annotations
 

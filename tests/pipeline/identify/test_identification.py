@@ -1,4 +1,4 @@
-"""Tests of pipeline.identify.identification and pipeline.identify.triad_index on synthetic crater fields."""
+"""Tests of pipeline.identify (identification, options, triad index) on synthetic fields."""
 
 from __future__ import annotations
 
@@ -13,21 +13,22 @@ from pipeline.evaluate.synthetic_views import (
     synthetic_view,
     view_pose,
 )
-from pipeline.geometry.selenography import latlon_to_xyz
+from pipeline.geometry.selenography import R_MOON_KM, latlon_to_xyz
 from pipeline.identify.identification import (
-    _image_triads,
-    _nadir_ground,
     choose_mode,
     gate_candidates,
     guided_matching,
     hough_similarity,
     identify_lost,
     identify_tracking,
+    image_triads,
     iter_prealignments,
+    nadir_ground,
     prealign_similarity,
     predict_catalogue,
     tilt_hypotheses,
 )
+from pipeline.identify.options import LostOptions, MatchOptions, TrackingOptions
 from pipeline.identify.triad_index import (
     IndexParams,
     build_triad_index,
@@ -38,6 +39,21 @@ from pipeline.identify.triad_index import (
 
 W = H = 1012
 K = intrinsics(672.2, W, H)
+#: matching for these views, whose detections are projected centres: no rim-ellipse offset,
+#: one 4 px threshold (no growth with the diameter), 6 matches at least
+POINTS = MatchOptions(max_error_px=4.0, match_sigma_rel=0.0, min_inliers=6, rim_centre=False)
+#: the lost-in-space query on the nadir model alone, all triads of the 30 largest detections
+NADIR30 = LostOptions(n_det_max=30, neighbours=0, ratio_tol=0.02, size_log_tol=0.6,
+                      max_tilt_deg=0.0)
+#: the stage's query (its defaults) on the nadir model alone
+NADIR = LostOptions(max_tilt_deg=0.0)
+
+
+def _match(**kw) -> MatchOptions:
+    """:data:`POINTS` with ``kw`` replaced."""
+    import dataclasses
+
+    return dataclasses.replace(POINTS, **kw)
 
 
 @pytest.fixture(scope="module")
@@ -77,7 +93,7 @@ def test_gate_candidates_shapes_and_gates():
 
 def test_gate_candidates_equals_a_loop_over_the_predictions():
     """The vectorised gates give the pairs, in the order, of one Mahalanobis and size test
-    per prediction (identify version 10's loop, kept here as the reference)."""
+    per prediction (a loop written for the purpose, the reference)."""
     from scipy import stats
     from scipy.spatial import cKDTree
 
@@ -118,7 +134,7 @@ def test_tracking_many_views(field):
         Rp, Cp = perturb_pose(v.R, v.C, position_sigma_km=5, attitude_sigma_deg=1, rng=rng)
         res = identify_tracking(v.uv, v.diameter_px, xyz, d, K, width=W, height=H,
                                 prior_R=Rp, prior_C=Cp, position_sigma_km=5,
-                                attitude_sigma_deg=1, seed=k)
+                                attitude_sigma_deg=1, match=_match(seed=k))
         if res:
             frac, n = _correct(res, v)
             assert frac >= 0.95 and n >= 8
@@ -129,8 +145,8 @@ def test_tracking_many_views(field):
 
 def test_guided_matching_gates_size_before_pairing(field):
     """A small detection closer to a crater's prediction than the crater's own detection
-    does not take its match (version 2 paired mutual nearest neighbours first, then dropped
-    the pair on size); matches stay one-to-one and nearest first."""
+    does not take its match (pairing mutual nearest neighbours first and gating the size
+    after would drop it); matches stay one-to-one and nearest first."""
     xyz, d = field
     R, C = view_pose(-20, 145, 100)
     idx, uv, dpx = predict_catalogue(xyz, d, K, R, C, width=W, height=H)
@@ -270,9 +286,9 @@ def test_similarity_searches_check_their_inputs():
 def test_tracking_identifies_a_dense_frame(repo_root):
     """Views over the D >= 1 km Wang tile of the shipped catalogue (37.5N 120.9E, 119 km,
     150-280 craters seen among 8,000-27,000 candidates, about 1 % true), prior 5 km / 1
-    deg: both are identified. Identify version 8 put these two 21 and 29 km off (33 and 44
-    inliers, 66 % and 0 % correct): none of its three sampled pre-alignments was the true
-    one, and it took the first that gave a pose."""
+    deg: both are identified. Three sampled pre-alignments alone, the first that gave a pose
+    taken, put these two 21 and 29 km off (33 and 44 inliers, 66 % and 0 % correct): none of
+    them was the true one."""
     from pipeline.catalogue.catalogue import load_catalogue
 
     cat = load_catalogue(repo_root / "data" / "catalogue" / "unified.parquet")
@@ -282,26 +298,27 @@ def test_tracking_identifies_a_dense_frame(repo_root):
         R, C = view_pose(37.5, 120.9, 119.0, yaw_deg=rng.uniform(0, 360),
                          tilt_deg=rng.normal(0, 2, 2))
         up = C / np.linalg.norm(C)
-        near = np.flatnonzero(cat.xyz_km @ up >= 1737.4 * np.cos(400 / 1737.4))
+        near = np.flatnonzero(cat.xyz_km @ up >= R_MOON_KM * np.cos(400 / R_MOON_KM))
         xyz, d = cat.xyz_km[near], d_all[near]
         v = synthetic_view(xyz, d, R, C, K, width=W, height=H, sigma_px=1.0, p_detect=0.85,
                            n_spurious=5, rng=rng)
         Rp, Cp = perturb_pose(R, C, position_sigma_km=5.0, attitude_sigma_deg=1.0, rng=rng)
         res = identify_tracking(v.uv, v.diameter_px, xyz, d, K, width=W, height=H,
                                 prior_R=Rp, prior_C=Cp, position_sigma_km=5.0,
-                                attitude_sigma_deg=1.0, max_error_px=4.0, error_rel=0.12,
-                                min_inliers=8, seed=seed)
+                                attitude_sigma_deg=1.0,
+                                match=_match(match_sigma_rel=0.03, min_inliers=8, seed=seed))
         frac, n = _correct(res, v)
         assert res.info["n_candidates"] > 50 * np.count_nonzero(v.truth >= 0)
         assert frac >= 0.99 and n >= 150, (seed, frac, n)
         assert np.linalg.norm(res.pose.center_km - C) < 0.5
         # the vote's pose explains most of its detections: the sampled pre-alignments
-        # are not searched (identify version 11), and searching them changes nothing
+        # are not searched, and searching them changes nothing
         assert res.info["n_prealign_hypotheses"] == 1
         every = identify_tracking(v.uv, v.diameter_px, xyz, d, K, width=W, height=H,
                                   prior_R=Rp, prior_C=Cp, position_sigma_km=5.0,
-                                  attitude_sigma_deg=1.0, max_error_px=4.0, error_rel=0.12,
-                                  min_inliers=8, seed=seed, sure_fraction=np.inf)
+                                  attitude_sigma_deg=1.0,
+                                  options=TrackingOptions(sure_fraction=np.inf),
+                                  match=_match(match_sigma_rel=0.03, min_inliers=8, seed=seed))
         assert every.info["n_prealign_hypotheses"] > 1
         assert np.array_equal(every.pairs, res.pairs)
         np.testing.assert_array_equal(every.pose.R, res.pose.R)
@@ -336,7 +353,7 @@ def test_index_triangles_are_every_closed_triad_in_order():
     pairs present, i < j < k), in the loop's lexicographic order."""
     import itertools
 
-    from pipeline.identify.triad_index import _triangles
+    from pipeline.identify.triad_index import closed_triangles
 
     rng = np.random.default_rng(3)
     n = 60
@@ -345,10 +362,10 @@ def test_index_triangles_are_every_closed_triad_in_order():
     have = {tuple(p) for p in pairs.tolist()}
     loop = [t for t in itertools.combinations(range(n), 3)
             if {(t[0], t[1]), (t[0], t[2]), (t[1], t[2])} <= have]
-    tri = _triangles(pairs, n)
+    tri = closed_triangles(pairs, n)
     assert len(loop) > 20
     np.testing.assert_array_equal(tri, np.array(loop).reshape(-1, 3))
-    assert _triangles(pairs[:1], n).shape == (0, 3)
+    assert closed_triangles(pairs[:1], n).shape == (0, 3)
 
 
 def test_index_roundtrip_and_version(field, tmp_path):
@@ -391,7 +408,8 @@ def test_lost_in_space(field):
         v = _view(field, rng, sigma_px=1.0, n_spurious=5)
         Cp = v.C + rng.normal(0, 100, 3)
         res = identify_lost(v.uv, v.diameter_px, xyz, d, K, idx, width=W, height=H,
-                            prior_C=Cp, position_sigma_km=100, seed=k)
+                            prior_C=Cp, position_sigma_km=100, options=NADIR30,
+                            match=_match(seed=k))
         if res:
             frac, n = _correct(res, v)
             assert frac >= 0.95 and n >= 8, (frac, n, res.info)
@@ -408,7 +426,7 @@ def test_real_catalogue_apollo15_area(repo_root):
     assert path.is_file(), "the project ships data/catalogue/unified.parquet"
     cat = load_catalogue(path)
     up = view_pose(-20.5, 145.0, 0.0)[1]
-    near = np.flatnonzero(cat.xyz_km @ (up / np.linalg.norm(up)) >= 1737.4 * np.cos(0.35))
+    near = np.flatnonzero(cat.xyz_km @ (up / np.linalg.norm(up)) >= R_MOON_KM * np.cos(0.35))
     xyz = cat.xyz_km[near]
     d = np.asarray(cat.column("diameter_km"), float)[near]
     idx = build_triad_index(xyz, d)
@@ -422,12 +440,12 @@ def test_real_catalogue_apollo15_area(repo_root):
         Rp, Cp = perturb_pose(R, C, position_sigma_km=10, attitude_sigma_deg=1, rng=rng)
         res = identify_tracking(v.uv, v.diameter_px, xyz, d, K, width=W, height=H,
                                 prior_R=Rp, prior_C=Cp, position_sigma_km=10,
-                                attitude_sigma_deg=1, seed=k, min_inliers=8)
+                                attitude_sigma_deg=1, match=_match(seed=k, min_inliers=8))
         if res and _correct(res, v)[0] >= 0.95:
             n_track += 1
         lost = identify_lost(v.uv, v.diameter_px, xyz, d, K, idx, width=W, height=H,
                              prior_C=C + rng.normal(0, 100, 3), position_sigma_km=100,
-                             seed=k, min_inliers=8)
+                             options=NADIR30, match=_match(seed=k, min_inliers=8))
         if lost and _correct(lost, v)[0] >= 0.95:
             n_lost += 1
     assert n_track == 4 and n_lost >= 3
@@ -484,6 +502,8 @@ def test_hypothesis_support_against_chance():
 def test_lost_in_space_two_passes(field):
     """``n_det_first``: a first pass on the largest detections, the full one only when it
     fails; either way the identification is the right one and says which pass made it."""
+    import dataclasses
+
     xyz, d = field
     idx = build_triad_index(xyz, d)
     rng = np.random.default_rng(33)
@@ -492,7 +512,8 @@ def test_lost_in_space_two_passes(field):
         v = _view(field, rng, sigma_px=1.0, n_spurious=5)
         res = identify_lost(v.uv, v.diameter_px, xyz, d, K, idx, width=W, height=H,
                             prior_C=v.C + rng.normal(0, 100, 3), position_sigma_km=100,
-                            seed=k, n_det_first=12)
+                            options=dataclasses.replace(NADIR30, n_det_first=12),
+                            match=_match(seed=k))
         if res:
             frac, n = _correct(res, v)
             assert frac >= 0.95 and n >= 8
@@ -509,7 +530,7 @@ def test_image_triads_local_neighbours():
     d = rng.uniform(5, 50, 60)
     xy[np.argmax(d)] = np.nan  # the largest: a ray off the sphere
     top = np.argsort(-d)[1:42]  # the 41 largest with a position
-    tri = _image_triads(xy, d, 41, neighbours=6)
+    tri = image_triads(xy, d, 41, neighbours=6)
     assert np.isin(tri, top).all() and len(np.unique(np.sort(tri, axis=1), axis=0)) == len(tri)
     assert len(tri) <= 41 * 15
     from scipy.spatial import cKDTree
@@ -518,7 +539,7 @@ def test_image_triads_local_neighbours():
     near = {top[i]: set(top[nb[i, 1:]]) for i in range(len(top))}
     assert all(any({b, c} <= near[a] for a, b, c in (t, t[[1, 2, 0]], t[[2, 0, 1]]))
                for t in tri)
-    assert len(_image_triads(xy, d, 41, neighbours=0)) == 41 * 40 * 39 // 6
+    assert len(image_triads(xy, d, 41, neighbours=0)) == 41 * 40 * 39 // 6
 
 
 def test_tilt_hypotheses_cover_the_cone():
@@ -542,12 +563,12 @@ def test_nadir_ground_tilted_camera():
     """A camera tilted by 15 deg towards the image's +v direction: the boresight meets the
     ground south of the sub-camera point (image down = south) at about alt tan(15 deg)."""
     K_ = intrinsics(500.0, 101, 101)
-    g0, _ = _nadir_ground([[50.5, 50.5]], K_, 100.0)
-    g, _ = _nadir_ground([[50.5, 50.5]], K_, 100.0, tilt_deg=15.0, tilt_azimuth_deg=90.0)
-    assert np.allclose(g0[0], [1737.4, 0, 0])
+    g0, _ = nadir_ground([[50.5, 50.5]], K_, 100.0)
+    g, _ = nadir_ground([[50.5, 50.5]], K_, 100.0, tilt_deg=15.0, tilt_azimuth_deg=90.0)
+    assert np.allclose(g0[0], [R_MOON_KM, 0, 0])
     east, north = g[0, 1], g[0, 2]
     assert abs(east) < 1e-9 and -north == pytest.approx(100 * np.tan(np.radians(15)), rel=0.02)
-    g, _ = _nadir_ground([[50.5, 50.5]], K_, 100.0, tilt_deg=15.0, tilt_azimuth_deg=0.0)
+    g, _ = nadir_ground([[50.5, 50.5]], K_, 100.0, tilt_deg=15.0, tilt_azimuth_deg=0.0)
     assert g[0, 1] == pytest.approx(100 * np.tan(np.radians(15)), rel=0.02)  # right = east
 
 
@@ -566,10 +587,10 @@ def test_lost_in_space_tilted_views(field):
         v = synthetic_view(xyz, d, R, C, K, width=W, height=H, rng=rng, sigma_px=0.5,
                            n_spurious=5)
         kw = dict(width=W, height=H, prior_C=C + rng.normal(0, 100, 3), position_sigma_km=100,
-                  seed=k, n_det_max=100, neighbours=10, ratio_tol=0.015, size_log_tol=0.35)
-        n_nadir += bool(identify_lost(v.uv, v.diameter_px, xyz, d, K, idx, **kw))
-        res = identify_lost(v.uv, v.diameter_px, xyz, d, K, idx, max_tilt_deg=18.0,
-                            tilt_step_deg=6.0, **kw)
+                  match=_match(seed=k))
+        n_nadir += bool(identify_lost(v.uv, v.diameter_px, xyz, d, K, idx, options=NADIR, **kw))
+        res = identify_lost(v.uv, v.diameter_px, xyz, d, K, idx,
+                            options=LostOptions(max_tilt_deg=18.0, tilt_step_deg=6.0), **kw)
         if res:
             frac, n = _correct(res, v)
             assert frac >= 0.95 and n >= 8
@@ -590,8 +611,8 @@ def test_inlier_threshold_must_follow_the_noise(field):
             Rp, Cp = perturb_pose(v.R, v.C, position_sigma_km=5, attitude_sigma_deg=1, rng=rng)
             res = identify_tracking(v.uv, v.diameter_px, xyz, d, K, width=W, height=H,
                                     prior_R=Rp, prior_C=Cp, position_sigma_km=5,
-                                    attitude_sigma_deg=1, sigma_px=2.0, max_error_px=thr,
-                                    seed=k)
+                                    attitude_sigma_deg=1,
+                                    match=_match(gate_sigma_px=2.0, max_error_px=thr, seed=k))
             if res:
                 e = res.pose.center_km - v.C
                 nees[thr].append(e @ np.linalg.solve(res.pose.cov[3:, 3:], e))
@@ -604,8 +625,8 @@ def test_inlier_threshold_must_follow_the_noise(field):
 def test_lost_tilt_search_failing_reports_the_nadir_pass(field):
     """Random detections (no crater pattern): with the stage's settings no pass of the tilt
     search identifies anything, and the result is the nadir pass's, with the number of
-    passes tried. (With the function's looser defaults, 6 inliers and ratio tolerance 0.02,
-    the 39 passes identified 19 of 20 such views: docs/identify.md.)"""
+    passes tried. (With 6 inliers and ratio tolerance 0.02, the 39 passes identified 19 of
+    20 such views: docs/identify.md.)"""
     xyz, d = field
     idx = build_triad_index(xyz, d)
     for s in range(3):
@@ -614,8 +635,116 @@ def test_lost_tilt_search_failing_reports_the_nadir_pass(field):
         uv = rng.uniform(0, W, (100, 2))
         res = identify_lost(uv, np.exp(rng.uniform(np.log(8), np.log(80), 100)), xyz, d, K,
                             idx, width=W, height=H, prior_C=v.C, position_sigma_km=100,
-                            n_det_max=100, neighbours=10, ratio_tol=0.015, size_log_tol=0.35,
-                            min_inliers=8, max_tilt_deg=12.0, tilt_step_deg=6.0)
+                            options=LostOptions(max_tilt_deg=12.0, tilt_step_deg=6.0),
+                            match=_match(min_inliers=8))
         assert not res and res.reason
         assert res.info["tilt_deg"] == 0.0
         assert res.info["n_passes_tried"] == len(tilt_hypotheses(12.0, 6.0))
+
+
+def test_triad_hits_and_nadir_votes_of_a_known_nadir_view(field):
+    """A nadir view from a known altitude, exact centres: the triads of true detections are
+    found in the index with their own catalogue triads, vertex by vertex, and such hits put
+    the sub-camera point a few km from the truth, most within the vote's 15 km (the
+    tangent planes of the small triads flatten the sphere), all near the prior."""
+    from pipeline.identify.identification import nadir_votes, triad_hits
+
+    xyz, d = field
+    idx = build_triad_index(xyz, d)
+    R, C = view_pose(-20.0, 145.0, 100.0, yaw_deg=30.0)
+    v = synthetic_view(xyz, d, R, C, K, width=W, height=H, sigma_px=0.0, p_detect=1.0,
+                       n_spurious=5, diameter_sigma=0.02, rng=np.random.default_rng(5))
+    alt = float(np.linalg.norm(C) - R_MOON_KM)
+    hits = triad_hits(v.uv, v.diameter_px, K, idx, d, alt_km=alt, scale_range=(0.95, 1.05),
+                      region=np.ones(len(idx), bool), n_det=30, options=NADIR30)
+    assert not hits.reason and hits.n_image_triads == len(hits.tri_d) > 100
+    truth = v.truth[hits.tri_d[hits.q]]
+    true_hit = np.all(truth == idx.tri[hits.e], axis=1)
+    assert true_hit.sum() >= 10
+    up = C / np.linalg.norm(C)
+    near, feat = nadir_votes(hits, idx, xyz, up=up, position_sigma_km=1.0, nadir_tol_km=15.0)
+    assert feat.shape == (len(hits.q), 6)
+    err = np.linalg.norm(feat[true_hit, :3] - up * R_MOON_KM, axis=1)
+    assert np.median(err) < 3.0 and np.mean(err < 15.0) >= 0.9 and near[true_hit].mean() > 0.95
+    # near: within 3 sigma + nadir_tol_km of the prior's sub-camera point
+    dist = np.linalg.norm(feat[:, :3] - up * R_MOON_KM, axis=1)
+    assert np.array_equal(near, dist <= 3 * 1.0 + 15.0) and not near.all()
+    # the scale of a true hit's similarity: the assumed ground is the true one (100 log 1)
+    assert np.median(np.abs(feat[true_hit, 3])) < 2.0
+    # the detections of the assumed camera lie on the sphere of the given radius
+    g = hits.ground_km[np.all(np.isfinite(hits.ground_km), axis=1)]
+    np.testing.assert_allclose(np.linalg.norm(g, axis=1), R_MOON_KM, rtol=1e-12)
+
+
+def test_nadir_ground_follows_the_radius():
+    """The ground of the nadir model lies on the sphere of ``radius_km``, the boresight's
+    point at ``radius_km`` on the x axis, ``alt_km`` below the camera."""
+    K_ = intrinsics(500.0, 101, 101)
+    uv = np.array([[50.5, 50.5], [0.0, 0.0], [101.0, 30.0]])
+    for r in (R_MOON_KM, 1000.0):
+        g, s = nadir_ground(uv, K_, 80.0, radius_km=r)
+        np.testing.assert_allclose(np.linalg.norm(g, axis=1), r, rtol=1e-12)
+        np.testing.assert_allclose(g[0], [r, 0.0, 0.0], atol=1e-9)
+        assert s[0] == pytest.approx(80.0)
+
+
+def test_tracking_honours_the_radius(field):
+    """The same view on a Moon scaled by 1.5 (catalogue, camera and altitude alike) is
+    identified with ``radius_km`` scaled too: the prior's altitude, hence its predicted
+    shift and margin, come from the radius given."""
+    xyz, d = field
+    rng = np.random.default_rng(22)
+    v = _view(field, rng, sigma_px=0.5, n_spurious=5)
+    Rp, Cp = perturb_pose(v.R, v.C, position_sigma_km=3, attitude_sigma_deg=0.5, rng=rng)
+    kw = dict(width=W, height=H, prior_R=Rp, attitude_sigma_deg=0.5, match=_match())
+    base = identify_tracking(v.uv, v.diameter_px, xyz, d, K, prior_C=Cp,
+                             position_sigma_km=3, **kw)
+    big = identify_tracking(v.uv, v.diameter_px, 1.5 * xyz, 1.5 * d, K, prior_C=1.5 * Cp,
+                            position_sigma_km=4.5, radius_km=1.5 * R_MOON_KM, **kw)
+    assert base and big
+    assert base.info["prior_shift_px"] == pytest.approx(big.info["prior_shift_px"], rel=1e-9)
+    assert np.array_equal(base.pairs, big.pairs)
+    # the default radius on the big Moon sees a camera 870 km higher: a far smaller shift
+    wrong = identify_tracking(v.uv, v.diameter_px, 1.5 * xyz, 1.5 * d, K, prior_C=1.5 * Cp,
+                              position_sigma_km=4.5, **kw)
+    assert wrong.info["prior_shift_px"] < 0.5 * big.info["prior_shift_px"]
+
+
+def test_options_defaults_written_once():
+    """The functions' defaults are the options classes' (what the stage's config builds):
+    calling without options equals calling with the default objects."""
+    import inspect
+
+    for fn in (identify_tracking, identify_lost):
+        sig = inspect.signature(fn)
+        assert sig.parameters["options"].default is None
+        assert sig.parameters["match"].default is None
+        assert sig.parameters["radius_km"].default == R_MOON_KM
+    assert MatchOptions().inlier_px == 4.0 * MatchOptions().gate_sigma_px
+    assert MatchOptions(max_error_px=5.0).inlier_px == 5.0
+    m = MatchOptions(gate_sigma_px=2.0, match_sigma_rel=0.05)
+    assert m.gate_rel == pytest.approx(4.0 * 0.05)
+
+
+def test_guided_gate_is_the_noise_model_scaled(field):
+    """Guided matching's gate is the shared noise model
+    (:func:`pipeline.resect.noise.sigma_model`) scaled to the threshold: a detection at
+    0.98 of ``inlier_px / gate_sigma_px * sigma_model(D)`` from its crater is matched, one
+    at 1.02 is not."""
+    from pipeline.resect.noise import sigma_model
+
+    xyz, d = field
+    R, C = view_pose(-20, 145, 100)
+    idx, uv, dpx = predict_catalogue(xyz, d, K, R, C, width=W, height=H)
+    big = np.flatnonzero(dpx > 40)[:5]
+    assert len(big) == 5
+    m = MatchOptions(gate_sigma_px=1.0, match_sigma_rel=0.03, rim_centre=False)
+    gate = m.inlier_px / m.gate_sigma_px * sigma_model(dpx[big], sigma_px=m.gate_sigma_px,
+                                                       sigma_rel=m.match_sigma_rel)
+    assert np.all(gate > 1.2 * m.inlier_px)  # the growth with D matters here
+    kw = dict(width=W, height=H, max_error_px=m.inlier_px, size_log_gate=0.5,
+              error_rel=m.gate_rel)
+    for f, n in ((0.98, 5), (1.02, 0)):
+        det = uv[big] + np.c_[f * gate, np.zeros(5)]
+        pairs = guided_matching(det, dpx[big], xyz, d, K, R, C, **kw)
+        assert len(pairs) == n, (f, pairs)
