@@ -785,6 +785,62 @@ class LineScanCamera:
         """``project_world`` of the frame cameras without a pose: ``uv`` (N, 2), ``ok`` (N,)."""
         return self.ground_to_image(X_world)
 
+    def local_frame_camera(self, *, v: float | None = None, n: int = 21,
+                           radius_km: float = R_MOON_KM):
+        """The frame camera that best stands in for this image on the sphere.
+
+        The pose is :meth:`pose_at_line` of line ``v`` (default the middle line), turned
+        about its boresight by 180 deg when the flight runs towards its -y; ``fx, fy, cx, cy``
+        are fitted by least squares so that the sphere points of an ``n`` x ``n`` grid of
+        pixels project back to those pixels. When the detector's sample direction and the
+        flight direction make a left-handed pair with the boresight, the image is the
+        mirror image of any frame camera's: the stand-in then describes the image with its
+        samples reversed (``u' = width - u``) and ``mirrored`` is True. For a short strip (the
+        NAC crop: 400 lines, 0.15 s) the residual is small and the frame-camera stages can
+        run on the stand-in; its size says how far it can be trusted (heights shift points
+        by a parallax the stand-in does not model).
+
+        Returns
+        -------
+        camera : FrameCamera
+        pose : Pose
+        mirrored : bool
+        residual_px : ndarray, shape (n * n,)
+            Distance between each grid pixel (in the stand-in's image) and its projection.
+        """
+        from pipeline.geometry.camera import FrameCamera
+
+        v = 0.5 * self.height if v is None else float(v)
+        pose = self.pose_at_line(v)
+        u_g, v_g = np.meshgrid(np.linspace(0, self.width, n), np.linspace(0, self.height, n))
+        uv = np.c_[u_g.ravel(), v_g.ravel()]
+        X = self.image_to_ground(uv, radius_km=radius_km)
+        good = np.all(np.isfinite(X), axis=1)
+        if good.sum() < 4:
+            raise ValueError("fewer than 4 pixels of the image meet the sphere")
+
+        def fit(p, target_u):
+            xc = p.transform(X[good])
+            x, y = xc[:, 0] / xc[:, 2], xc[:, 1] / xc[:, 2]
+            fx, cx = np.linalg.lstsq(np.c_[x, np.ones_like(x)], target_u, rcond=None)[0]
+            fy, cy = np.linalg.lstsq(np.c_[y, np.ones_like(y)], uv[good, 1], rcond=None)[0]
+            return fx, fy, cx, cy
+
+        fx, fy, cx, cy = fit(pose, uv[good, 0])
+        if fy < 0:
+            pose = Pose.from_center(np.diag([-1.0, -1.0, 1.0]) @ pose.R, pose.center_km)
+            fx, fy, cx, cy = fit(pose, uv[good, 0])
+        mirrored = bool(fx < 0)
+        target = uv.copy()
+        if mirrored:
+            target[:, 0] = self.width - uv[:, 0]
+            fx, fy, cx, cy = fit(pose, target[good, 0])
+        cam = FrameCamera(self.width, self.height, float(fx), float(fy), float(cx), float(cy))
+        residual = np.full(uv.shape[0], np.nan)
+        residual[good] = np.linalg.norm(cam.project(pose.transform(X[good])) - target[good],
+                                        axis=1)
+        return cam, pose, mirrored, residual
+
     def to_dict(self) -> dict:
         """A summary of the model (its tables stay in the cube)."""
         return {"model": "linescan", "name": self.name, "width": self.width,

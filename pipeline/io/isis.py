@@ -441,9 +441,9 @@ def read_cube_geometry(path: str | Path, *, time_utc: str | None = None) -> Cube
     if str(inst.get("InstrumentId", "")).upper() != "METRIC":
         craft = " ".join(str(inst.get("SpacecraftName", "")).split())
         raise InputError(path, f"instrument {craft} {inst.get('InstrumentId', '?')} is not "
-                               "one selenofix models: its ISIS import reads Apollo Metric "
-                               "(frame camera) cubes; line-scan and push-frame cameras "
-                               "(LRO NAC, WAC) are not supported")
+                               "one selenofix models as a frame camera (Apollo Metric); "
+                               "LRO NAC cubes are read by read_linescan_camera, push-frame "
+                               "cameras (LRO WAC) are not supported")
     start = time_utc or inst.get("StartTime")
     if start is None:
         raise InputError(path, "label has no Instrument.StartTime")
@@ -711,6 +711,8 @@ def read_linescan_camera(path: str | Path):
     naif = dict(naif_obj)
     ik = int(cube.get("Kernels", {}).get("NaifFrameCode", -85600))
     p = f"INS{ik}_"
+    if "LineExposureDuration" not in inst:
+        raise InputError(path, "label has no Instrument.LineExposureDuration")
     line_rate = float(_value(inst["LineExposureDuration"])) / 1000.0
     line_rate *= 1.0 + _naif_number(naif, p + "MULTIPLI_LINE_ERROR", path, default=0.0)
     line_rate += _naif_number(naif, p + "ADDITIVE_LINE_ERROR", path, default=0.0)

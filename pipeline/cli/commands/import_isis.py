@@ -134,6 +134,10 @@ def main(args: argparse.Namespace) -> int:
         if not 0 <= getattr(args, name) < math.inf:
             raise InputError(None, f"--{name.replace('_', '-')} must be a finite number >= 0, "
                                    f"got {getattr(args, name)}")
+    from pipeline.io.isis import LINESCAN_INSTRUMENTS, instrument_id, read_label
+
+    if instrument_id(read_label(args.cube)) in LINESCAN_INSTRUMENTS:
+        return _main_linescan(args)
     geo = read_cube_geometry(args.cube)
     if geo.sun_direction_me is None:
         raise InputError(args.cube, "cube has no SunPosition table")
@@ -165,6 +169,73 @@ def main(args: argparse.Namespace) -> int:
                         position_sigma_km=args.position_sigma_km,
                         attitude_sigma_deg=args.attitude_sigma_deg,
                         extra={"source": source})
+    write_sidecar(out, doc)
+    if args.truth is not None:
+        write_json_atomic(args.truth, {"schema": "selenofix.truth/1", "image_id": image_id,
+                                       "frame": "MOON_ME", **truth.to_dict(),
+                                       "source": source})
+    print(out)
+    return 0
+
+
+def _main_linescan(args: argparse.Namespace) -> int:
+    """``import-isis`` of a line-scan cube (LRO NAC): the image and its frame stand-in.
+
+    The sidecar describes a TIFF of the cube's pixels written beside it (``OUT.tif``), with
+    the samples reversed when the strip is the mirror image of a frame camera's (the NAC-L),
+    and the frame camera that stands in for the strip on the sphere
+    (:meth:`pipeline.geometry.linescan.LineScanCamera.local_frame_camera`); the line-scan
+    model itself and the stand-in's residual are kept in ``source.linescan``.
+    """
+    from types import SimpleNamespace
+
+    from pipeline.io.imageio import read_image, write_tiff
+    from pipeline.io.isis import isis_time_string, read_label, read_linescan_camera
+    from pipeline.io.sidecar import check_sidecar, write_json_atomic, write_sidecar
+
+    if args.image is not None:
+        raise InputError(args.image, "--image names another rendering of an Apollo Metric "
+                                     "scan; for a line-scan cube import-isis writes the image")
+    cam = read_linescan_camera(args.cube)
+    if cam.sun is None:
+        raise InputError(args.cube, "cube has no SunPosition table")
+    try:
+        frame_cam, truth, mirrored, residual = cam.local_frame_camera()
+    except ValueError as exc:
+        raise InputError(args.cube, str(exc)) from None
+    pixels = read_image(args.cube)[0]
+    data = np.ma.filled(np.ma.asarray(pixels, dtype=np.float32), np.nan)
+    if mirrored:
+        data = data[:, ::-1]
+    image_id = args.image_id or args.cube.stem
+    out = args.out or args.cube.with_suffix(".json")
+    image = out.with_suffix(".tif")
+    v_mid = 0.5 * cam.height
+    sun = cam.sun_me(cam.dt_of_line([v_mid]))[0]
+    start = read_label(args.cube)["IsisCube"]["Instrument"]["StartTime"]
+    prior = truth
+    if args.perturb_km or args.perturb_deg:
+        prior = perturb_pose(truth, distance_km=args.perturb_km, angle_deg=args.perturb_deg,
+                             seed=args.seed)
+    ok = residual[np.isfinite(residual)]
+    source = {"isis_cube": args.cube.name, "et_tdb_s": float(cam.et_of_line([v_mid])[0]),
+              "isis_serial_number": None, "image": image.name,
+              "rendering": ("the cube's pixels, samples reversed (the strip is the mirror "
+                            "image of a frame camera's)" if mirrored else "the cube's pixels"),
+              "linescan": {**cam.to_dict(), "frame_line": v_mid, "mirrored": mirrored,
+                           "stand_in_rms_px": float(np.sqrt(np.mean(ok**2))),
+                           "stand_in_max_px": float(ok.max())},
+              "pose_source": "ISIS SPICE tables (InstrumentPointing, InstrumentPosition, "
+                             "BodyRotation) at the middle line, selenofix import-isis",
+              "perturbation": {"km": args.perturb_km, "deg": args.perturb_deg,
+                               "seed": args.seed} if prior is not truth else None}
+    geo = SimpleNamespace(time_utc=isis_time_string(start),
+                          sun_direction_me=sun / np.linalg.norm(sun))
+    doc = build_sidecar(geo, camera=frame_cam, image_id=image_id, pose=prior,
+                        position_sigma_km=args.position_sigma_km,
+                        attitude_sigma_deg=args.attitude_sigma_deg, extra={"source": source})
+    check_sidecar(doc, out)
+    write_tiff(image, data, nodata=float("nan"))
     write_sidecar(out, doc)
     if args.truth is not None:
         write_json_atomic(args.truth, {"schema": "selenofix.truth/1", "image_id": image_id,

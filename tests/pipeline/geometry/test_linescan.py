@@ -217,3 +217,25 @@ def test_nac_time_and_footprint(nac):
     across = np.linalg.norm(X[1] - X[0])
     along = np.linalg.norm(X[2] - X[0])
     assert 0.15 < across < 0.25 and 0.15 < along < 0.3
+
+
+@pytest.mark.parametrize("sample_sign", [1.0, -1.0])
+def test_local_frame_camera_stands_in_on_a_short_strip(sample_sign):
+    """Detector +y with the flight along instrument +x is a mirror image (as the NAC-L);
+    the samples read the other way round it is a frame camera's image."""
+    cam, r, omega = _orbit_camera(distortion="none")
+    det = cam.detector
+    flipped = LineScanDetector(focal_length_mm=det.focal_length_mm, transx=det.transx,
+                               transy=(0.0, sample_sign * PITCH_MM, 0.0),
+                               boresight_sample=det.boresight_sample)
+    cam = LineScanCamera(width=W, height=H, detector=flipped, et_start=0.0,
+                         line_rate_s=RATE_S, position=cam.position, pointing=cam.pointing,
+                         body=cam.body)
+    frame, pose, mirrored, residual = cam.local_frame_camera()
+    assert mirrored == (sample_sign > 0)
+    assert np.nanmax(residual) < 0.5
+    assert frame.fx == pytest.approx(FOCAL_MM / PITCH_MM, rel=1e-3)
+    # along track: one line is the ground speed x line time seen from the altitude
+    v_ground = R_MOON_KM * omega
+    assert frame.fy == pytest.approx(ALT_KM / (v_ground * RATE_S), rel=0.01)
+    assert np.linalg.det(pose.R) > 0
