@@ -17,7 +17,7 @@ LIBRARY = ("pipeline", "stages")
 #: the library's parts, in the order their arrows may run: a part imports only parts before it
 #: (``evaluate``, ``run`` and ``cli`` may import any part before them)
 PARTS = ("core", "geometry", "io", "catalogue", "science", "correct", "detect", "resect",
-         "identify", "simulate", "evaluate", "run", "cli")
+         "identify", "block", "simulate", "evaluate", "run", "cli")
 MAX_RUN_LINES = 80
 
 
