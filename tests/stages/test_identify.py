@@ -285,3 +285,27 @@ def test_craters_file_with_a_bad_row_is_named(tmp_path):
         read_craters(p)
     p.write_text("")
     assert read_craters(p)[0].shape == (0, 2)
+
+
+def test_body_radius_setting_reaches_the_stage(tmp_path):
+    """``--set body.radius_km=...`` reaches the stage's search: a sphere 50 km larger puts
+    the same prior 50 km lower, whose footprint, and so the catalogue searched, is smaller;
+    the default radius gives the default search."""
+    import dataclasses
+
+    from pipeline.geometry.selenography import R_MOON_KM
+    from pipeline.run.registry import load_settings
+
+    make_scene(tmp_path, seed=1)
+    near = {}
+    for radius in (R_MOON_KM, R_MOON_KM + 50.0):
+        ctx = context(tmp_path, Identify, "identify", debug_picture=False, mode="tracking")
+        ctx = dataclasses.replace(ctx, settings=load_settings(
+            overrides=[f"body.radius_km={radius}"]))
+        Identify().run(ctx)
+        near[radius] = json.loads((ctx.out / "identify.json").read_text())["n_catalogue_near"]
+    ctx = context(tmp_path, Identify, "identify", debug_picture=False, mode="tracking")
+    Identify().run(ctx)
+    assert json.loads((ctx.out / "identify.json").read_text())["n_catalogue_near"] == \
+        near[R_MOON_KM]
+    assert near[R_MOON_KM + 50.0] < 0.8 * near[R_MOON_KM]
