@@ -1,6 +1,7 @@
 """Geometry: frames, coordinates, cameras, DEMs and projections.
 
 Owns: selenographic frames and the seed's xi/eta/zeta (``selenography``), frame cameras and
-poses (``camera``), the Apollo Metric camera, DEMs (``dem``), orthorectification (``ortho``).
+poses (``camera``), the Apollo Metric camera, line-scan cameras (``linescan``), DEMs
+(``dem``), orthorectification (``ortho``).
 May import: ``core``.
 """
