@@ -82,14 +82,16 @@ class CorrectConfig:
         return cf.CorrectOptions(**{k: v for k, v in vars(self).items() if k in names})
 
 
-def _read_layout(name: str) -> tuple[list, float]:
-    """The marks of a fiducial layout file and the scan's width, mm; InputError naming it."""
+def _read_layout(name: str) -> tuple[list[np.ndarray], float]:
+    """The mark outlines (mm, each (K, 2)) of a fiducial layout file and the scan's width, mm;
+    InputError naming the file."""
     from pipeline.core.config import resolve_resource
 
     path = resolve_resource(name)
     try:
         doc = json.loads(Path(path).read_text())
-        marks, scan_mm = doc["marks"], float(doc["scan_pitch_mm"]) * float(doc["scan_size_px"])
+        marks = [np.asarray(m["polygon_mm"], float).reshape(-1, 2) for m in doc["marks"]]
+        scan_mm = float(doc["scan_pitch_mm"]) * float(doc["scan_size_px"])
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise InputError(path, f"unreadable fiducial layout ({exc})") from None
     if len(marks) < 3:
@@ -151,8 +153,7 @@ class Correct(Stage):
         layout = None
         if cf.uses_fiducials(cfg.interior, cam, block):
             marks, scan_mm = _read_layout(cfg.fiducial_layout)
-            layout = cf.fiducial_layout_px([m["polygon_mm"] for m in marks], scan_mm,
-                                           width=cam.width, height=cam.height)
+            layout = cf.fiducial_layout_px(marks, scan_mm, width=cam.width, height=cam.height)
         known = cf.known_marks_mask(raw.shape, fiducials_px=ctx.sidecar.extra.get("fiducials_px"),
                                     reseau_px=block.get("reseau_px"),
                                     reseau_radius_px=float(block.get("reseau_radius_px", 3.0)))

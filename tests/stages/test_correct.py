@@ -190,3 +190,16 @@ def test_the_body_radius_reaches_the_photometric_geometry_and_the_gsd(tmp_path):
                                                                      radius_km=radius))
     assert meta["gsd_km"] < default["gsd_km"] * (1 - 1e-3)  # 5 km closer to the ground
     assert meta["incidence_deg_centre"] != default["incidence_deg_centre"]
+
+
+def test_a_layout_whose_marks_have_no_outline_is_refused_before_any_output(tmp_path):
+    from pipeline.core.errors import InputError
+
+    layout = tmp_path / "layout.json"
+    layout.write_text(json.dumps({"marks": [{"x": 1}] * 3, "scan_pitch_mm": 0.005,
+                                  "scan_size_px": 22900}))
+    out = tmp_path / "out"
+    with pytest.raises(InputError, match=r"layout.json: unreadable fiducial layout \('polygon_mm'"):
+        run_image(SAMPLE, settings=_settings(f"correct.fiducial_layout={layout}"), out_dir=out,
+                  stages=[Correct])
+    assert not out.exists() or list(out.iterdir()) == []
