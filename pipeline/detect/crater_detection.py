@@ -557,10 +557,73 @@ def detect_craters(image, *, sun_azimuth_deg: float, sun_elevation_deg: float = 
         # edges, measured against an almost zero median gradient, would look strong)
         return Craters.empty("image is blank (no texture: median gradient "
                              f"{levels[0]['gref']:.3f} MAD/px)")
+    cands, maps = _template_candidates(std, valid, levels, radii, sun_azimuth_deg,
+                                       sun_elevation_deg, options=o, level_radius_max=level_rmax)
+    votes = _vote_candidates(levels, maps, sun_azimuth_deg,
+                             min_diameter_px=o.vote_min_diameter_px, threshold=o.vote_threshold,
+                             min_valid_fraction=o.min_valid_fraction)
+    if len(cands) and len(votes):
+        # the template candidates' vote score (at their radius and position), for the confidence
+        cands[:, 5] = _vote_at(levels, maps, cands)
+    if len(cands) == 0:
+        return Craters.empty("no craters detected: no crater-like pattern under this Sun")
+    cands = cands[np.argsort(-cands[:, 3])]
+    n_raw = len(cands)
+    cands = _nms(cands, dist_frac=0.5, ratio_max=1.8)[:o.max_candidates]
+    n_vote = len(votes)
+    if n_vote:
+        votes = _nms(votes[np.argsort(-votes[:, 5])][:, [0, 1, 2, 5, 3, 4, 6]],
+                     dist_frac=0.5, ratio_max=1.8)[:, [0, 1, 2, 4, 5, 3, 6]]
+        cands = np.concatenate([cands, votes[:o.max_candidates]])
+
+    fits = _fit_rims(std, valid, cands, sun_azimuth_deg, levels, n_rays=o.n_rays,
+                     fit_ellipse=o.fit_ellipse, min_diameter_px=min_diameter_px,
+                     max_diameter_px=max_diameter_px, amplitude_ref=o.amplitude_ref,
+                     conf_weights=o.confidence_weights)
+    if len(fits) == 0:
+        return Craters.empty("no craters detected: no candidate had a rim consistent with "
+                             "the Sun")
+    # a crater cut by the image edge is kept while its centre is inside the image
+    fits = fits[(fits[:, 6] >= o.min_confidence) & (fits[:, 0] >= 0) & (fits[:, 0] <= w)
+                & (fits[:, 1] >= 0) & (fits[:, 1] <= h)]
+    if len(fits) == 0:
+        return Craters.empty(f"no craters detected above confidence {o.min_confidence}")
+    fits = fits[np.argsort(-fits[:, 6])]
+    fits = _nms_fits(fits)
+    u, v, a, b, ang, diam, conf, ncc, agree, amp, vote, src, balance, contrast = fits.T
+    dkm = diam * gsd_km if gsd_km else np.full(len(diam), np.nan)
+    out = Craters(u, v, a, b, ang, diam, dkm, conf,
+                  extra={"ncc": ncc, "rim_agreement": agree, "amplitude": amp, "vote": vote,
+                         "from_votes": src > 0, "rim_balance": balance,
+                         "rim_contrast": contrast})
+    out.stats = {"n_peaks": n_raw, "n_vote_peaks": n_vote, "n_candidates": len(cands),
+                 "n_fitted": len(fits), "n_from_votes": int(np.sum(src > 0))}
+    return out
+
+
+def _template_candidates(std, valid, levels, radii, sun_azimuth_deg, sun_elevation_deg, *,
+                         options: DetectOptions, level_radius_max: float):
+    """Peaks of the shaded-crater templates' correlation at each radius of ``radii`` (px).
+
+    Each radius is correlated on the pyramid level that keeps it below ``level_radius_max``
+    (levels made as needed, kept in ``levels``), with the fresh templates and, from
+    ``shallow_min_diameter_px``, the shallow ones (the best correlation kept); local maxima
+    above the size-dependent threshold whose square holds ``min_valid_fraction`` of valid
+    pixels are candidates.
+
+    Returns
+    -------
+    cands : ndarray (P, 7)
+        Rows ``(u, v, r, ncc, amplitude, vote 0, source 0)`` in full-resolution px.
+    maps : dict
+        Radius -> ``(level, correlation, window contrast / its median)`` (the contrast None
+        where no peak was found), for the vote candidates and scores.
+    """
+    o = options
     maps = {}  # radius -> (level, template correlation, window contrast / its median)
     cands = []
     for r in radii:
-        lev = _level_for(r, level_rmax)
+        lev = _level_for(r, level_radius_max)
         if lev not in levels:
             levels[lev] = _make_level(std, valid, lev)
         lim, lvalid_frac = levels[lev]["image"], levels[lev]["valid"]
@@ -608,47 +671,7 @@ def detect_craters(image, *, sun_azimuth_deg: float, sun_elevation_deg: float = 
         cands.append(np.c_[(is_ + 0.5 + dx) * scale, (js + 0.5 + dy) * scale,
                            np.full(len(js), r), score[js, is_], amp, np.zeros(len(js)),
                            np.zeros(len(js))])
-    cands = np.concatenate(cands) if cands else np.zeros((0, 7))
-    votes = _vote_candidates(levels, maps, sun_azimuth_deg,
-                             min_diameter_px=o.vote_min_diameter_px, threshold=o.vote_threshold,
-                             min_valid_fraction=o.min_valid_fraction)
-    if len(cands) and len(votes):
-        # the template candidates' vote score (at their radius and position), for the confidence
-        cands[:, 5] = _vote_at(levels, maps, cands)
-    if len(cands) == 0:
-        return Craters.empty("no craters detected: no crater-like pattern under this Sun")
-    cands = cands[np.argsort(-cands[:, 3])]
-    n_raw = len(cands)
-    cands = _nms(cands, dist_frac=0.5, ratio_max=1.8)[:o.max_candidates]
-    n_vote = len(votes)
-    if n_vote:
-        votes = _nms(votes[np.argsort(-votes[:, 5])][:, [0, 1, 2, 5, 3, 4, 6]],
-                     dist_frac=0.5, ratio_max=1.8)[:, [0, 1, 2, 4, 5, 3, 6]]
-        cands = np.concatenate([cands, votes[:o.max_candidates]])
-
-    fits = _fit_rims(std, valid, cands, sun_azimuth_deg, levels, n_rays=o.n_rays,
-                     fit_ellipse=o.fit_ellipse, min_diameter_px=min_diameter_px,
-                     max_diameter_px=max_diameter_px, amplitude_ref=o.amplitude_ref,
-                     conf_weights=o.confidence_weights)
-    if len(fits) == 0:
-        return Craters.empty("no craters detected: no candidate had a rim consistent with "
-                             "the Sun")
-    # a crater cut by the image edge is kept while its centre is inside the image
-    fits = fits[(fits[:, 6] >= o.min_confidence) & (fits[:, 0] >= 0) & (fits[:, 0] <= w)
-                & (fits[:, 1] >= 0) & (fits[:, 1] <= h)]
-    if len(fits) == 0:
-        return Craters.empty(f"no craters detected above confidence {o.min_confidence}")
-    fits = fits[np.argsort(-fits[:, 6])]
-    fits = _nms_fits(fits)
-    u, v, a, b, ang, diam, conf, ncc, agree, amp, vote, src, balance, contrast = fits.T
-    dkm = diam * gsd_km if gsd_km else np.full(len(diam), np.nan)
-    out = Craters(u, v, a, b, ang, diam, dkm, conf,
-                  extra={"ncc": ncc, "rim_agreement": agree, "amplitude": amp, "vote": vote,
-                         "from_votes": src > 0, "rim_balance": balance,
-                         "rim_contrast": contrast})
-    out.stats = {"n_peaks": n_raw, "n_vote_peaks": n_vote, "n_candidates": len(cands),
-                 "n_fitted": len(fits), "n_from_votes": int(np.sum(src > 0))}
-    return out
+    return (np.concatenate(cands) if cands else np.zeros((0, 7))), maps
 
 
 def _vote_candidates(levels, maps, sun_az_deg, *, min_diameter_px, threshold,
