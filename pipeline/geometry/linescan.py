@@ -41,6 +41,8 @@ __all__ = [
     "RotationCache",
     "LineScanDetector",
     "LineScanCamera",
+    "PushFrameBand",
+    "PushFrameCamera",
     "hermite_interpolate",
     "lagrange_interpolate",
     "slerp_matrices",
@@ -330,11 +332,13 @@ class LineScanDetector:
         First detector sample read out (ISIS ``SampleFirstPixel + 1``).
     z_direction : float, optional
         +1 or -1: the sign of the boresight in the instrument frame.
-    distortion : {"none", "lro_nac"}
+    distortion : {"none", "lro_nac", "lro_wac"}
         ``"lro_nac"``: the one-term distortion along the detector of ISIS's
-        ``LroNarrowAngleDistortionMap``, ``y_u = y / (1 + k y^2)``, ``x_u = x``.
+        ``LroNarrowAngleDistortionMap``, ``y_u = y / (1 + k y^2)``, ``x_u = x``;
+        ``"lro_wac"``: the radial one of ``LroWideAngleCameraDistortionMap``,
+        ``(x_u, y_u) = (x, y) (1 + k1 r^2 + k2 r^4 + k3 r^6)``.
     od_k : tuple of float, optional
-        Distortion coefficients (``"lro_nac"``: k, 1/mm^2).
+        Distortion coefficients (``"lro_nac"``: k, 1/mm^2; ``"lro_wac"``: k1, k2, k3).
     """
 
     focal_length_mm: float
@@ -354,7 +358,7 @@ class LineScanDetector:
             raise ValueError("focal_length_mm must be positive")
         if self.z_direction not in (1.0, -1.0):
             raise ValueError("z_direction must be +1 or -1")
-        if self.distortion not in ("none", "lro_nac"):
+        if self.distortion not in ("none", "lro_nac", "lro_wac"):
             raise ValueError(f"unknown distortion {self.distortion!r}")
         a = np.array([[self.transx[1], self.transx[2]], [self.transy[1], self.transy[2]]])
         if abs(np.linalg.det(a)) == 0:
@@ -367,12 +371,18 @@ class LineScanDetector:
         a = np.array([[self.transx[1], self.transx[2]], [self.transy[1], self.transy[2]]])
         return a, np.array([self.transx[0], self.transy[0]])
 
-    def focal_plane(self, detector_sample) -> np.ndarray:
-        """Distorted focal-plane ``(x, y)`` mm of detector samples (N,), shape (N, 2)."""
+    def focal_plane(self, detector_sample, detector_line=None) -> np.ndarray:
+        """Distorted focal-plane ``(x, y)`` mm of detector pixels, shape (N, 2).
+
+        ``detector_line`` defaults to the sensor row :attr:`detector_line` (line scan);
+        a push-frame camera passes each pixel's.
+        """
         s = np.asarray(detector_sample, dtype=float).reshape(-1)
+        line = self.detector_line if detector_line is None else detector_line
+        line = np.broadcast_to(np.asarray(line, dtype=float).reshape(-1), s.shape)
         a, b = self._affine
         cs = s - self.boresight_sample
-        cl = np.full_like(s, self.detector_line - self.boresight_line)
+        cl = line - self.boresight_line
         return np.stack([cs, cl], axis=-1) @ a.T + b
 
     def detector_coordinates(self, xy_mm) -> np.ndarray:
@@ -387,7 +397,13 @@ class LineScanDetector:
         if self.distortion == "lro_nac" and self.od_k:
             y = xy[:, 1]
             xy[:, 1] = y / (1.0 + self.od_k[0] * y * y)
+        elif self.distortion == "lro_wac":
+            xy *= self._wac_factor(np.sum(xy * xy, axis=1))[:, None]
         return xy
+
+    def _wac_factor(self, rr):
+        k = tuple(self.od_k) + (0.0,) * (3 - len(self.od_k))
+        return 1.0 + k[0] * rr + k[1] * rr * rr + k[2] * rr * rr * rr
 
     def distort(self, xy_u_mm) -> np.ndarray:
         """Undistorted -> distorted focal-plane mm (Newton's method to 1e-14 mm), (N, 2)."""
@@ -404,11 +420,27 @@ class LineScanDetector:
                 if np.all(np.abs(step) < 1e-14):
                     break
             xy[:, 1] = y
+        elif self.distortion == "lro_wac":
+            # radius: r_u = r f(r^2) with f the factor; Newton on r from r_u
+            ru = np.hypot(xy[:, 0], xy[:, 1])
+            k = tuple(self.od_k) + (0.0,) * (3 - len(self.od_k))
+            r = ru.copy()
+            for _ in range(30):
+                rr = r * r
+                h = r * self._wac_factor(rr) - ru
+                dh = 1.0 + 3 * k[0] * rr + 5 * k[1] * rr * rr + 7 * k[2] * rr * rr * rr
+                step = h / dh
+                r = r - step
+                if np.all(np.abs(step) < 1e-14):
+                    break
+            with np.errstate(invalid="ignore", divide="ignore"):
+                scale = np.where(ru > 0, r / ru, 1.0 / self._wac_factor(0.0 * ru))
+            xy *= scale[:, None]
         return xy
 
-    def look(self, detector_sample) -> np.ndarray:
-        """Unit look vectors in the instrument frame of detector samples, shape (N, 3)."""
-        xy = self.undistort(self.focal_plane(detector_sample))
+    def look(self, detector_sample, detector_line=None) -> np.ndarray:
+        """Unit look vectors in the instrument frame of detector pixels, shape (N, 3)."""
+        xy = self.undistort(self.focal_plane(detector_sample, detector_line))
         d = np.column_stack([xy, np.full(xy.shape[0], self.z_direction * self.focal_length_mm)])
         return d / np.linalg.norm(d, axis=1, keepdims=True)
 
@@ -847,3 +879,192 @@ class LineScanCamera:
                 "height": self.height, "et_start_tdb_s": self.et_start,
                 "line_rate_s": self.line_rate_s, "alpha": list(self.alpha),
                 "detector": self.detector.to_dict(), "position_cache": self.position.kind}
+
+
+@dataclass(frozen=True)
+class PushFrameBand:
+    """One band (filter) of a push-frame camera: its own rows of the detector and optics.
+
+    Parameters
+    ----------
+    detector : LineScanDetector
+        The band's focal length, TRANSX/TRANSY, boresight (ISIS detector origin, 1-based)
+        and distortion; ``detector_line`` is unused (each pixel has its own row).
+    first_line : float
+        0-based detector row of the band's first framelet line (ISIS ``FILTER_OFFSET``).
+    framelet_offset : int
+        Framelets the band is padded by at the top of the cube (ISIS ``ColorOffset`` order).
+    name : str
+        The filter, e.g. ``"415 nm"``.
+    """
+
+    detector: LineScanDetector
+    first_line: float
+    framelet_offset: int = 0
+    name: str = ""
+
+
+@dataclass(frozen=True, eq=False)
+class PushFrameCamera:
+    """A push-frame image (the LRO WAC): framelets of a few lines, each a frame exposure.
+
+    Cube line ``v`` (continuous) belongs to framelet ``k = floor(v / h) + 1`` (``h`` the
+    framelet height in cube lines), exposed at ``et_start + (k - 1 - offset) * rate``;
+    within it the pixel is detector row ``first_line + (v - h (k - 1)) * line_summing + 0.5``
+    (ISIS 1-based, ``PushFrameCameraDetectorMap`` with framelets not flipped) and detector
+    sample ``(u_full) summing + starting_sample + 0.5``. Every framelet is a frame camera at its
+    time (:meth:`framelet_pose`); the bands see the ground through different detector rows.
+
+    Parameters
+    ----------
+    width, height : int
+        Size of the cube, px.
+    bands : tuple of PushFrameBand
+    et_start : float
+        Time of the first framelet's exposure centre, s past J2000 TDB.
+    framelet_rate_s : float
+        Seconds between framelets.
+    framelet_height : int
+        Detector lines per framelet (unsummed).
+    sample_summing, line_summing : float
+    starting_sample : float
+        First detector sample read out (1-based).
+    position, pointing, body, sun
+        As :class:`LineScanCamera`.
+    name : str
+    """
+
+    width: int
+    height: int
+    bands: tuple
+    et_start: float
+    framelet_rate_s: float
+    framelet_height: int
+    position: PositionCache
+    pointing: RotationCache
+    body: RotationCache
+    sun: PositionCache | None = None
+    sample_summing: float = 1.0
+    line_summing: float = 1.0
+    starting_sample: float = 1.0
+    name: str = "push frame"
+
+    def __post_init__(self):
+        if not self.bands:
+            raise ValueError("a push-frame camera needs at least one band")
+        if not (self.framelet_rate_s > 0 and self.framelet_height > 0):
+            raise ValueError("framelet_rate_s and framelet_height must be positive")
+
+    @property
+    def lines_per_framelet(self) -> int:
+        """Cube lines per framelet (the framelet height over the line summing)."""
+        return int(self.framelet_height / self.line_summing)
+
+    def framelet_of_line(self, v) -> np.ndarray:
+        """1-based framelet of cube lines ``v`` (continuous), shape (N,)."""
+        v = np.asarray(v, dtype=float).reshape(-1)
+        return np.floor(v / self.lines_per_framelet).astype(int) + 1
+
+    def dt_of_framelet(self, k, *, band: int = 0) -> np.ndarray:
+        """Exposure centre of framelets ``k`` (1-based) after :attr:`et_start`, s."""
+        k = np.asarray(k, dtype=float).reshape(-1)
+        return (k - 1 - self.bands[band].framelet_offset) * self.framelet_rate_s
+
+    def _detector_pixels(self, uv, band: int):
+        uv = np.asarray(uv, dtype=float).reshape(-1, 2)
+        k = self.framelet_of_line(uv[:, 1])
+        h = self.lines_per_framelet
+        framelet_v = uv[:, 1] - h * (k - 1)
+        ds = uv[:, 0] * self.sample_summing + (self.starting_sample - 1) + 0.5
+        dl = self.bands[band].first_line + framelet_v * self.line_summing + 0.5
+        return k, ds, dl
+
+    def state(self, dt) -> tuple[np.ndarray, np.ndarray]:
+        """Camera centre (N, 3) and ``inst_from_me`` (N, 3, 3) at ``et_start + dt``, MOON_ME."""
+        dt = _times(dt)
+        e = self.et_start
+        me = self.body.at(dt, epoch=e)
+        c = np.einsum("nij,nj->ni", me, self.position.at(dt, epoch=e))
+        return c, self.pointing.at(dt, epoch=e) @ np.transpose(me, (0, 2, 1))
+
+    def sun_me(self, dt) -> np.ndarray:
+        """Sun relative to the Moon's centre at ``et_start + dt``, MOON_ME km, (N, 3)."""
+        if self.sun is None:
+            raise ValueError("this camera has no Sun position")
+        dt = _times(dt)
+        e = self.et_start
+        return np.einsum("nij,nj->ni", self.body.at(dt, epoch=e), self.sun.at(dt, epoch=e))
+
+    def rays_world(self, uv, *, band: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        """Pixels (N, 2) of a band -> ray origins (N, 3) km and unit directions, MOON_ME."""
+        k, ds, dl = self._detector_pixels(uv, band)
+        look = self.bands[band].detector.look(ds, dl)
+        c, inst = self.state(self.dt_of_framelet(k, band=band))
+        return c, np.einsum("nji,nj->ni", inst, look)
+
+    def image_to_ground(self, uv, *, band: int = 0, dem=None,
+                        radius_km: float = R_MOON_KM) -> np.ndarray:
+        """Surface points (N, 3) of pixels of a band, sphere or DEM; NaN on a miss."""
+        o, d = self.rays_world(uv, band=band)
+        if dem is None:
+            return intersect_sphere(o, d, radius_km=radius_km)
+        return intersect_dem(o, d, dem, radius_km=radius_km)
+
+    def photometric_angles(self, uv, *, band: int = 0, dem=None, normals=None,
+                           radius_km: float = R_MOON_KM):
+        """Incidence, emission, phase (deg) at pixels; the sphere's normals by default."""
+        uv = np.asarray(uv, dtype=float).reshape(-1, 2)
+        p = self.image_to_ground(uv, band=band, dem=dem, radius_km=radius_km)
+        k, _, _ = self._detector_pixels(uv, band)
+        dt = self.dt_of_framelet(k, band=band)
+        c, _ = self.state(dt)
+        return photometric_angles(p, c, self.sun_me(dt), normals=normals)
+
+    def framelet_pose(self, k: int, *, band: int = 0) -> Pose:
+        """The frame pose of framelet ``k`` (camera +x along detector samples, +z boresight)."""
+        c, inst = self.state(self.dt_of_framelet([k], band=band))
+        d = self.bands[band].detector
+        x = np.array([d.transx[1], d.transy[1], 0.0])
+        x /= np.linalg.norm(x)
+        z = np.array([0.0, 0.0, d.z_direction])
+        return Pose.from_center(np.array([x, np.cross(z, x), z]) @ inst[0], c[0])
+
+    def ground_to_image(self, X_world, *, band: int = 0,
+                        parity: str | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Pixels of MOON_ME points in a band: each framelet is a frame exposure.
+
+        Every framelet of the cube (only the odd or the even ones with ``parity``, as an
+        ISIS odd/even framelet cube holds) projects the points; a point belongs to the
+        framelet whose image of it falls inside the framelet's rows, the most central one
+        where framelets overlap.
+
+        Returns
+        -------
+        uv : ndarray, shape (N, 2)
+            Cube pixels; NaN where no framelet sees the point.
+        ok : ndarray of bool, shape (N,)
+        """
+        X = np.asarray(X_world, dtype=float).reshape(-1, 3)
+        n = X.shape[0]
+        h = self.lines_per_framelet
+        det = self.bands[band].detector
+        best = np.full(n, np.inf)
+        uv = np.full((n, 2), np.nan)
+        n_frames = int(np.ceil(self.height / h))
+        for k in range(1, n_frames + 1):
+            if parity == "odd" and k % 2 == 0 or parity == "even" and k % 2 == 1:
+                continue
+            c, inst = self.state(self.dt_of_framelet([k], band=band))
+            d = (X - c[0]) @ inst[0].T
+            sl, front = det.from_look(d)
+            u = (sl[:, 0] - 0.5 - (self.starting_sample - 1)) / self.sample_summing
+            fv = (sl[:, 1] - 0.5 - self.bands[band].first_line) / self.line_summing
+            inside = front & (fv >= 0) & (fv < h) & (u >= 0) & (u <= self.width)
+            v = fv + h * (k - 1)
+            inside &= v < self.height
+            off = np.abs(fv - 0.5 * h)
+            take = inside & (off < best)
+            best[take] = off[take]
+            uv[take, 0] = u[take]
+            uv[take, 1] = v[take]
+        return uv, np.isfinite(best)

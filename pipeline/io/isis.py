@@ -46,6 +46,8 @@ __all__ = [
     "read_pvl_file",
     "instrument_id",
     "LINESCAN_INSTRUMENTS",
+    "read_pushframe_camera",
+    "PUSHFRAME_INSTRUMENTS",
 ]
 
 _FIELD_TYPES = {"Double": "f8", "Integer": "i4", "Real": "f4", "Text": "S", "Byte": "u1"}
@@ -442,8 +444,8 @@ def read_cube_geometry(path: str | Path, *, time_utc: str | None = None) -> Cube
         craft = " ".join(str(inst.get("SpacecraftName", "")).split())
         raise InputError(path, f"instrument {craft} {inst.get('InstrumentId', '?')} is not "
                                "one selenofix models as a frame camera (Apollo Metric); "
-                               "LRO NAC cubes are read by read_linescan_camera, push-frame "
-                               "cameras (LRO WAC) are not supported")
+                               "LRO NAC cubes are read by read_linescan_camera, LRO WAC "
+                               "cubes by read_pushframe_camera")
     start = time_utc or inst.get("StartTime")
     if start is None:
         raise InputError(path, "label has no Instrument.StartTime")
@@ -794,3 +796,114 @@ def read_pvl_file(path: str | Path) -> dict:
             return pvl.loads(text)
     except Exception as exc:  # pvl raises several parser exceptions
         raise InputError(path, f"cannot parse the PVL file ({type(exc).__name__})") from None
+
+
+#: ISIS ``InstrumentId`` of the push-frame cameras :func:`read_pushframe_camera` models.
+PUSHFRAME_INSTRUMENTS = ("WAC-VIS", "WAC-UV")
+
+
+def read_pushframe_camera(path: str | Path):
+    """The push-frame camera of an spiceinit-ed LRO WAC cube (ISIS's ``LroWideAngleCamera``).
+
+    Framelet times: the ``SpacecraftClockStartCount`` ET (cached in NaifKeywords) plus half
+    the ``ExposureDuration``, then ``InterframeDelay`` per framelet; VIS framelets of 14
+    lines (UV: 16, summed 4). Each band from the cube's ``BandBin.Center``: its detector rows
+    (``FILTER_OFFSET``), its filter code ``naif_ik - (7 + FILTER_BANDID)`` (UV: 14) with its
+    own ``FOCAL_LENGTH``, ``BORESIGHT_SAMPLE``/``LINE`` (+1: ISIS's detector origin),
+    ``TRANSX``/``TRANSY`` and three-term ``OD_K``; the first detector sample from
+    ``INS<ik>_<mode>_SAMPLE_OFFSET``. Cubes whose framelets are flipped (``DataFlipped =
+    Yes``) are refused.
+
+    Returns
+    -------
+    pipeline.geometry.linescan.PushFrameCamera
+
+    Raises
+    ------
+    InputError
+        Not an LRO WAC cube, missing keywords or tables.
+    """
+    from pipeline.geometry.linescan import LineScanDetector, PushFrameBand, PushFrameCamera
+
+    path = Path(path)
+    label = read_label(path)
+    cube = label.get("IsisCube")
+    if cube is None:
+        raise InputError(path, "not an ISIS3 cube (no IsisCube object)")
+    inst = cube.get("Instrument", {})
+    iid = instrument_id(label)
+    if iid not in PUSHFRAME_INSTRUMENTS:
+        raise InputError(path, f"instrument {inst.get('InstrumentId', '?')} is not a push-frame "
+                               f"camera selenofix models ({', '.join(PUSHFRAME_INSTRUMENTS)})")
+    if str(inst.get("DataFlipped", "No")).strip().lower() == "yes":
+        raise InputError(path, "WAC cubes with flipped framelets (DataFlipped = Yes) are not read")
+    if "AlphaCube" in cube:
+        raise InputError(path, "cropped or reduced WAC cubes (AlphaCube) are not read")
+    naif_obj = label.get("NaifKeywords")
+    if naif_obj is None:
+        raise InputError(path, "label has no NaifKeywords (run spiceinit)")
+    naif = dict(naif_obj)
+    kernels = cube.get("Kernels", {})
+    ik = int(kernels.get("NaifIkCode", kernels.get("NaifFrameCode", -85621)))
+    p = f"INS{ik}_"
+    uv_mode = iid == "WAC-UV"
+    summing, height, ik_base = (4.0, 16, 14) if uv_mode else (1.0, 14, 7)
+    for key in ("SpacecraftClockStartCount", "ExposureDuration", "InterframeDelay"):
+        if key not in inst:
+            raise InputError(path, f"label has no Instrument.{key}")
+    et0 = _clock_et(naif, ik // 1000, str(inst["SpacecraftClockStartCount"]).strip())
+    if et0 is None:
+        if "StartTime" not in inst:
+            raise InputError(path, "label has neither a cached clock ET nor StartTime")
+        et0 = utc_to_et(isis_time_string(inst["StartTime"]))
+    et0 += float(_value(inst["ExposureDuration"])) / 1000.0 / 2.0
+    rate = float(_value(inst["InterframeDelay"])) / 1000.0
+    mode = str(inst.get("InstrumentModeId", "COLOR")).strip().upper()
+    if mode == "BW":
+        mode += str(inst.get("Mode", "")).strip()
+    start_sample = _naif_number(naif, p + f"{mode}_SAMPLE_OFFSET", path) + 1.0
+    centers = [int(float(c)) for c in _tuple(cube["BandBin"]["Center"])]
+    fbc = [int(float(x)) for x in _tuple(naif.get(p + "FILTER_BANDCENTER", []))]
+    foff = [int(float(x)) for x in _tuple(naif.get(p + "FILTER_OFFSET", []))]
+    fid = [int(float(x)) for x in _tuple(naif.get(p + "FILTER_BANDID", []))]
+    if not (fbc and len(fbc) == len(foff) == len(fid)):
+        raise InputError(path, f"NaifKeywords lack {p}FILTER_BANDCENTER/OFFSET/BANDID")
+    color_offset = int(inst.get("ColorOffset", 0))
+    order = sorted(fbc, key=lambda c: foff[fbc.index(c)])  # filters by detector row
+    bands = []
+    for c in centers:
+        if c not in fbc:
+            raise InputError(path, f"band centre {c} nm is not one of the filters {fbc}")
+        i = fbc.index(c)
+        q = f"INS{ik - (ik_base + fid[i])}_"
+        try:
+            det = LineScanDetector(
+                focal_length_mm=_naif_number(naif, q + "FOCAL_LENGTH", path),
+                transx=tuple(_naif_number(naif, q + "TRANSX", path, index=j) for j in range(3)),
+                transy=tuple(_naif_number(naif, q + "TRANSY", path, index=j) for j in range(3)),
+                boresight_sample=_naif_number(naif, q + "BORESIGHT_SAMPLE", path) + 1.0,
+                boresight_line=_naif_number(naif, q + "BORESIGHT_LINE", path) + 1.0,
+                distortion="lro_wac",
+                od_k=tuple(_naif_number(naif, q + "OD_K", path, index=j) for j in range(3)))
+        except ValueError as exc:
+            raise InputError(path, f"NaifKeywords {q}: {exc}") from None
+        bands.append(PushFrameBand(detector=det, first_line=float(foff[i]),
+                                   framelet_offset=order.index(c) * color_offset,
+                                   name=f"{c} nm"))
+    tables = {n: read_table(path, n, label=label)
+              for n in ("InstrumentPointing", "InstrumentPosition", "BodyRotation")}
+    try:
+        sun_table = read_table(path, "SunPosition", label=label)
+    except InputError:
+        sun_table = None
+    dims = cube["Core"]["Dimensions"]
+    craft = " ".join(str(inst.get("SpacecraftName", "")).split())
+    return PushFrameCamera(
+        width=int(dims["Samples"]), height=int(dims["Lines"]), bands=tuple(bands),
+        et_start=et0, framelet_rate_s=rate, framelet_height=height,
+        position=_position_cache(tables["InstrumentPosition"], path, "InstrumentPosition"),
+        pointing=_rotation_cache(tables["InstrumentPointing"], path, "InstrumentPointing"),
+        body=_rotation_cache(tables["BodyRotation"], path, "BodyRotation"),
+        sun=None if sun_table is None else _position_cache(sun_table, path, "SunPosition"),
+        sample_summing=summing, line_summing=summing, starting_sample=start_sample,
+        name=f"{craft} {iid}")

@@ -134,10 +134,20 @@ def main(args: argparse.Namespace) -> int:
         if not 0 <= getattr(args, name) < math.inf:
             raise InputError(None, f"--{name.replace('_', '-')} must be a finite number >= 0, "
                                    f"got {getattr(args, name)}")
-    from pipeline.io.isis import LINESCAN_INSTRUMENTS, instrument_id, read_label
+    from pipeline.io.isis import (
+        LINESCAN_INSTRUMENTS,
+        PUSHFRAME_INSTRUMENTS,
+        instrument_id,
+        read_label,
+    )
 
-    if instrument_id(read_label(args.cube)) in LINESCAN_INSTRUMENTS:
+    instrument = instrument_id(read_label(args.cube))
+    if instrument in LINESCAN_INSTRUMENTS:
         return _main_linescan(args)
+    if instrument in PUSHFRAME_INSTRUMENTS:
+        raise InputError(args.cube, f"{instrument} is a push-frame camera: its model reads the "
+                                    "cube (read_pushframe_camera), but a strip of framelets is "
+                                    "no frame image, so import-isis writes no sidecar for it")
     geo = read_cube_geometry(args.cube)
     if geo.sun_direction_me is None:
         raise InputError(args.cube, "cube has no SunPosition table")

@@ -239,3 +239,138 @@ def test_local_frame_camera_stands_in_on_a_short_strip(sample_sign):
     v_ground = R_MOON_KM * omega
     assert frame.fy == pytest.approx(ALT_KM / (v_ground * RATE_S), rel=0.01)
     assert np.linalg.det(pose.R) > 0
+
+
+# -- push frame: the LRO WAC against ISIS's own backplanes --------------------------------------
+WAC = "images/lro_wac/M1181493219CE.vis.odd.reduced.cub"
+WAC_BACK = "images/lro_wac/back.reduced.cub"
+
+
+def test_wac_distortion_is_isis_form_and_inverts():
+    det = LineScanDetector(focal_length_mm=6.0, transx=(0.0, 0.0, -0.009),
+                           transy=(0.0, 0.009, 0.0), boresight_sample=510.0,
+                           boresight_line=777.0, distortion="lro_wac",
+                           od_k=(0.0114, 1.47e-4, 5.0e-6))
+    rng = np.random.default_rng(4)
+    xy = rng.uniform(-4.6, 4.6, size=(1000, 2))
+    rr = np.sum(xy * xy, axis=1)
+    want = xy * (1 + 0.0114 * rr + 1.47e-4 * rr**2 + 5.0e-6 * rr**3)[:, None]
+    assert np.abs(det.undistort(xy) - want).max() < 1e-14
+    assert np.abs(det.distort(det.undistort(xy)) - xy).max() < 1e-12
+
+
+@pytest.fixture(scope="module")
+def wac(request):
+    shared = request.getfixturevalue("shared_data")
+    from pipeline.io.imageio import read_image
+    from pipeline.io.isis import read_pushframe_camera
+
+    cam = read_pushframe_camera(shared / WAC)
+    back = [np.ma.filled(np.ma.asarray(read_image(shared / WAC_BACK, band=k)[0],
+                                       dtype=float), np.nan) for k in range(1, 6)]
+    u, v = np.meshgrid(np.arange(cam.width) + 0.5, np.arange(cam.height) + 0.5)
+    return cam, dict(zip(("phase", "emission", "incidence", "lat", "lon"), back,
+                         strict=True)), np.c_[u.ravel(), v.ravel()]
+
+
+def _isis_points(cam, back, uv):
+    """ISIS's surface points: where each of our rays crosses ISIS's lat/lon radial line."""
+    from pipeline.geometry.selenography import latlon_to_xyz
+
+    o, d = cam.rays_world(uv)
+    n = latlon_to_xyz(back["lat"].ravel(), back["lon"].ravel(), 0.0)
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    dn, on, od = np.sum(d * n, 1), np.sum(o * n, 1), np.sum(o * d, 1)
+    s = (dn * on - od) / (1 - dn**2)
+    p = o + s[:, None] * d
+    miss = np.linalg.norm(p - np.sum(p * n, 1)[:, None] * n, axis=1)  # km off the line
+    return p, miss
+
+
+def test_wac_rays_pass_through_isis_ground_points(wac):
+    """Every pixel's ray meets ISIS's (lat, lon) radial line within 3 m (0.02 px).
+
+    The ray and the radial line lie nearly in one cross-track plane, so the miss measures
+    the along-track agreement (the cross-track one is the phase angle's, below).
+    """
+    cam, back, uv = wac
+    _, miss = _isis_points(cam, back, uv)
+    assert np.isfinite(miss).all() and miss.max() < 0.003
+    # the pixels one line further along miss by most of a line (0.175 km)
+    _, off = _isis_points(cam, back, uv + [0.0, 1.0])
+    assert np.median(off) > 0.1
+
+
+def test_wac_phase_and_local_angles_match_isis(wac):
+    cam, back, uv = wac
+    p, _ = _isis_points(cam, back, uv)
+    k = cam.framelet_of_line(uv[:, 1])
+    dt = cam.dt_of_framelet(k)
+    c, _ = cam.state(dt)
+    sun = cam.sun_me(dt)
+    from pipeline.geometry.linescan import photometric_angles
+
+    _, _, g = photometric_angles(p, c, sun)
+    assert np.abs(g - back["phase"].ravel()).max() < 1e-4
+    # 0.1 px across track turns the phase by 0.009 deg: the phase pins the samples to 1e-3 px
+    _, _, g_off = cam.photometric_angles(uv + [0.1, 0.0])
+    assert np.median(np.abs(g_off - back["phase"].ravel())) > 5e-3
+    # local normals of ISIS's own surface (neighbouring pixels of one framelet): ISIS's
+    # local incidence and emission come from the 100 m GLD100 facets, these from the pixel
+    # grid, so they agree to the tenth of a degree, not better
+    P = p.reshape(cam.height, cam.width, 3)
+    N = np.full_like(P, np.nan)
+    N[1:-1, 1:-1] = np.cross(P[1:-1, 2:] - P[1:-1, :-2], P[2:, 1:-1] - P[:-2, 1:-1])
+    kk = k.reshape(cam.height, cam.width)
+    same = np.zeros_like(kk, dtype=bool)
+    same[1:-1] = kk[:-2] == kk[2:]
+    N = N.reshape(-1, 3)
+    N *= np.sign(np.sum(N * p, axis=1))[:, None]
+    i, e, _ = photometric_angles(p, c, sun, normals=N)
+    m = same.ravel() & np.isfinite(i)
+    assert m.sum() > 5000
+    assert np.median(np.abs(i - back["incidence"].ravel())[m]) < 0.2
+    assert np.median(np.abs(e - back["emission"].ravel())[m]) < 0.2
+    # the sphere's normals are 4-5 deg off: the backplane's angles are local ones
+    i_s, e_s, _ = photometric_angles(p, c, sun)
+    assert np.median(np.abs(e_s - back["emission"].ravel())) > 2.0
+
+
+def test_wac_on_the_reduced_gld100_is_as_close_as_its_heights(wac, shared_data):
+    from pipeline.geometry.dem import open_dem
+    from pipeline.geometry.selenography import latlon_to_xyz
+
+    cam, back, uv = wac
+    dem = open_dem(shared_data / "dem" / "gld100_global_reduced.cub")
+    X = cam.image_to_ground(uv, dem=dem)
+    isis = latlon_to_xyz(back["lat"].ravel(), back["lon"].ravel(), 0.0)
+    isis /= np.linalg.norm(isis, axis=1, keepdims=True)
+    ours = X / np.linalg.norm(X, axis=1, keepdims=True)
+    km = R_MOON_KM * np.linalg.norm(ours - isis, axis=1)
+    assert np.median(km) < 0.25 and km.max() < 0.5  # 12.8 km DEM posts vs ISIS's 100 m
+
+
+@pytest.mark.parametrize("band", range(5))
+def test_wac_ground_to_image_round_trips_in_each_band(wac, band):
+    cam, _, uv = wac
+    k = cam.framelet_of_line(uv[:, 1])
+    for parity, sel in (("odd", k % 2 == 1), ("even", k % 2 == 0)):
+        got, ok = cam.ground_to_image(cam.image_to_ground(uv[sel], band=band), band=band,
+                                      parity=parity)
+        assert ok.all() and np.abs(got - uv[sel]).max() < 1e-8
+
+
+def test_wac_framelet_pose_is_the_framelet_camera(wac):
+    cam, _, _ = wac
+    k = 7
+    pose = cam.framelet_pose(k)
+    c, inst = cam.state(cam.dt_of_framelet([k]))
+    assert np.allclose(pose.center_km, c[0], atol=1e-9)
+    det = cam.bands[0].detector
+    look = det.look([det.boresight_sample], [det.boresight_line])[0]
+    assert np.allclose(look, [0, 0, 1], atol=1e-12)
+    assert np.allclose(pose.R[2], inst[0][2], atol=1e-12)  # boresight
+    # a pixel of the framelet seen from the framelet's pose lies along +x for larger u
+    X = cam.image_to_ground([[5.5, 14 * (k - 1) + 7.0], [15.5, 14 * (k - 1) + 7.0]])
+    Xc = pose.transform(X)
+    assert Xc[1, 0] / Xc[1, 2] > Xc[0, 0] / Xc[0, 2]

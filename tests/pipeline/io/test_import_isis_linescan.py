@@ -65,3 +65,11 @@ def load_json(path):
     import json
 
     return json.loads(path.read_text())
+
+
+def test_import_wac_is_refused_naming_the_push_frame(shared_data, tmp_path):
+    cube = tmp_path / "wac.cub"
+    shutil.copyfile(shared_data / "images/lro_wac/M1181493219CE.vis.odd.reduced.cub", cube)
+    out = tmp_path / "wac.json"
+    assert cli(["import-isis", str(cube), "--out", str(out)]) == 2
+    assert not out.exists() and not out.with_suffix(".tif").exists()
