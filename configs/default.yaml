@@ -97,11 +97,13 @@ resect:
   min_hull_fraction: 0.05            # inliers' convex hull / image area
   chi2_alpha: 0.0001                 # residual test p-value threshold
   prior_alpha: 0.0001                # prior agreement p-value threshold
-  max_position_sigma_km: 5.0
-  max_position_sigma_gsd: 2.0        # ... and at most this many nadir GSDs (alt / f)
+  max_position_sigma_prior: 0.5      # largest position sigma of a fix, x the prior's sigma
+  max_position_sigma_km: 5.0         # a cap on the position sigma, km ...
+  max_position_sigma_gsd: .inf       # ... and in nadir GSDs (alt / f); .inf: off, the precision is declared (resect.md)
   max_condition: 10000000000.0
   seed_unit_radius_km: 1738.1
   seed: 0
+  track_axis: u                      # the image axis the ground track runs along (u or v): the along-track axis of fix.json's precision
   bias_sigma_px: 0.0                 # prior of a common image-plane shift (systematics), px; 0: none
   height_sigma_km: 0.0               # prior of a common crater-height offset, km; 0: none
   bias_alpha: 0.0001                 # p-value of the common-shift check

@@ -3,9 +3,9 @@ bound, the integrity checks, and ``fix.json`` (schema ``selenofix.fix/1``).
 
 Reads ``craters.csv`` (detect), ``matches.csv`` (identify), the catalogue and the sidecar;
 estimates the pose with a robust resection on the matches (pycolmap by default), and writes
-``fix.json`` with ``status: fixed`` only when every integrity check passes, else
-``status: no_fix`` with the failed checks as the reason (no position claimed). See
-``docs/resect.md``.
+``fix.json``: ``status: fixed`` when every integrity check passes, with the declared precision
+of the position; else ``status: no_fix`` with the failed checks (each with its value and limit)
+and the estimate kept as ``rejected_estimate`` (no position claimed). See ``docs/resect.md``.
 """
 
 from __future__ import annotations
@@ -31,6 +31,7 @@ from pipeline.resect.refine import (
     fix_checks,
     nadir_gsd_km,
     pose_bound,
+    position_precision,
     resect,
 )
 from pipeline.resect.resection import rotation_angle_deg
@@ -44,6 +45,8 @@ _CHECK_TEXT = {
     "prior_position": "position disagrees with the prior (p = {v:.2g} < {t:.2g})",
     "prior_attitude": "attitude disagrees with the prior (p = {v:.2g} < {t:.2g})",
     "position_sigma": "position sigma {v:.3g} km over the limit {t:.3g} km",
+    "sigma_vs_prior": "position sigma {v:.3g} km does not improve enough on the prior "
+                      "(limit {t:.3g} km)",
     "conditioning": "ill-conditioned geometry (condition {v:.3g} > {t:.3g})",
     "bias": "common image shift beyond its prior (p = {v:.2g} < {t:.2g})",
 }
@@ -86,9 +89,11 @@ class ResectConfig:
     min_hull_fraction: float = _O.min_hull_fraction
     chi2_alpha: float = _O.chi2_alpha
     prior_alpha: float = _O.prior_alpha
+    max_position_sigma_prior: float = _O.max_position_sigma_prior
     max_position_sigma_km: float = _O.max_position_sigma_km
     max_position_sigma_gsd: float = _O.max_position_sigma_gsd
     max_condition: float = _O.max_condition
+    track_axis: Literal["u", "v"] = _O.track_axis
     seed_unit_radius_km: float = SEED_UNIT_RADIUS_KM
     seed: int = _O.seed
 
@@ -104,6 +109,7 @@ class ResectConfig:
         "max_error_px": "(0, inf)", "min_inliers": "[3, inf)", "min_hull_fraction": "[0, 1]",
         "chi2_alpha": "[0, 1)", "prior_alpha": "[0, 1)", "max_position_sigma_km": "(0, inf]",
         "max_position_sigma_gsd": "(0, inf]", "max_condition": "(0, inf]",
+        "max_position_sigma_prior": "(0, inf]",
         "seed_unit_radius_km": "(0, inf)", "seed": "[0, inf)"}
 
     def options(self) -> ResectOptions:
@@ -119,7 +125,7 @@ class Resect(Stage):
     """Robust resection, covariance, CRLB and integrity: the fix."""
 
     name = "resect"
-    version = 7
+    version = 8
     needs = ("detect", "identify")
     Config = ResectConfig
     uses = ("meta", "catalogue")
@@ -136,53 +142,50 @@ class Resect(Stage):
                "n_detected": len(det), "n_candidates": int(len(rows)), "n_inliers": 0,
                "method": cfg.method}
         if len(rows) < cfg.min_inliers:
-            return self._no_fix(ctx, fix, f"only {len(rows)} matches from identify")
+            return self._no_fix(ctx, fix, f"only {len(rows)} matches from identify",
+                                [_failed("matches", len(rows), cfg.min_inliers)])
         cat = load_catalogue(ctx.resources["catalogue"])
         cat_rows = cat.rows_of_ids(cat_ids)
         missing = cat_ids[cat_rows < 0]
         if len(missing):
             return self._no_fix(ctx, fix, f"{len(missing)} matched ids not in the catalogue "
-                                          f"(e.g. {missing[0]!r})")
+                                          f"(e.g. {missing[0]!r})",
+                                [_failed("catalogue_ids", len(missing), 0)])
         obs = Observations(det.uv, det.uv_raw, det.diameter_px, cat.xyz_km,
                            np.asarray(cat.column("diameter_km"), float),
                            np.asarray(cat.column("id"), dtype=object), K,
                            int(camera.width), int(camera.height))
         res = resect(obs, rows, cat_rows, options=opts, match_at_pose=guided_matching)
         if not res:
-            return self._no_fix(ctx, fix, f"resection failed: {res.reason}")
+            return self._no_fix(ctx, fix, f"resection failed: {res.reason}",
+                                [_failed("resection", None, None, res.reason)])
         radius_km = ctx.settings.body.radius_km
         checks = fix_checks(res, obs, prior_center_km=prior.position_km,
                             prior_position_sigma_km=prior.position_sigma_km,
                             prior_R=prior.cam_from_world_rotation,
                             prior_attitude_sigma_deg=prior.attitude_sigma_deg, options=opts,
                             radius_km=radius_km)
+        gsd_km = nadir_gsd_km(res.est.center_km, K, radius_km=radius_km)
         fix.update(_estimate_fields(res, checks, pose_bound(res, K, options=opts), prior,
-                                    gsd_km=nadir_gsd_km(res.est.center_km, K, radius_km=radius_km),
-                                    rim_centre=opts.rim_centre_correction))
+                                    gsd_km=gsd_km, rim_centre=opts.rim_centre_correction))
         _write_residuals(ctx.out / "residuals.csv", camera, det.uv_raw, res)
+        estimate = _position_fields(res, gsd_km=gsd_km, radius_km=radius_km, cfg=cfg)
         failed = [c for c in checks if not c.passed]
         if failed:
             reason = "integrity: " + "; ".join(_describe(c) for c in failed)
-            return self._no_fix(ctx, fix, reason)
-        C = res.est.center_km
-        lat, lon, h = xyz_to_latlon(C, radius_km=radius_km)
-        cov_c = res.est.cov[3:, 3:]
-        fix.update({
-            "status": "fixed",
-            "position_km": _m(C), "position_cov_km2": _m(cov_c),
-            "position_sigma_km": _m(np.sqrt(np.diag(cov_c))),
-            "cam_from_world_rotation": _m(res.est.R),
-            "latitude_deg": float(lat), "longitude_deg": float(lon), "altitude_km": float(h),
-            "seed_xi_eta_zeta": _m(xyz_to_seed(C, unit_radius_km=cfg.seed_unit_radius_km)),
-            "seed_unit_radius_km": cfg.seed_unit_radius_km,
-        })
+            fix["rejected_estimate"] = {
+                "note": "not a fix: the estimate that failed the checks in failed_checks",
+                **estimate}
+            return self._no_fix(ctx, fix, reason, [_failed(c.name, c.value, c.threshold,
+                                                           _describe(c)) for c in failed])
+        fix.update({"status": "fixed", **estimate})
         fix.update(_asp_camera(ctx.out, camera, res.est))
         fix["config"] = plain_config(ctx.config)
         write_fix(ctx.out / "fix.json", fix)
         return None
 
-    def _no_fix(self, ctx, fix: dict, reason: str) -> Outcome:
-        fix.update({"status": "no_fix", "reason": reason,
+    def _no_fix(self, ctx, fix: dict, reason: str, failed: list[dict]) -> Outcome:
+        fix.update({"status": "no_fix", "reason": reason, "failed_checks": failed,
                     "config": plain_config(ctx.config)})
         write_fix(ctx.out / "fix.json", fix)
         return Outcome.no_fix(reason)
@@ -192,6 +195,34 @@ def _describe(check) -> str:
     """One readable phrase for a failed integrity check (its name, value and threshold)."""
     text = _CHECK_TEXT.get(check.name, check.name + " {v:.4g} vs {t:.4g}")
     return f"{check.name}: {text.format(v=check.value, t=check.threshold)}"
+
+
+def _failed(name: str, value, limit, text: str = "") -> dict:
+    """One entry of a no_fix's ``failed_checks``: the check, its value and its limit."""
+    def num(x):
+        return None if x is None or not np.isfinite(float(x)) else float(x)
+
+    return {"check": name, "value": num(value), "limit": num(limit), "text": text}
+
+
+def _position_fields(res: Resection, *, gsd_km: float, radius_km: float,
+                     cfg: ResectConfig) -> dict:
+    """The position and attitude of an estimate with their covariance and its declared
+    precision (:func:`pipeline.resect.refine.position_precision`): the fix of a ``fixed``
+    image, the ``rejected_estimate`` of a ``no_fix``."""
+    C = res.est.center_km
+    lat, lon, h = xyz_to_latlon(C, radius_km=radius_km)
+    cov_c = res.est.cov[3:, 3:]
+    return {
+        "position_km": _m(C), "position_cov_km2": _m(cov_c),
+        "position_sigma_km": _m(np.sqrt(np.diag(cov_c))),
+        "cam_from_world_rotation": _m(res.est.R),
+        "latitude_deg": float(lat), "longitude_deg": float(lon), "altitude_km": float(h),
+        "seed_xi_eta_zeta": _m(xyz_to_seed(C, unit_radius_km=cfg.seed_unit_radius_km)),
+        "seed_unit_radius_km": cfg.seed_unit_radius_km,
+        "precision": position_precision(cov_c, C, res.est.R, gsd_km=gsd_km,
+                                        track_axis=cfg.track_axis),
+    }
 
 
 def _estimate_fields(res: Resection, checks, crlb, prior, *, gsd_km: float,

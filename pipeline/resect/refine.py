@@ -60,7 +60,8 @@ from pipeline.resect.resection import (
 MatchAtPose = Callable[..., np.ndarray]
 
 __all__ = ["MatchAtPose", "ResectOptions", "Observations", "Matches", "Resection", "resect",
-           "reassociation_candidates", "fix_checks", "pose_bound", "nadir_gsd_km"]
+           "reassociation_candidates", "fix_checks", "pose_bound", "nadir_gsd_km",
+           "largest_sigma_km", "position_precision"]
 
 
 @dataclass(frozen=True)
@@ -113,12 +114,21 @@ class ResectOptions:
         p-value threshold of the residuals' chi2 test.
     prior_alpha : float
         p-value threshold of the agreement with the prior (position and attitude).
+    max_position_sigma_prior : float
+        Largest position sigma of a fix along any direction as a fraction of the prior's
+        sigma: a fix must improve on the prior to be one (check ``sigma_vs_prior``).
     max_position_sigma_km : float
-        Largest position sigma of a fix along any direction, km.
+        A cap on the largest position sigma, km (check ``position_sigma``) ...
     max_position_sigma_gsd : float
-        ... and at most this many nadir ground sample distances (altitude / focal length).
+        ... and at most this many nadir ground sample distances (altitude / focal length);
+        ``inf`` (no cap) by default: the precision is declared in ``fix.json``, a user who
+        needs a bound (terrain-relative navigation) sets one.
     max_condition : float
         Largest condition number of the column-scaled weighted Jacobian.
+    track_axis : str
+        The image axis the ground track runs along, ``"u"`` (samples) or ``"v"`` (lines): the
+        along-track axis of the declared precision is that axis of the camera made
+        horizontal (``docs/resect.md``).
     """
 
     method: str = "pycolmap"
@@ -141,9 +151,11 @@ class ResectOptions:
     min_hull_fraction: float = 0.05
     chi2_alpha: float = 1e-4
     prior_alpha: float = 1e-4
+    max_position_sigma_prior: float = 0.5
     max_position_sigma_km: float = 5.0
-    max_position_sigma_gsd: float = 2.0
+    max_position_sigma_gsd: float = float("inf")
     max_condition: float = 1e10
+    track_axis: str = "u"
 
     @classmethod
     def from_config(cls, section) -> ResectOptions:
@@ -525,8 +537,11 @@ def nadir_gsd_km(center_km, K, *, radius_km: float = R_MOON_KM) -> float:
 def fix_checks(res: Resection, obs: Observations, *, prior_center_km, prior_position_sigma_km,
                prior_R, prior_attitude_sigma_deg, options: ResectOptions,
                radius_km: float = R_MOON_KM) -> list[Check]:
-    """The integrity checks of a resection (:func:`pipeline.resect.resection.integrity_checks`
-    and, with the bias nuisance, :func:`~pipeline.resect.resection.bias_check`).
+    """The integrity checks of a resection: :func:`pipeline.resect.resection.integrity_checks`
+    (residuals against the noise model, agreement with the prior, a geometry that is not
+    degenerate, the optional sigma cap ``position_sigma``), ``sigma_vs_prior`` (the largest
+    position sigma at most ``max_position_sigma_prior`` times the prior's) and, with the bias
+    nuisance, :func:`~pipeline.resect.resection.bias_check`.
 
     Parameters
     ----------
@@ -560,10 +575,65 @@ def fix_checks(res: Resection, obs: Observations, *, prior_center_km, prior_posi
         max_position_sigma_km=sigma_cap, max_condition=opts.max_condition,
         cov_px=m.cov_px if opts.weighted else None,
         bias_px=res.bias_px if res.bias_cov_px2 is not None else None)
+    smax = largest_sigma_km(est.cov[3:, 3:])
+    limit = opts.max_position_sigma_prior * float(prior_position_sigma_km)
+    checks.append(Check("sigma_vs_prior", smax, limit, smax <= limit,
+                        f"largest position sigma, km, against {opts.max_position_sigma_prior:g} "
+                        f"x the prior's {float(prior_position_sigma_km):g} km"))
     if res.bias_cov_px2 is not None:
         checks.append(bias_check(res.bias_px, res.bias_cov_px2,
                                  bias_sigma_px=opts.bias_sigma_px, alpha=opts.bias_alpha))
     return checks
+
+
+def largest_sigma_km(cov_km2) -> float:
+    """Largest standard deviation of a position covariance (3, 3) along any direction, km
+    (``inf`` when it is not finite)."""
+    cov = np.asarray(cov_km2, float)
+    if not np.all(np.isfinite(cov)):
+        return float("inf")
+    return float(np.sqrt(max(float(np.linalg.eigvalsh(cov).max()), 0.0)))
+
+
+def position_precision(cov_km2, center_km, R, *, gsd_km: float, track_axis: str = "u") -> dict:
+    """The declared precision of a position: its sigma along the track, across it and
+    radially, in km and in nadir ground sample distances.
+
+    Parameters
+    ----------
+    cov_km2 : array_like (3, 3)
+        Position covariance, ME, km^2.
+    center_km : array_like (3,)
+        The position, ME km (its radial direction is "up").
+    R : array_like (3, 3)
+        ``cam_from_world`` rotation: the along-track axis is the camera's ``track_axis``
+        (``"u"``: +x, ``"v"``: +y) made horizontal, the cross-track axis ``up x along``.
+    gsd_km : float
+        Nadir ground sample distance, km.
+    track_axis : {"u", "v"}
+
+    Returns
+    -------
+    dict
+        ``sigma_max_km``, ``sigma_max_gsd`` (along the worst direction), ``sigma_km`` and
+        ``sigma_gsd`` (each ``{"along_track", "cross_track", "radial"}``), ``gsd_nadir_km``,
+        ``axes`` (how the axes are defined).
+    """
+    if track_axis not in ("u", "v"):
+        raise ValueError(f"track_axis must be 'u' or 'v', got {track_axis!r}")
+    cov = np.asarray(cov_km2, float).reshape(3, 3)
+    up = np.asarray(center_km, float) / np.linalg.norm(center_km)
+    axis = np.asarray(R, float)[0 if track_axis == "u" else 1]  # camera axis in the world
+    along = axis - (axis @ up) * up
+    along /= np.linalg.norm(along)
+    cross = np.cross(up, along)
+    sig = {name: float(np.sqrt(max(a @ cov @ a, 0.0)))
+           for name, a in (("along_track", along), ("cross_track", cross), ("radial", up))}
+    smax = largest_sigma_km(cov)
+    return {"sigma_max_km": smax, "sigma_max_gsd": smax / gsd_km, "sigma_km": sig,
+            "sigma_gsd": {k: v / gsd_km for k, v in sig.items()}, "gsd_nadir_km": gsd_km,
+            "axes": f"along_track: the camera's {track_axis} axis made horizontal at the "
+                    "position; cross_track: up x along_track; radial: up (ME)"}
 
 
 def pose_bound(res: Resection, K, *, options: ResectOptions) -> np.ndarray:

@@ -361,6 +361,11 @@ def write_image_report(image_dir: str | Path) -> Path:
              "value": fmt("latitude_deg", ".5f") + "; " + fmt("longitude_deg", ".5f"),
              "1-sigma": ""},
             {"quantity": "altitude (km)", "value": fmt("altitude_km", ".3f"), "1-sigma": ""},
+            {"quantity": "precision along / across the track, radial",
+             "value": " / ".join(f"{v:.3f} km" for v in (fix.get("precision") or {})
+                                 .get("sigma_km", {}).values()),
+             "1-sigma": " / ".join(f"{v:.2f} GSD" for v in (fix.get("precision") or {})
+                                   .get("sigma_gsd", {}).values())},
             {"quantity": "seed xi, eta, zeta", "value": fmt("seed_xi_eta_zeta", ".6f"),
              "1-sigma": ""},
             {"quantity": "detected / candidates / inliers",
@@ -379,6 +384,29 @@ def write_image_report(image_dir: str | Path) -> Path:
                          "the identified craters as a control network.</p>")
     else:
         parts.append(f"<p>No position is claimed{reason}.</p>")
+        if fix.get("failed_checks"):  # each failed check with its value and limit
+            parts.append(_table([{"failed check": f.get("check"), "value": f.get("value"),
+                                  "limit": f.get("limit"), "what": f.get("text", "")}
+                                 for f in fix["failed_checks"]]))
+        rej = fix.get("rejected_estimate") or {}
+        if rej.get("position_km"):
+            cov = np.array(rej.get("position_cov_km2") or np.full((3, 3), np.nan), dtype=float)
+            sig = np.sqrt(np.clip(np.diag(cov), 0, None)) * 1000
+            prec = rej.get("precision") or {}
+            parts.append("<p>The rejected estimate (not a fix), "
+                         f"{fix.get('n_detected', '')} detected / "
+                         f"{fix.get('n_candidates', '')} candidates / "
+                         f"{fix.get('n_inliers', '')} inliers:</p>")
+            parts.append(_table([
+                {"quantity": "position (ME, km)",
+                 "value": ", ".join(f"{x:.4f}" for x in rej["position_km"]),
+                 "1-sigma": ", ".join(f"{s:.1f} m" for s in sig)},
+                {"quantity": "latitude, longitude (deg)",
+                 "value": f"{rej.get('latitude_deg', np.nan):.5f}; "
+                          f"{rej.get('longitude_deg', np.nan):.5f}", "1-sigma": ""},
+                {"quantity": "largest position sigma",
+                 "value": f"{prec.get('sigma_max_km', np.nan):.3f} km, "
+                          f"{prec.get('sigma_max_gsd', np.nan):.2f} GSD", "1-sigma": ""}]))
 
     # heights
     heights = stage_dir(image_dir, "heights", stages.get("heights"))

@@ -269,9 +269,14 @@ def run_image(
 
     if not outcome:
         result.status, result.reason = "no_fix", outcome.reason
-        _write_fix(image_dir, {"schema": FIX_SCHEMA, "image_id": image_id, "status": "no_fix",
-                               "reason": outcome.reason, "frame": FRAME, "stages": stage_keys},
-                   None)
+        # the stopping stage's own fix.json keeps what it found (resect: the counts, the
+        # failed checks with their values and limits, the rejected estimate)
+        last = result.stages[-1].directory if result.stages else None
+        kept = (_read_json(last / "fix.json")
+                if last is not None and (last / "fix.json").is_file() else {})
+        _write_fix(image_dir, {**kept, "schema": FIX_SCHEMA, "image_id": image_id,
+                               "status": "no_fix", "reason": outcome.reason, "frame": FRAME,
+                               "stages": stage_keys}, None)
     elif len(result.stages) == len(stages) or _fix_in(result):
         fix_dir = _fix_in(result)
         if fix_dir is None:

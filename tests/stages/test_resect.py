@@ -6,6 +6,7 @@ import json
 import shutil
 
 import numpy as np
+import pytest
 
 from pipeline.geometry.selenography import xyz_to_latlon
 from stages.identify import Identify
@@ -78,20 +79,36 @@ def test_a_camera_asp_cannot_hold_is_said_not_faked(tmp_path, monkeypatch):
 def test_residuals_csv_and_the_systematic_nuisance_model(tmp_path):
     """The optional systematic model (a common 8 px image bias and 1 km height as nuisances,
     the magnitudes seen against the real frames' SPICE pose): the covariance covers such a
-    systematic, so on this 110 km view it is larger than 2 GSD and the fix is refused;
-    residuals.csv is written either way."""
+    systematic, so on this 110 km view it is larger than 2 GSD: declared as it is by default,
+    refused under a 2 GSD cap (the setting for users who need one), the rejected estimate and
+    the failed check with its value and limit kept; residuals.csv is written either way."""
     import csv
 
     make_scene(tmp_path, seed=4)
     _identify(tmp_path)
-    ctx = context(tmp_path, Resect, "resect", bias_sigma_px=8.0, height_sigma_km=1.0,
-                  sigma_px=1.0, sigma_rel=0.0, cat_rim_height_rel=0.0,
-                  rim_centre_correction=False)
+    model = dict(bias_sigma_px=8.0, height_sigma_km=1.0, sigma_px=1.0, sigma_rel=0.0,
+                 cat_rim_height_rel=0.0, rim_centre_correction=False)
+    ctx = context(tmp_path, Resect, "resect", **model)
+    assert Resect().run(ctx) is None
+    declared = json.loads((ctx.out / "fix.json").read_text())
+    assert declared["status"] == "fixed" and declared["precision"]["sigma_max_gsd"] > 2.0
+    shutil.rmtree(ctx.out)
+    ctx = context(tmp_path, Resect, "resect", max_position_sigma_gsd=2.0, **model)
     out = Resect().run(ctx)
     fix = json.loads((ctx.out / "fix.json").read_text())
     assert out.status == "no_fix" and fix["reason"].startswith("integrity: position_sigma")
     assert fix["integrity"]["bias"]["passed"]
     assert max(fix["crlb_position_sigma_km"]) > 0.5
+    # the estimate is kept, marked rejected, the same as the declared one
+    rej = fix["rejected_estimate"]
+    assert "not a fix" in rej["note"] and "position_km" not in fix
+    assert rej["position_km"] == declared["position_km"]
+    assert rej["position_cov_km2"] == declared["position_cov_km2"]
+    (failed,) = fix["failed_checks"]
+    assert failed["check"] == "position_sigma"
+    assert failed["value"] == pytest.approx(rej["precision"]["sigma_max_km"])
+    assert failed["limit"] == pytest.approx(2.0 * fix["gsd_nadir_km"])
+    assert failed["limit"] < failed["value"]
     with open(ctx.out / "residuals.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
     assert len(rows) == fix["n_inliers"]
@@ -118,6 +135,13 @@ def test_integrity_failure_gives_no_fix(tmp_path):
     fix = json.loads((ctx.out / "fix.json").read_text())
     assert out.status == "no_fix" and fix["status"] == "no_fix"
     assert "prior_position" in fix["reason"] and "position_km" not in fix
+    # what was found is kept: the counts, the failed check with its value and limit, the
+    # rejected estimate with its covariance
+    assert fix["n_detected"] > 0 and fix["n_inliers"] >= 8 and fix["n_candidates"] > 0
+    failed = {f["check"]: f for f in fix["failed_checks"]}
+    assert failed["prior_position"]["value"] < failed["prior_position"]["limit"] == 1e-4
+    rej = fix["rejected_estimate"]
+    assert len(rej["position_km"]) == 3 and np.array(rej["position_cov_km2"]).shape == (3, 3)
 
 
 def test_too_few_matches_is_no_fix(tmp_path):
@@ -127,6 +151,9 @@ def test_too_few_matches_is_no_fix(tmp_path):
     ctx = context(tmp_path, Resect, "resect")
     out = Resect().run(ctx)
     assert out.status == "no_fix" and "matches" in out.reason
+    fix = json.loads((ctx.out / "fix.json").read_text())
+    assert fix["failed_checks"] == [{"check": "matches", "value": 0.0, "limit": 8.0, "text": ""}]
+    assert "rejected_estimate" not in fix
 
 
 def test_real_apollo_frame_end_to_end(tmp_path, repo_root):
@@ -136,7 +163,7 @@ def test_real_apollo_frame_end_to_end(tmp_path, repo_root):
     pose, and so does the whole frame content against the WAC mosaic (docs/real-frames.md):
     the independent WAC-registered pose is 1.3 km and 0.6 deg from SPICE. A declared fix must
     therefore agree with the WAC reference (within 5 sigma and 10 GSD, pointing within 0.2
-    deg) and lie closer to it than to SPICE; a refusal may only come from the 2 GSD sigma cap.
+    deg) and lie closer to it than to SPICE.
     """
     from scipy.spatial.transform import Rotation
 
@@ -166,10 +193,7 @@ def test_real_apollo_frame_end_to_end(tmp_path, repo_root):
     assert fix["n_inliers"] >= 12 and len(d) == fix["n_inliers"]
     assert np.median(np.linalg.norm(d, axis=1)) < 2.5
     assert 0.3 < fix["reprojection_rms_normalised"] < 1.5
-    if fix["status"] == "no_fix":
-        assert fix["reason"].startswith("integrity: position_sigma"), fix["reason"]
-        assert "position_km" not in fix
-        return
+    assert fix["status"] == "fixed", fix.get("reason")
     # the fixed camera for ASP, beside fix.json in the stage and in OUT/<image_id>
     assert fix["asp_camera"] == "camera.tsai"
     tsai = (res.parent / "camera.tsai").read_text()

@@ -21,6 +21,7 @@ from pipeline.resect.refine import (
     fix_checks,
     nadir_gsd_km,
     pose_bound,
+    position_precision,
     resect,
 )
 from pipeline.resect.resection import project_points, rotation_angle_deg
@@ -183,3 +184,115 @@ def test_options_from_a_config_section_take_its_fields_by_name():
     assert opts.noise == NoiseModel(sigma_px=0.8)
     assert opts.readmit_rounds == ResectOptions.readmit_rounds
     assert ResectOptions.from_config(SimpleNamespace()) == ResectOptions()
+
+
+def _checks(res, sc, opts, *, prior_sigma_km=5.0, prior_offset_km=(1.0, -1.0, 0.5)):
+    return {c.name: c for c in fix_checks(
+        res, sc.obs, prior_center_km=sc.C + np.asarray(prior_offset_km),
+        prior_position_sigma_km=prior_sigma_km, prior_R=sc.R, prior_attitude_sigma_deg=1.0,
+        options=opts)}
+
+
+#: each check, the option that sets its limit, and whether the value must stay at or above it
+#: (a count, an area or a p-value) or at or below it (a sigma or a condition number)
+LIMITS = {"inliers": ("min_inliers", "min"), "spread": ("min_hull_fraction", "min"),
+          "residuals_chi2": ("chi2_alpha", "min"), "prior_position": ("prior_alpha", "min"),
+          "prior_attitude": ("prior_alpha", "min"),
+          "position_sigma": ("max_position_sigma_km", "max"),
+          "conditioning": ("max_condition", "max"), "bias": ("bias_alpha", "min")}
+
+
+@pytest.mark.parametrize("name", sorted(LIMITS))
+def test_each_check_passes_at_its_limit_and_fails_just_beyond(name):
+    option, side = LIMITS[name]
+    sc = _scene()
+    n = len(sc.truth)
+    opts = replace(OPTS, bias_sigma_px=2.0) if name == "bias" else OPTS
+    res = resect(sc.obs, np.arange(n), sc.truth, options=opts)
+    value = _checks(res, sc, opts)[name].value
+    assert 0 < value < np.inf
+    if option == "min_inliers":
+        at, beyond = int(value), int(value) + 1
+    else:
+        at, beyond = value, value * (1 + 1e-9 if side == "min" else 1 - 1e-9)
+    at_limit = _checks(res, sc, replace(opts, **{option: at}))[name]
+    assert at_limit.passed and at_limit.threshold == pytest.approx(at)
+    assert not _checks(res, sc, replace(opts, **{option: beyond}))[name].passed
+
+
+def test_the_sigma_cap_in_gsd_and_the_prior_share_have_their_boundaries():
+    sc = _scene()
+    n = len(sc.truth)
+    res = resect(sc.obs, np.arange(n), sc.truth, options=OPTS)
+    smax = float(np.sqrt(np.linalg.eigvalsh(res.est.cov[3:, 3:]).max()))
+    gsd = nadir_gsd_km(res.est.center_km, K)
+    ch = _checks(res, sc, OPTS)
+    assert ch["position_sigma"].value == pytest.approx(smax, rel=1e-12)
+    assert ch["position_sigma"].threshold == OPTS.max_position_sigma_km  # the GSD cap is off
+    # the GSD cap, when set: its limit is that many nadir GSDs
+    k = smax / gsd
+    assert _checks(res, sc, replace(OPTS, max_position_sigma_gsd=k * (1 + 1e-9)))[
+        "position_sigma"].passed
+    capped = _checks(res, sc, replace(OPTS, max_position_sigma_gsd=k * (1 - 1e-9)))
+    assert not capped["position_sigma"].passed
+    assert capped["position_sigma"].threshold == pytest.approx(k * gsd)
+    # a fix must improve on its prior: at most half the prior's sigma, so a prior of
+    # 2 smax is just enough and one a little tighter is not
+    just = _checks(res, sc, OPTS, prior_sigma_km=2 * smax * (1 + 1e-9))["sigma_vs_prior"]
+    assert just.passed and just.value == pytest.approx(smax)
+    assert just.threshold == pytest.approx(smax * (1 + 1e-9))
+    assert not _checks(res, sc, OPTS, prior_sigma_km=2 * smax * (1 - 1e-9))[
+        "sigma_vs_prior"].passed
+    # a prior far off fails its own check, the geometry of the estimate unchanged
+    off = _checks(res, sc, OPTS, prior_sigma_km=0.5, prior_offset_km=(3.0, 0.0, 0.0))
+    assert not off["prior_position"].passed and off["spread"].passed
+
+
+def test_a_degenerate_spread_fails_its_check():
+    """Matches all in one corner: the convex hull under 5 % of the image."""
+    sc = _scene(n_cat=600)
+    uv = sc.obs.det_uv
+    corner = np.flatnonzero(np.all(uv < [250.0, 250.0], axis=1))
+    assert len(corner) >= 10
+    res = resect(sc.obs, corner, sc.truth[corner], options=OPTS)
+    ch = _checks(res, sc, OPTS)
+    assert not ch["spread"].passed and ch["spread"].value < 0.05
+
+
+def test_declared_precision_holds_over_views_nees_and_axes():
+    """30 views (seeds): the position NEES averages 3 (3 dof) and the errors along, across
+    and radially have an RMS of 1 in their declared sigmas."""
+    nees, z = [], []
+    for seed in range(100, 130):
+        sc = _scene(seed=seed)
+        n = len(sc.truth)
+        res = resect(sc.obs, np.arange(n), sc.truth, options=OPTS)
+        cov = res.est.cov[3:, 3:]
+        e = res.est.center_km - sc.C
+        nees.append(float(e @ np.linalg.solve(cov, e)))
+        p = position_precision(cov, res.est.center_km, res.est.R,
+                               gsd_km=nadir_gsd_km(res.est.center_km, K))
+        up = res.est.center_km / np.linalg.norm(res.est.center_km)
+        a = res.est.R[0] - (res.est.R[0] @ up) * up
+        a /= np.linalg.norm(a)
+        axes = {"along_track": a, "cross_track": np.cross(up, a), "radial": up}
+        z.append([e @ v / p["sigma_km"][k] for k, v in axes.items()])
+        assert p["sigma_max_km"] >= max(p["sigma_km"].values()) - 1e-12
+    assert 2.0 < np.mean(nees) < 4.3, np.mean(nees)
+    rms = np.sqrt(np.mean(np.square(z), axis=0))
+    assert np.all((0.6 < rms) & (rms < 1.4)), rms
+
+
+def test_precision_axes_follow_the_track_axis():
+    R = np.eye(3)
+    C = np.array([0.0, 0.0, 1837.4])  # above the north pole: up is +z
+    cov = np.diag([0.04, 0.09, 0.01])  # sigma 0.2 km along x, 0.3 along y, 0.1 radial
+    pu = position_precision(cov, C, R, gsd_km=0.1, track_axis="u")
+    assert pu["sigma_km"] == pytest.approx({"along_track": 0.2, "cross_track": 0.3,
+                                            "radial": 0.1})
+    assert pu["sigma_gsd"]["cross_track"] == pytest.approx(3.0)
+    assert pu["sigma_max_km"] == pytest.approx(0.3)
+    pv = position_precision(cov, C, R, gsd_km=0.1, track_axis="v")
+    assert pv["sigma_km"]["along_track"] == pytest.approx(0.3)
+    with pytest.raises(ValueError, match="track_axis"):
+        position_precision(cov, C, R, gsd_km=0.1, track_axis="x")
