@@ -48,7 +48,13 @@ def test_fiducials_recover_a_known_affine():
     fit = corr.fit_fiducial_affine(meas, nominal)
     assert fit and fit.n_used == 4
     assert fit.rms_px < 0.3
-    assert np.allclose(fit.raw_from_nominal[:, 2], a[:, 2], atol=1.5)
+    # an identity fit misses the shift (-1.3, 0.8) by 1.3 and 0.8 px and the linear part by
+    # 2e-3: the tolerances lie between that and the 0.22 px, 3e-4 measured
+    assert np.allclose(fit.raw_from_nominal[:, 2], a[:, 2], rtol=0, atol=0.4)
+    assert np.allclose(fit.raw_from_nominal[:, :2], a[:, :2], rtol=0, atol=1e-3)
+    centre = np.array([506.0, 506.0])
+    assert np.allclose(fit.raw_from_nominal[:, :2] @ centre + fit.raw_from_nominal[:, 2],
+                       a[:, :2] @ centre + a[:, 2], rtol=0, atol=0.1)
     assert marks.sum() > 200
 
 
