@@ -209,17 +209,26 @@ def test_the_body_radius_reaches_the_mode_choice():
 def test_tilt_search_refuses_too_few_inliers(tmp_path):
     """Lost-in-space with the tilt search and ``min_inliers`` < 8: a configuration error
     naming the key (random detections were identified with 6)."""
+    import csv
+
     from pipeline.core.errors import ConfigError
 
-    make_scene(tmp_path, seed=2, position_sigma_km=100.0, attitude_sigma_deg=180.0,
-               prior_offset_km=[80.0, -60.0, 40.0])
+    scene = make_scene(tmp_path, seed=2, position_sigma_km=100.0, attitude_sigma_deg=180.0,
+                       prior_offset_km=[80.0, -60.0, 40.0])
     ctx = context(tmp_path, Identify, "identify", debug_picture=False, min_inliers=6)
     with pytest.raises(ConfigError, match="min_inliers"):
         Identify().run(ctx)
     ctx = context(tmp_path, Identify, "identify", debug_picture=False, min_inliers=6,
                   lost_max_tilt_deg=0.0)
-    out = Identify().run(ctx)  # nadir only: allowed, and runs
-    assert out is None or out.status == "no_fix"
+    # nadir only: allowed, and this nadir view is identified (21 matches, measured), each
+    # inlier the crater the scene drew the detection from
+    assert Identify().run(ctx) is None
+    with open(ctx.out / "matches.csv", newline="") as fh:
+        rows = [r for r in csv.DictReader(fh) if r["inlier"] == "1"]
+    ids = scene["cat"].column("id")
+    assert len(rows) >= 15
+    assert all(scene["truth"][int(r["detection"])] >= 0 for r in rows)
+    assert all(r["catalogue_id"] == ids[scene["truth"][int(r["detection"])]] for r in rows)
 
 
 def test_noise_settings_must_be_valid(tmp_path):
