@@ -1,4 +1,4 @@
-"""``selenofix batch INPUTS... --out DIR``: an archive through the pipeline, resumable."""
+"""``selenofix batch INPUTS... [--out DIR]``: an archive through the pipeline, resumable."""
 
 from __future__ import annotations
 
@@ -7,8 +7,7 @@ import os
 import sys
 from pathlib import Path
 
-from pipeline.cli.commands._paths import output_folder
-from pipeline.cli.commands.run import add_config_arguments
+from pipeline.cli.commands.run import add_config_arguments, add_out_argument
 
 #: Protocols of a Dask scheduler in another process (``inproc`` is within one process).
 DASK_PROTOCOLS = ("tcp", "tls", "ws", "wss")
@@ -20,7 +19,7 @@ def register(add) -> None:
     p = add("batch", help="process many images (globs, directories, lists, archives) in "
             "parallel; resumable; index in OUT/index.sqlite")
     p.add_argument("inputs", nargs="+", metavar="INPUT")
-    p.add_argument("--out", required=True, type=output_folder, help="output folder")
+    add_out_argument(p)
     add_config_arguments(p)
     p.add_argument("--jobs", type=_positive_int, default=1,
                    help="local worker processes (default 1)")

@@ -6,7 +6,7 @@ import json
 import shlex
 from pathlib import Path
 
-from pipeline.catalogue import build as cb
+from pipeline.cli.commands._lazy import help_epilog
 from pipeline.cli.commands._paths import output_file
 from pipeline.core.errors import InputError
 
@@ -22,24 +22,41 @@ def register(add) -> None:
     p.add_argument("--out", default="data/catalogue/unified.parquet", type=output_file,
                    metavar="FILE",
                    help="output Parquet file (default: %(default)s)")
-    p.add_argument("--use", default=",".join(cb.DEFAULT_SOURCES), metavar="LIST",
-                   help="comma-separated sources to use, of: " + ", ".join(cb.SOURCE_SPECS)
-                   + " (default: %(default)s)")
-    p.add_argument("--k", type=float, default=cb.MATCH_K,
-                   help="match if centre distance < K * mean diameter (default: %(default)s)")
-    p.add_argument("--max-diameter-ratio", type=float, default=cb.MATCH_MAX_DIAMETER_RATIO,
-                   help="match if larger/smaller diameter <= this (default: %(default)s)")
+    p.add_argument("--use", default=None, metavar="LIST",
+                   help="comma-separated sources to use (default and choices: below)")
+    p.add_argument("--k", type=float, default=None,
+                   help="match if centre distance < K * mean diameter (default: below)")
+    p.add_argument("--max-diameter-ratio", type=float, default=None,
+                   help="match if larger/smaller diameter <= this (default: below)")
     p.add_argument("--no-regional-correction", action="store_true",
                    help="keep every source's positions as they are (default: correct the "
-                   "regional error of " + ", ".join(
-                       f"{t} against {'/'.join(r)}" for t, r in cb.REGIONAL_CORRECTION.items())
-                   + ")")
+                   "regional errors listed below)")
+    help_epilog(p, _defaults_text)
     p.set_defaults(func=main)
+
+
+def _defaults_text() -> str:
+    """The defaults that :mod:`pipeline.catalogue.build` owns, for ``--help``."""
+    from pipeline.catalogue import build as cb
+
+    regional = ", ".join(f"{t} against {'/'.join(r)}" for t, r in cb.REGIONAL_CORRECTION.items())
+    return (f"sources: {', '.join(cb.SOURCE_SPECS)}\n"
+            f"defaults: --use {','.join(cb.DEFAULT_SOURCES)} --k {cb.MATCH_K} "
+            f"--max-diameter-ratio {cb.MATCH_MAX_DIAMETER_RATIO}\n"
+            f"regional correction: {regional}")
 
 
 def main(args) -> int:
     """Build the catalogue, write it, print a JSON summary; return 0."""
+    from pipeline.catalogue import build as cb
     from pipeline.geometry.dem import open_dem
+
+    if args.use is None:
+        args.use = ",".join(cb.DEFAULT_SOURCES)
+    if args.k is None:
+        args.k = cb.MATCH_K
+    if args.max_diameter_ratio is None:
+        args.max_diameter_ratio = cb.MATCH_MAX_DIAMETER_RATIO
 
     if not args.k > 0 or not args.max_diameter_ratio > 1:
         raise InputError(None, "--k must be > 0 and --max-diameter-ratio > 1")

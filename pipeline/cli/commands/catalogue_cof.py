@@ -14,9 +14,6 @@ import json
 import sys
 from pathlib import Path
 
-import numpy as np
-
-from pipeline.core.config import DEFAULT_DEM
 from pipeline.core.errors import InputError
 
 #: Seed Table 1 (Andreev & Nefedyev 2020), km, in the seed's labels (d_xi, d_eta, d_zeta);
@@ -51,6 +48,8 @@ def register(add) -> None:
 
 def cof_from_dem(path, *, degree: int = 10) -> dict:
     """Fit a DEM; return the result record (see :func:`main`)."""
+    import numpy as np
+
     from pipeline.geometry.dem import open_dem
     from pipeline.geometry.selenography import R_MOON_KM
     from pipeline.science.harmonics import cof_offset, fit_sh_raster
@@ -75,6 +74,8 @@ def cof_from_dem(path, *, degree: int = 10) -> dict:
 
 def cof_from_catalogue(path=None, *, degree: int = 4, bin_deg: float = 5.0) -> dict:
     """Fit the catalogue objects' heights, binned; return the result record."""
+    import numpy as np
+
     from pipeline.catalogue.catalogue import load_catalogue
     from pipeline.geometry.selenography import R_MOON_KM
     from pipeline.science.harmonics import cell_area_weights, cof_offset, fit_sh_points
@@ -111,6 +112,8 @@ def cof_from_catalogue(path=None, *, degree: int = 4, bin_deg: float = 5.0) -> d
 
 
 def _jsonable(rec: dict) -> dict:
+    import numpy as np
+
     out = {}
     for k, v in rec.items():
         if isinstance(v, np.ndarray):
@@ -123,6 +126,10 @@ def _jsonable(rec: dict) -> dict:
 
 def main(args) -> int:
     """Run ``catalogue cof``; return 0."""
+    import numpy as np
+
+    from pipeline.core.config import DEFAULT_DEM
+
     if args.degree is not None and not 1 <= args.degree <= 60:
         raise InputError(None, f"--degree must be in 1..60, got {args.degree}")
     if args.catalogue is not None:

@@ -7,9 +7,7 @@ import json
 import math
 import sys
 
-import numpy as np
-
-from pipeline.core.config import R_MOON_KM
+from pipeline.cli.commands._radius import add_radius_arguments, radius_km
 from pipeline.core.errors import InputError
 
 #: Printed columns (``members`` is nested and left out; those a catalogue lacks are skipped),
@@ -25,14 +23,10 @@ def register(add) -> None:
             "ME-axis-aligned cube around a latitude/longitude")
     p.add_argument("--lat", type=float, required=True, help="centre latitude, deg")
     p.add_argument("--lon", type=float, required=True, help="centre east longitude, deg")
-    p.add_argument("--radius", type=float, required=True,
-                   help="sphere radius or cube half-side, in --unit")
+    add_radius_arguments(p, required=True)
     p.add_argument("--shape", choices=("sphere", "cube"), default="sphere")
-    p.add_argument("--unit", choices=("R", "km", "seed"), default="R",
-                   help=f"R = {R_MOON_KM} km, km, or seed = 1738.1 km (the seed paper's mean "
-                   "radius) (default: %(default)s)")
     p.add_argument("--height-km", type=float, default=0.0,
-                   help=f"height of the centre above the {R_MOON_KM} km sphere (default 0)")
+                   help="height of the centre above the Moon's sphere, km (default 0)")
     p.add_argument("--min-diameter-km", type=float, default=0.0)
     p.add_argument("--format", choices=("csv", "json"), default="csv")
     p.add_argument("--catalogue", default=None, metavar="FILE",
@@ -42,6 +36,8 @@ def register(add) -> None:
 
 def _clean(v):
     """JSON-safe Python value (NaN -> None, numpy scalars -> Python)."""
+    import numpy as np
+
     if isinstance(v, np.float32):
         v = float(str(v))  # shortest decimal that round-trips in float32
     elif isinstance(v, np.generic):
@@ -53,7 +49,10 @@ def _clean(v):
 
 def main(args) -> int:
     """Select and print; return 0."""
+    import numpy as np
+
     from pipeline.catalogue.catalogue import load_catalogue
+    from pipeline.core.config import R_MOON_KM
 
     if abs(args.lat) > 90 or not math.isfinite(args.lat) or not math.isfinite(args.lon):
         raise InputError(None, f"--lat must be in [-90, 90] and --lon finite, got "
@@ -61,7 +60,8 @@ def main(args) -> int:
     if not args.radius >= 0:
         raise InputError(None, f"--radius must be >= 0, got {args.radius}")
     cat = load_catalogue(args.catalogue)
-    idx = cat.select(args.lat, args.lon, args.radius, shape=args.shape, unit=args.unit,
+    r_km = radius_km(args.radius, args.unit)
+    idx = cat.select(args.lat, args.lon, r_km, shape=args.shape, unit="km",
                      h_km=args.height_km)
     if args.min_diameter_km > 0:
         idx = idx[cat.column("diameter_km")[idx] >= args.min_diameter_km]
@@ -76,7 +76,8 @@ def main(args) -> int:
     header = cols + ["distance_km"]
     if args.format == "json":
         query = {"lat_deg": args.lat, "lon_deg": args.lon, "radius": args.radius,
-                 "unit": args.unit, "shape": args.shape, "height_km": args.height_km,
+                 "unit": args.unit, "radius_km": r_km, "shape": args.shape,
+                 "height_km": args.height_km,
                  "min_diameter_km": args.min_diameter_km, "frame": "MOON_ME",
                  "catalogue": str(cat.path)}
         json.dump({"query": query, "count": len(rows),
@@ -87,4 +88,7 @@ def main(args) -> int:
         w = csv.writer(sys.stdout, lineterminator="\n")
         w.writerow(header)
         w.writerows(["" if v is None else v for v in r] for r in rows)
+    if not rows:
+        print(f"note: no catalogue crater within {r_km:g} km ({args.shape}; --radius is in "
+              f"--unit {args.unit})", file=sys.stderr)
     return 0

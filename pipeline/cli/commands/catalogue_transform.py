@@ -19,12 +19,8 @@ import math
 import sys
 from pathlib import Path
 
-import numpy as np
-
 from pipeline.cli.commands._paths import output_file
-from pipeline.core.config import R_MOON_KM
 from pipeline.core.errors import InputError
-from pipeline.io.atomic import atomic_write
 
 MODELS = ("best", "rigid", "similarity", "affine", "poly2", "poly3")
 
@@ -117,6 +113,8 @@ def load_positions(spec: str, *, catalogue=None) -> dict:
         ``name``, ``source_id`` (N,), ``lat_deg``, ``lon_deg``, ``diameter_km`` (N,) and
         ``group`` (N,) the unified row id of each object (None for CSV files).
     """
+    import numpy as np
+
     from pipeline.catalogue.build import read_source
 
     path = Path(spec)
@@ -147,6 +145,8 @@ def load_positions(spec: str, *, catalogue=None) -> dict:
 
 def match_pairs(src: dict, ref: dict, *, how: str = "auto", max_sep: float = 0.5):
     """Index pairs (i_src, i_ref) of the same craters in two loaded catalogues."""
+    import numpy as np
+
     from pipeline.geometry.selenography import latlon_to_xyz
     from pipeline.science.transform import crossmatch
 
@@ -172,6 +172,9 @@ def run_transform(src: dict, ref: dict, *, how="auto", max_sep=0.5, sigma_frac=0
                   robust="huber", degrees=(2, 3), criterion="bic", folds=5, seed=0,
                   min_pairs=30):
     """Match, fit and compare; return (report dict, list of ModelResult, pairs)."""
+    import numpy as np
+
+    from pipeline.core.config import R_MOON_KM
     from pipeline.geometry.selenography import latlon_to_xyz
     from pipeline.science.transform import compare_models, prior_weights
 
@@ -255,7 +258,11 @@ def format_report(report: dict) -> str:
 
 def write_transformed(path: Path, src: dict, fit, model_name: str, in_fit) -> int:
     """Write the source catalogue in the reference system (CSV, atomically)."""
+    import numpy as np
+
+    from pipeline.core.config import R_MOON_KM
     from pipeline.geometry.selenography import latlon_to_xyz, xyz_to_latlon
+    from pipeline.io.atomic import atomic_write
 
     y = latlon_to_xyz(src["lat_deg"], src["lon_deg"])
     x = fit.apply(y)
@@ -277,6 +284,8 @@ def write_transformed(path: Path, src: dict, fit, model_name: str, in_fit) -> in
 
 def main(args) -> int:
     """Run ``catalogue transform``; return 0."""
+    import numpy as np
+
     from pipeline.catalogue.catalogue import load_catalogue
 
     try:

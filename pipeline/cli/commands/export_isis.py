@@ -17,8 +17,6 @@ import argparse
 import csv
 from pathlib import Path
 
-import numpy as np
-
 from pipeline.cli.commands._paths import output_file
 from pipeline.core.errors import InputError
 from pipeline.run.run_folders import checked_input, image_dirs, read_json, resect_dir
@@ -67,6 +65,8 @@ def collect_points(image_dirs: list[Path], *, scan: bool = False):
         Image ids left out, and why.
     catalogue_path : Path
     """
+    import numpy as np
+
     from pipeline.catalogue.catalogue import load_catalogue
     from pipeline.geometry.camera import camera_from_sidecar
     from pipeline.io.isis_cnet import ControlPoint, Measure

@@ -1,11 +1,12 @@
 """``selenofix heights --lat --lon``: the seed's HeightsComparison for one point (eq. 10-12).
 
-Selects the catalogue objects in a sphere or an ME-axis-aligned cube of radius r (units of
-R = ``R_MOON_KM``) around the point, interpolates their heights to the point by inverse distance
-weighting with the power p chosen by leave-one-out RMS (or given), compares with the DEM height
-there and prints the seed's Table 2 columns: P (the power), RMS (leave-one-out), H_N (the
-catalogue estimate), H (the DEM), delta = H - H_N and sigma (the weighted spread of the
-reference heights). ``--out`` writes the selection as CSV.
+Selects the catalogue objects in a sphere or an ME-axis-aligned cube of radius r (``--radius``
+in km, or in ``--unit R``; by default the seed's r = 0.05 R) around the point, interpolates
+their heights to the point by inverse distance weighting with the power p chosen by
+leave-one-out RMS (or given), compares with the DEM height there and prints the seed's Table 2
+columns: P (the power), RMS (leave-one-out), H_N (the catalogue estimate), H (the DEM),
+delta = H - H_N and sigma (the weighted spread of the reference heights).
+``--out`` writes the selection as CSV.
 """
 
 from __future__ import annotations
@@ -15,13 +16,17 @@ import json
 import math
 import sys
 from pathlib import Path
-
-import numpy as np
+from typing import TYPE_CHECKING
 
 from pipeline.cli.commands._paths import output_file
-from pipeline.core.config import DEFAULT_DEM, R_MOON_KM
+from pipeline.cli.commands._radius import add_radius_arguments, radius_km
 from pipeline.core.errors import InputError
-from pipeline.io.atomic import atomic_write
+
+if TYPE_CHECKING:
+    import numpy as np
+
+#: The selection radius when ``--radius`` is not given: the seed's r = 0.05 R.
+DEFAULT_RADIUS_R = 0.05
 
 
 def register(add) -> None:
@@ -30,9 +35,8 @@ def register(add) -> None:
             "compared with the DEM (the seed's HeightsComparison)")
     p.add_argument("--lat", type=float, required=True, help="latitude, deg (planetocentric)")
     p.add_argument("--lon", type=float, required=True, help="east longitude, deg")
-    p.add_argument("--radius", type=float, default=0.05,
-                   help="selection radius (sphere) or half-side (cube) in units of R = "
-                   f"{R_MOON_KM} km (default %(default)s = 87 km)")
+    add_radius_arguments(p, required=False,
+                         default_text=f"; default the seed's {DEFAULT_RADIUS_R} R")
     p.add_argument("--shape", choices=("sphere", "cube"), default="sphere")
     p.add_argument("--p", dest="power", default="auto",
                    help="IDW power, or 'auto' to choose it by leave-one-out RMS (default)")
@@ -68,6 +72,10 @@ def _p_grid(text: str) -> np.ndarray:
 
 
 def _write_selection(path: Path, cat, res: dict) -> None:
+    import numpy as np
+
+    from pipeline.io.atomic import atomic_write
+
     sel = res["selection"]
     cols = [c for c in ("id", "name", "source", "lat_deg", "lon_deg", "diameter_km", "xi",
                         "eta", "zeta", "octant") if c in cat.table.column_names]
@@ -84,6 +92,7 @@ def _write_selection(path: Path, cat, res: dict) -> None:
 def main(args) -> int:
     """Run ``heights``; return 0."""
     from pipeline.catalogue.catalogue import load_catalogue
+    from pipeline.core.config import DEFAULT_DEM, R_MOON_KM
     from pipeline.geometry.dem import open_dem
     from pipeline.science.heights_comparison import SelectionTooLarge, heights_comparison
 
@@ -99,8 +108,14 @@ def main(args) -> int:
     if abs(lon) > args.lon_limit or abs(lat) > args.lat_limit:
         raise InputError(None, f"the point {lat}, {lon} is outside the limits "
                          f"|lat| <= {args.lat_limit}, |lon| <= {args.lon_limit}")
-    if not args.radius > 0:
-        raise InputError(None, f"--radius must be > 0, got {args.radius}")
+    if args.radius is None:
+        radius, unit = DEFAULT_RADIUS_R, "R"
+    else:
+        radius, unit = args.radius, args.unit
+    if not radius > 0:
+        raise InputError(None, f"--radius must be > 0, got {radius}")
+    r_km = radius_km(radius, unit)
+    radius_r = radius if unit == "R" else r_km / R_MOON_KM
     power = args.power
     if power != "auto":
         try:
@@ -114,10 +129,10 @@ def main(args) -> int:
     dem_path = Path(args.dem) if args.dem else DEFAULT_DEM
     dem = open_dem(dem_path)
     try:
-        res = heights_comparison(lat, lon, cat, dem, radius_r=args.radius, shape=args.shape,
+        res = heights_comparison(lat, lon, cat, dem, radius_r=radius_r, shape=args.shape,
                                  power=power, p_grid=grid, min_ref=args.min_ref)
     except SelectionTooLarge as exc:
-        raise InputError(None, f"--radius {args.radius:g}: {exc}") from None
+        raise InputError(None, f"--radius {radius:g} {unit}: {exc}") from None
     if args.out:
         _write_selection(Path(args.out), cat, res)
     if args.format == "json":
@@ -129,7 +144,7 @@ def main(args) -> int:
         print()
         return 0
     print(f"point {lat:.4f}, {lon:.4f} (octant {res['octant']}): {res['n_ref']} catalogue "
-          f"objects in a {res['shape']} of {args.radius} R ({args.radius * R_MOON_KM:.1f} km); "
+          f"objects in a {res['shape']} of {r_km:.1f} km ({r_km / R_MOON_KM:.4g} R); "
           f"DEM {dem_path.name}")
     print(f"{'P':>6}{'RMS':>9}{'H_N':>9}{'H':>9}{'delta':>9}{'sigma':>9}   (km; P = IDW power"
           f"{', chosen by leave-one-out' if args.power == 'auto' else ''})")

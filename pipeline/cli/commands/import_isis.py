@@ -15,8 +15,6 @@ import argparse
 import math
 from pathlib import Path
 
-import numpy as np
-
 from pipeline.cli.commands._paths import output_file
 from pipeline.core.errors import InputError
 
@@ -57,6 +55,7 @@ def perturb_pose(pose, *, distance_km: float, angle_deg: float, seed: int):
     -------
     Pose
     """
+    import numpy as np
     from scipy.spatial.transform import Rotation
 
     from pipeline.geometry.camera import Pose
@@ -198,6 +197,8 @@ def _main_linescan(args: argparse.Namespace) -> int:
     model itself and the stand-in's residual are kept in ``source.linescan``.
     """
     from types import SimpleNamespace
+
+    import numpy as np
 
     from pipeline.io.imageio import read_image, write_tiff
     from pipeline.io.isis import isis_time_string, read_label, read_linescan_camera

@@ -14,9 +14,6 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import numpy as np
-
-from pipeline.core.config import R_MOON_KM
 from pipeline.core.errors import InputError
 from pipeline.run.run_folders import checked_input, image_dirs, read_json, resect_dir
 
@@ -34,7 +31,7 @@ def register(add) -> None:
     p.add_argument("--dem", type=Path, default=None,
                    help="DEM for the heights (default: the run's, dem.path of its config)")
     p.add_argument("--sphere", action="store_true",
-                   help=f"the {R_MOON_KM} km sphere instead of a DEM")
+                   help="the Moon's sphere (body.radius_km) instead of a DEM")
     p.set_defaults(func=main)
 
 
@@ -59,6 +56,9 @@ def ortho_of(image_dir: Path, *, cell_m: float | None = None, dem: Path | None =
         ``(ortho float32 (rows, cols), grid, tags dict)``; a string (why not) for an image
         that is not fixed.
     """
+    import numpy as np
+
+    from pipeline.core.config import R_MOON_KM
     from pipeline.geometry.camera import Pose, camera_from_sidecar
     from pipeline.geometry.dem import open_dem
     from pipeline.geometry.ortho import map_grid_for, orthorectify
@@ -107,6 +107,7 @@ def ortho_of(image_dir: Path, *, cell_m: float | None = None, dem: Path | None =
 
 def main(args: argparse.Namespace) -> int:
     """Run ``ortho``; returns the exit status."""
+    import numpy as np
     from rasterio.transform import Affine
 
     from pipeline.geometry.ortho import crs_of

@@ -5,13 +5,37 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from pipeline.cli.commands._paths import output_folder
 from pipeline.core.errors import InputError
-from pipeline.io.inputs import expand_inputs
-from pipeline.run.registry import STAGE_ORDER, load_settings, missing_stages
-from pipeline.run.runner import ImageResult, run_image
+
+if TYPE_CHECKING:
+    from pipeline.run.runner import ImageResult
+
+#: Where ``run`` and ``batch`` write when ``--out`` is not given.
+DEFAULT_OUT = "runs"
+
+
+class _StageNames(Sequence):
+    """The stage names of :data:`pipeline.run.registry.STAGE_ORDER`, read when first used.
+
+    ``--from`` and ``--to`` check their value against it; the registry (and the configuration
+    it reads) is imported only then, not for ``selenofix --help``.
+    """
+
+    def _names(self) -> tuple[str, ...]:
+        from pipeline.run.registry import STAGE_ORDER
+
+        return STAGE_ORDER
+
+    def __getitem__(self, i):
+        return self._names()[i]
+
+    def __len__(self) -> int:
+        return len(self._names())
 
 
 def register(add) -> None:
@@ -21,11 +45,10 @@ def register(add) -> None:
                    help="image files, directories of images, or .txt lists of images")
     p.add_argument("--meta", help="the sidecar (default: IMAGE.json beside the image)")
     add_config_arguments(p)
-    p.add_argument("--out", default="runs", type=output_folder,
-                   help="output folder (default: runs)")
-    p.add_argument("--from", dest="from_stage", choices=STAGE_ORDER, metavar="STAGE",
+    add_out_argument(p)
+    p.add_argument("--from", dest="from_stage", choices=_StageNames(), metavar="STAGE",
                    help="start at STAGE; the earlier stages must already be computed")
-    p.add_argument("--to", dest="to_stage", choices=STAGE_ORDER, metavar="STAGE",
+    p.add_argument("--to", dest="to_stage", choices=_StageNames(), metavar="STAGE",
                    help="stop after STAGE (inclusive)")
     p.add_argument("--force", action="store_true", help="recompute the selected stages")
     p.add_argument("--quiet", action="store_true", help="print only the summary line")
@@ -41,7 +64,17 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
                    metavar="SECTION.KEY=VALUE", help="override one setting (repeatable; wins)")
 
 
+def add_out_argument(p: argparse.ArgumentParser) -> None:
+    """The ``--out`` option of the commands that write image results (``run``, ``batch``)."""
+    p.add_argument("--out", default=DEFAULT_OUT, type=output_folder, metavar="DIR",
+                   help=f"output folder (default: {DEFAULT_OUT})")
+
+
 def main(args: argparse.Namespace) -> int:
+    from pipeline.io.inputs import expand_inputs
+    from pipeline.run.registry import load_settings, missing_stages
+    from pipeline.run.runner import run_image
+
     settings = load_settings(args.config, args.overrides)
     images = expand_inputs(args.images, unpack_dir=Path(args.out) / ".inputs")
     if args.meta and len(images) != 1:

@@ -5,14 +5,15 @@ from __future__ import annotations
 import json
 import sys
 
-import yaml
-
+from pipeline.cli.commands._lazy import help_epilog
 from pipeline.cli.commands._paths import output_folder
 from pipeline.core.errors import InputError
 
 
 def _settings(pairs) -> dict:
     """``key=value`` pairs (values parsed as YAML scalars) -> dict."""
+    import yaml
+
     out = {}
     for pair in pairs or []:
         if "=" not in pair:
@@ -54,7 +55,7 @@ def register(add) -> None:
 
     q = add(("simulate", "suite"), help="render a reproducible suite of images defined in "
             "configs/suites.yaml")
-    q.add_argument("name", help="suite name (see configs/suites.yaml)")
+    q.add_argument("name", help="suite name (those of configs/suites.yaml: below)")
     q.add_argument("--n", type=int, default=8, help="number of images")
     q.add_argument("--seed", type=int, default=0)
     q.add_argument("--suites", default=None, metavar="FILE", help="suites YAML file")
@@ -62,6 +63,20 @@ def register(add) -> None:
                    help="override a SimConfig field of the suite")
     q.add_argument("--out", required=True, type=output_folder, help="output directory")
     q.set_defaults(func=main_suite)
+    help_epilog(q, _suites_text)
+
+
+def _suites_text() -> str:
+    """The suites of ``configs/suites.yaml``, one a line with the size of its images."""
+    from pipeline.simulate import simulate as sim
+
+    lines = ["suites (configs/suites.yaml; --suites FILE for others):"]
+    for name, suite in sim.load_suites()["suites"].items():
+        cfg = (suite.get("config") or {}) if isinstance(suite, dict) else {}
+        size = f"{cfg['width']} x {cfg['height']} px" if "width" in cfg and "height" in cfg \
+            else ""
+        lines.append(f"  {name:<18} {size}".rstrip())
+    return "\n".join(lines)
 
 
 def main_render(args) -> int:

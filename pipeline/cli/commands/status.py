@@ -1,23 +1,93 @@
-"""``selenofix status OUT/<image_id>``: each stage, its key, whether current, its timings."""
+"""``selenofix status OUT/<image_id> | OUT``: each stage, its key, whether current, its timings.
+
+Given an image's result folder, one row per stage; given a folder of results (the ``--out``
+of ``run`` or of ``batch``), one row per image: its fix status and how many of its stages
+are current.
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 
-from pipeline.run.status import image_status
+from pipeline.core.errors import InputError
 
 
 def register(add) -> None:
-    p = add("status", help="show each stage of an image's results: key, current or stale, time")
-    p.add_argument("image_dir", metavar="OUT/IMAGE_ID")
+    p = add("status", help="show each stage of an image's results (key, current or stale, "
+            "time), or one line per image of a folder of results")
+    p.add_argument("image_dir", metavar="OUT/IMAGE_ID|OUT")
     p.add_argument("--format", choices=("table", "json"), default="table")
     p.set_defaults(func=main)
 
 
+def image_folders(folder: Path) -> list[Path]:
+    """The image result folders (``run.json`` in them) directly under ``folder``, sorted."""
+    if not folder.is_dir():
+        raise InputError(folder, "no such folder")
+    found = sorted(d for d in folder.iterdir() if (d / "run.json").is_file())
+    if not found:
+        raise InputError(folder, "not a selenofix image result folder (no run.json) nor a "
+                                 "folder of them (the --out of selenofix run or batch)")
+    return found
+
+
 def main(args: argparse.Namespace) -> int:
-    rows = image_status(args.image_dir)
-    if args.format == "json":
+    folder = Path(args.image_dir)
+    if (folder / "run.json").is_file():
+        return _one_image(folder, args.format)
+    return _many_images(image_folders(folder), args.format)
+
+
+def _fix_status(image_dir: Path) -> str:
+    """``fixed`` or ``no_fix`` (its fix.json), ``partial`` (no fix.json: the run stopped
+    before resect), ``unreadable`` (a fix.json that cannot be read)."""
+    path = image_dir / "fix.json"
+    if not path.is_file():
+        return "partial"
+    try:
+        return str(json.loads(path.read_text(encoding="utf-8"))["status"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return "unreadable"
+
+
+def _many_images(dirs: list[Path], fmt: str) -> int:
+    from pipeline.run.status import image_status
+
+    rows = []
+    for d in dirs:
+        try:
+            stages = image_status(d)
+            problem = next((r["problem"] for r in stages if r.get("problem")), "")
+        except InputError as exc:
+            stages, problem = [], str(exc)
+        rows.append({"image_id": d.name, "folder": str(d), "status": _fix_status(d),
+                     "stages": len(stages),
+                     "current": sum(bool(r["current"]) for r in stages),
+                     "stale": sum(r["key"] is not None and not r["current"] for r in stages),
+                     "missing": sum(r["key"] is None for r in stages), "problem": problem})
+    if fmt == "json":
+        print(json.dumps(rows, indent=2))
+        return 0
+    width = max(8, *(len(r["image_id"]) for r in rows))
+    print(f"{'image_id':<{width}} {'status':<10} {'current':>7} {'stale':>5} {'missing':>7}")
+    for r in rows:
+        tail = f"  ({r['problem']})" if r["problem"] else ""
+        print(f"{r['image_id']:<{width}} {r['status']:<10} {r['current']:>7} {r['stale']:>5} "
+              f"{r['missing']:>7}{tail}")
+    counts: dict[str, int] = {}
+    for r in rows:
+        counts[r["status"]] = counts.get(r["status"], 0) + 1
+    print(f"{len(rows)} images: " + ", ".join(f"{n} {s}" for s, n in sorted(counts.items())))
+    return 0
+
+
+def _one_image(image_dir: Path, fmt: str) -> int:
+    from pipeline.run.status import image_status
+
+    rows = image_status(image_dir)
+    if fmt == "json":
         print(json.dumps(rows, indent=2))
         return 0
     print(f"{'stage':<9} {'key':<12} {'state':<8} {'outcome':<8} {'time_s':>8}  finished (UTC)")

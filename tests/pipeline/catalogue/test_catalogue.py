@@ -275,7 +275,7 @@ def test_cli_select_csv_and_json(tmp_path):
     buf = io.StringIO()
     with redirect_stdout(buf):
         rc = cli_main(["catalogue", "select", "--lat", "9.62", "--lon", "339.92", "--radius",
-                       "0.02", "--format", "json", "--min-diameter-km", "20"])
+                       "0.02", "--unit", "R", "--format", "json", "--min-diameter-km", "20"])
     out = json.loads(buf.getvalue())
     assert rc == 0 and out["count"] == len(out["rows"]) >= 1
     assert all(r["diameter_km"] >= 20 and r["distance_km"] <= 0.02 * 1737.4 for r in out["rows"])

@@ -145,7 +145,7 @@ def test_cli_heights_real_point(tmp_path, capsys):
     from pipeline.cli.main import main
 
     out = tmp_path / "sel.csv"
-    assert main(["heights", "--lat", "36.0", "--lon", "103.0", "--radius", "0.02",
+    assert main(["heights", "--lat", "36.0", "--lon", "103.0", "--radius", "0.02", "--unit", "R",
                  "--out", str(out), "--format", "json"]) == 0
     res = json.loads(capsys.readouterr().out)
     assert res["n_ref"] >= 10 and res["octant"] == 2
