@@ -29,6 +29,7 @@ Differences from the frame cameras (:mod:`pipeline.geometry.camera`): there is n
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -155,15 +156,22 @@ def slerp_matrices(t_rec, quaternions, t) -> np.ndarray:
     """
     tr = np.asarray(t_rec, dtype=float).reshape(-1)
     q = np.asarray(quaternions, dtype=float).reshape(tr.size, 4)
-    t = _times(t)
+    return _slerp(tr, *_slerp_tables(q), _times(t))
+
+
+def _slerp_tables(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Record matrices (N, 3, 3) and the rotation vector of each interval (N - 1, 3)."""
     rots = Rotation.from_quat(q[:, [1, 2, 3, 0]])
-    mats = rots.as_matrix()
+    steps = (rots[1:] * rots[:-1].inv()).as_rotvec() if len(rots) > 1 else np.zeros((0, 3))
+    return rots.as_matrix(), steps
+
+
+def _slerp(tr, mats, steps, t) -> np.ndarray:
     if tr.size == 1:
         return np.broadcast_to(mats[0], (t.size, 3, 3)).copy()
-    step = (rots[1:] * rots[:-1].inv()).as_rotvec()  # (N - 1, 3), one per interval
     i = _interval(tr, t)
     w = (t - tr[i]) / (tr[i + 1] - tr[i])
-    return _rodrigues(w[:, None] * step[i]) @ mats[i]
+    return _rodrigues(w[:, None] * steps[i]) @ mats[i]
 
 
 def _rodrigues(rotvec: np.ndarray) -> np.ndarray:
@@ -301,9 +309,13 @@ class RotationCache:
         """First and last record time, s."""
         return float(self.et[0]), float(self.et[-1])
 
+    @cached_property
+    def _tables(self) -> tuple[np.ndarray, np.ndarray]:
+        return _slerp_tables(self.quaternions)
+
     def at(self, et, *, epoch: float = 0.0) -> np.ndarray:
         """Matrices frame-from-J2000 at the times ``epoch + et`` (M,), shape (M, 3, 3)."""
-        return self.constant @ slerp_matrices(self.et - epoch, self.quaternions, et)
+        return self.constant @ _slerp(self.et - epoch, *self._tables, _times(et))
 
 
 @dataclass(frozen=True)
@@ -531,6 +543,15 @@ class LineScanCamera:
         a crop or reduction; identity by default).
     name : str, optional
         The instrument, for messages.
+    position_correction_km : array_like, shape (K + 1, 3), optional
+        Polynomial added to the camera centre (MOON_ME, km): ``sum_k c_k tau^k`` with
+        ``tau = (dt - correction_mid_s) / correction_half_s`` (-1..1 over the image).
+    attitude_correction_rad : array_like, shape (K + 1, 3), optional
+        Polynomial rotation vector (instrument axes, rad) applied after the pointing:
+        ``inst_from_me = Rod(sum_k a_k tau^k) @ inst_from_me``.
+    correction_mid_s, correction_half_s : float, optional
+        The polynomials' time origin and scale after ``et_start``, s (default the image's
+        middle line and half its duration).
     """
 
     width: int
@@ -544,6 +565,10 @@ class LineScanCamera:
     sun: PositionCache | None = None
     alpha: tuple[float, float, float, float] = (0.0, 1.0, 0.0, 1.0)
     name: str = "line scan"
+    position_correction_km: np.ndarray | None = None
+    attitude_correction_rad: np.ndarray | None = None
+    correction_mid_s: float | None = None
+    correction_half_s: float | None = None
 
     def __post_init__(self):
         if int(self.width) != self.width or int(self.height) != self.height or \
@@ -553,6 +578,29 @@ class LineScanCamera:
             raise ValueError("line_rate_s must be positive")
         object.__setattr__(self, "width", int(self.width))
         object.__setattr__(self, "height", int(self.height))
+        for name in ("position_correction_km", "attitude_correction_rad"):
+            value = getattr(self, name)
+            if value is not None:
+                arr = np.array(value, dtype=float).reshape(-1, 3)
+                arr.setflags(write=False)
+                object.__setattr__(self, name, arr)
+        if self.correction_mid_s is None:
+            object.__setattr__(self, "correction_mid_s",
+                               float(self.dt_of_line([0.5 * self.height])[0]))
+        if self.correction_half_s is None:
+            half = 0.5 * abs(float(np.diff(self.dt_of_line([0.0, self.height]))[0]))
+            object.__setattr__(self, "correction_half_s", half if half > 0 else 1.0)
+
+    def with_corrections(self, position_km=None, attitude_rad=None) -> LineScanCamera:
+        """This camera with the polynomial corrections replaced (see the class parameters)."""
+        from dataclasses import replace
+
+        return replace(self, position_correction_km=position_km,
+                       attitude_correction_rad=attitude_rad)
+
+    def correction_time(self, dt) -> np.ndarray:
+        """``tau`` of times ``dt`` after ``et_start``: -1..1 over the image, shape (N,)."""
+        return (_times(dt) - self.correction_mid_s) / self.correction_half_s
 
     # -- time ----------------------------------------------------------------------------
     def et_of_line(self, v) -> np.ndarray:
@@ -591,6 +639,15 @@ class LineScanCamera:
         me = self.body.at(dt, epoch=e)
         c = np.einsum("nij,nj->ni", me, self.position.at(dt, epoch=e))
         inst = self.pointing.at(dt, epoch=e) @ np.transpose(me, (0, 2, 1))
+        if self.position_correction_km is not None or self.attitude_correction_rad is not None:
+            tau = self.correction_time(dt)
+            if self.position_correction_km is not None:
+                k = self.position_correction_km.shape[0]
+                c = c + (tau[:, None] ** np.arange(k)) @ self.position_correction_km
+            if self.attitude_correction_rad is not None:
+                k = self.attitude_correction_rad.shape[0]
+                rot = _rodrigues((tau[:, None] ** np.arange(k)) @ self.attitude_correction_rad)
+                inst = rot @ inst
         return c, inst
 
     def sun_me(self, dt) -> np.ndarray:
@@ -691,7 +748,8 @@ class LineScanCamera:
         return min(lo, 0.0), max(hi, float(self.height))
 
     def ground_to_image(self, X_world, *, tol_px: float = 1e-9, n_grid: int = 33,
-                        max_iter: int = 100) -> tuple[np.ndarray, np.ndarray]:
+                        max_iter: int = 100,
+                        lines_hint=None) -> tuple[np.ndarray, np.ndarray]:
         """Pixels of MOON_ME points: the line where each point crosses the detector line.
 
         The detector-line offset ``g(v)`` of a point's image is nearly linear in the line
@@ -710,6 +768,9 @@ class LineScanCamera:
         n_grid : int, optional
             Lines sampled to bracket the root where the secant steps fail.
         max_iter : int, optional
+        lines_hint : array_like, shape (N,), optional
+            Lines near the answers (e.g. of a nearby camera): the secant steps start one line
+            either side of them instead of at the quarter lines.
 
         Returns
         -------
@@ -725,7 +786,7 @@ class LineScanCamera:
         if n == 0:
             return uv, ok
         lo, hi = self.search_lines()
-        v, conv = self._secant_lines(X, lo, hi, tol_px=tol_px)
+        v, conv = self._secant_lines(X, lo, hi, tol_px=tol_px, hint=lines_hint)
         rest = np.nonzero(~conv)[0]
         if rest.size:
             v[rest], conv[rest] = self._bracketed_lines(X[rest], lo, hi, tol_px=tol_px,
@@ -738,7 +799,7 @@ class LineScanCamera:
         ok[idx[good]] = True
         return uv, ok
 
-    def _secant_lines(self, X, lo, hi, *, tol_px, max_iter: int = 12):
+    def _secant_lines(self, X, lo, hi, *, tol_px, max_iter: int = 12, hint=None):
         """Secant iteration on g(v) from two lines; (lines (N,), converged (N,))."""
         n = X.shape[0]
         v = np.full(n, np.nan)
@@ -746,6 +807,13 @@ class LineScanCamera:
         act = np.arange(n)
         v0 = np.full(n, lo + 0.25 * (hi - lo))
         v1 = np.full(n, lo + 0.75 * (hi - lo))
+        if hint is not None:
+            h = np.asarray(hint, dtype=float).reshape(-1)
+            good = np.isfinite(h)
+            v0[good] = np.clip(h[good] - 1.0, lo, hi)
+            v1[good] = np.clip(h[good] + 1.0, lo, hi)
+            same = v0 == v1
+            v1[same] = np.where(v0[same] > lo, v0[same] - 1.0, v0[same] + 1.0)
         g0 = self._line_residual(v0, X)[0]
         g1 = self._line_residual(v1, X)[0]
         for _ in range(max_iter):
