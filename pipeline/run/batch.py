@@ -16,6 +16,7 @@ import contextlib
 import hashlib
 import json
 import multiprocessing
+import os
 import time
 import traceback
 from collections.abc import Iterator, Sequence
@@ -192,6 +193,20 @@ def process_image(image: str, out: str, config_files: Sequence[str],
     return row
 
 
+def _die_with_driver(driver_pid: int, period_s: float = 0.5) -> None:
+    """Initializer of a local worker: a daemon thread ends the worker (``os._exit``) once its
+    driver is gone, so a batch killed with SIGKILL leaves no worker computing on (the worker
+    is re-parented then, and its parent's pid changes)."""
+    import threading
+
+    def watch() -> None:
+        while os.getppid() == driver_pid:
+            time.sleep(period_s)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="die-with-driver", daemon=True).start()
+
+
 @contextlib.contextmanager
 def make_executor(jobs: int, dask: str | None) -> Iterator[cf.Executor]:
     """The executor for a batch: a process pool, or a Dask cluster's executor.
@@ -206,7 +221,9 @@ def make_executor(jobs: int, dask: str | None) -> Iterator[cf.Executor]:
     """
     if dask is None:
         with cf.ProcessPoolExecutor(max_workers=max(1, jobs),
-                                    mp_context=multiprocessing.get_context("spawn")) as pool:
+                                    mp_context=multiprocessing.get_context("spawn"),
+                                    initializer=_die_with_driver,
+                                    initargs=(os.getpid(),)) as pool:
             yield pool
         return
     from distributed import Client, LocalCluster
