@@ -47,6 +47,7 @@ detect:
   vote_min_diameter_px: 16.0   # smallest crater diameter, px, for gradient-voting candidates
   vote_threshold: 0.5          # lowest vote score of a vote candidate (.inf: off)
   sun_azimuth: auto            # the Sun in the image: prior (pose) | image (from the craters) | auto (image when correct has none)
+  method: classic              # classic (templates and rim fit under the Sun) | learned (the network of docs/detector-model.md: no Sun needed; min_diameter_px, max_diameter_fraction apply)
 
 identify:
   mode: auto                         # auto | tracking | lost

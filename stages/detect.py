@@ -63,6 +63,7 @@ class DetectConfig:
     vote_min_diameter_px: float = DetectOptions.vote_min_diameter_px
     vote_threshold: float = DetectOptions.vote_threshold
     sun_azimuth: Literal["auto", "prior", "image"] = "auto"
+    method: Literal["classic", "learned"] = "classic"
 
     #: the interval each number must lie in (pipeline.core.config: checked when loaded)
     RANGES: ClassVar[dict[str, str]] = {
@@ -128,7 +129,7 @@ class Detect(Stage):
             # prior's rays go anywhere; else per crater from the prior pose)
             gsd = meta.get("gsd_km") if meta.get("attitude_known") is False else None
             view = {"image": img, "mask": valid, "H": None, "tilt_deg": None, "gsd_km": gsd}
-            if el is not None and math.isfinite(el) and el > 0:
+            if cfg.method == "classic" and el is not None and math.isfinite(el) and el > 0:
                 az, azs, scores = estimate_sun_azimuth(np.where(valid, img, np.nan),
                                                        sun_elevation_deg=el, mask=valid)
                 sun_info.update(sun_azimuth_scores=[round(float(x), 4) for x in scores],
@@ -141,6 +142,8 @@ class Detect(Stage):
                                     f"for craters of {cfg.min_diameter_px:g} px and more")
         elif not valid.any():
             craters = Craters.empty(_no_valid_pixel(meta))
+        elif cfg.method == "learned":  # (the network needs no Sun)
+            craters = _learned_craters(view, cfg, img.shape)
         elif az is None or el is None or not math.isfinite(az):
             craters = Craters.empty("the Sun's direction in the image is unknown (prior pose)")
         elif el <= 0:
@@ -177,6 +180,18 @@ class Detect(Stage):
         ctx.log.info("%s: %d craters detected in %.2f s", ctx.image_id, len(rows["u_px"]),
                      t_detect)
         return None
+
+
+def _learned_craters(view: dict, cfg: DetectConfig, shape) -> Craters:
+    """``method: learned``: :func:`pipeline.detect.learned.detect_craters_learned` on the
+    detection view, over the classic detector's diameter range (its pyramid levels follow)."""
+    from pipeline.detect.learned import detect_craters_learned
+
+    img, m = view["image"], view["mask"]
+    return detect_craters_learned(np.where(m, img, np.nan), mask=m,
+                                  min_diameter_px=cfg.min_diameter_px,
+                                  max_diameter_px=cfg.max_diameter_fraction * min(shape),
+                                  gsd_km=view["gsd_km"])
 
 
 def _no_valid_pixel(meta: dict) -> str:

@@ -234,7 +234,9 @@ def sample_view(kind: str, role: str, index: int, *, seed: int, size_px: int,
                               image_id=f"{kind}-{role}-{index:04d}")
         else:
             cfg = sim.SimConfig(width=size_px, height=size_px, fov_deg=20.0, **WAC_SIM)
-            gsd = float(np.exp(rng.uniform(np.log(1.4), np.log(3.5))))
+            # (a validation view must fit in its box whole: 1.4-2.2 km/px)
+            hi = 2.2 if role == "validate" else 3.5
+            gsd = float(np.exp(rng.uniform(np.log(1.4), np.log(hi))))
             scene = sim.Scene(lat, lon, sim.altitude_for_gsd(gsd, cfg),
                               off_nadir_deg=float(rng.uniform(0, 10)),
                               look_azimuth_deg=float(rng.uniform(0, 360)),
