@@ -64,7 +64,7 @@ def _commands(parser, path=()):
 def test_every_command_help_prints(capsys):
     """Each sub-command's ``--help`` (whose text may come from the library when shown)."""
     leaves = list(_commands(build_parser()))
-    assert ("catalogue", "select") in leaves and ("simulate", "suite") in leaves
+    assert ("sidecar",) in leaves and ("catalogue", "select") in leaves
     for words in leaves:
         with pytest.raises(SystemExit) as exc:
             cli([*words, "--help"])
