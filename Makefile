@@ -51,6 +51,12 @@ train-detector: $(STAMP)
 	$(BIN)/python -m pip install --quiet -e ".[train]"
 	$(BIN)/python scripts/train_detector.py $(TRAIN_ARGS)
 
+# mutation testing of the core, each module against its own tests, in build/mutate/ (about
+# 40 min on 2 cores; not part of make test): docs/testing.md. MUTATE_ARGS='--only camera'
+.PHONY: mutate
+mutate: $(STAMP_TEST)
+	nice -n 19 $(BIN)/python scripts/mutate.py $(MUTATE_ARGS)
+
 lint: $(STAMP_TEST)
 	$(BIN)/ruff check .
 
