@@ -155,12 +155,12 @@ def _as_shown(path: Path, src) -> np.ma.MaskedArray:
     if src.count == 1 and interp[0] == ColorInterp.palette:
         index = src.read(1, masked=True)
         table = src.colormap(1)
-        size = max(max(table) + 1, int(index.max(initial=0)) + 1)
+        data = index.filled(0)
+        size = max(max(table) + 1, int(data.max()) + 1)  # past the table: alpha 0, nodata
         rgba = np.zeros((size, 4), float)
         for k, colour in table.items():
             rgba[k] = colour
         grey = rgba[:, :3] @ np.array(LUMA_WEIGHTS)
-        data = index.filled(0)
         return np.ma.masked_array(grey[data], mask=np.ma.getmaskarray(index)
                                   | (rgba[data, 3] == 0))
     if src.count == 1:
