@@ -24,7 +24,8 @@ for equal steps), with ``orbit_sigma_km`` as the process noise (gravity anomalie
 times' error). Frames more than ``orbit_max_gap_s`` apart are not chained.
 
 The solver is :func:`scipy.optimize.least_squares` (trust region reflective) with the
-Jacobian's sparsity given (finite differences in column groups) and a robust loss; the
+Jacobian's sparsity given (each frame's rows differenced on its own parameters) and a robust
+loss on the image residuals (Huber's, as pseudo-residuals: the priors stay quadratic); the
 covariance of the poses is the inverse of the normal matrix ``J^T J`` (sparse LU), scaled by
 the a-posteriori variance factor ``chi2 / dof`` when that is above 1, as in stage ``resect``.
 """
@@ -147,8 +148,9 @@ class BlockOptions:
     orbit_sigma_km: float = 0.01         # its process noise per second difference, km
     orbit_max_gap_s: float = 120.0       # frames further apart in time are not chained
     gm_km3_s2: float = GM_MOON_KM3_S2
-    loss: str = "huber"                  # scipy least_squares loss on whitened residuals
-    f_scale: float = 3.0                 # ... its inlier scale, sigmas
+    loss: str = "huber"                  # "huber" or "linear", on the image residuals only
+    f_scale: float = 3.0                 # Huber's inlier scale, sigmas (the priors and the
+    #                                      orbit stay quadratic: they are not outliers)
     max_nfev: int = 100
     covariance: str = "sparse"           # "sparse" (LU of J^T J) or "dense" (pinv; tests)
     jacobian: str = "frames"             # "frames" (each frame differenced on its own
@@ -498,14 +500,19 @@ def adjust_block(frames, craters: CraterTable, *, ties: TieSet | None = None,
                if len(triples) else np.zeros((0, 3)))
         return poses, w, tie_X, cr_res, tie_res, orb, Cs
 
+    if opt.loss not in ("huber", "linear"):
+        raise ValueError(f"loss must be 'huber' or 'linear', got {opt.loss!r}")
+    k_rob = float(opt.f_scale) if opt.loss == "huber" else np.inf
+
     def residuals(p):
         poses, w, tie_X, cr_res, tie_res, orb, Cs = parts(p)
-        out = [(r / f.sigma_px[:, None]).ravel() for r, f in zip(cr_res, frames, strict=True)]
+        out = [_huber(r / f.sigma_px[:, None], k_rob).ravel()
+               for r, f in zip(cr_res, frames, strict=True)]
         out.append(w.ravel())
         if n_reg:
             out.append(p[o_reg:o_tie])
         if T:
-            out.append((tie_res / t_sig[:, None]).ravel())
+            out.append(_huber(tie_res / t_sig[:, None], k_rob).ravel())
             out.append(np.einsum("tj,tj->t", tie_X - X0t, up_t) / ties.sigma_h_km)
         out.append(orb.ravel() / opt.orbit_sigma_km)
         if n_base:
@@ -607,24 +614,28 @@ def adjust_block(frames, craters: CraterTable, *, ties: TieSet | None = None,
         from scipy.sparse import coo_matrix
 
         v = np.concatenate(vv)
+        rows_all = np.concatenate(rr)
+        if np.isfinite(k_rob):
+            _, _, _, cr_res, tie_res, _, _ = parts(p)
+            z = np.zeros(n_res)
+            for i, f in enumerate(frames):
+                z[row_cr[i]:row_cr[i + 1]] = (cr_res[i] / f.sigma_px[:, None]).ravel()
+            if T:
+                z[r_tie:r_h] = (tie_res / t_sig[:, None]).ravel()
+            v = v * _huber_slope(z, k_rob)[rows_all]
         v[~np.isfinite(v)] = 0.0
-        return coo_matrix((v, (np.concatenate(rr), np.concatenate(cc))),
+        return coo_matrix((v, (rows_all, np.concatenate(cc))),
                           shape=(n_res, n_par)).tocsr()
 
     if opt.jacobian == "numeric":
         jac_kw = {"jac_sparsity": _sparsity(frames, M, n_reg, ties, triples, n_base)}
     else:
         jac_kw = {"jac": jacobian}
-    # least squares first (from the single-frame poses the robust path is slow), then the
-    # robust loss from there: with no residual over f_scale it stops at once
     # (lsmr's default tolerances leave the steps inexact enough to double the iterations)
-    solver = {"method": "trf", "x_scale": "jac", "ftol": 1e-7, "max_nfev": opt.max_nfev,
-              "tr_options": {"atol": 1e-10, "btol": 1e-10}, **jac_kw}
-    res = least_squares(residuals, np.zeros(n_par), **solver)
+    res = least_squares(residuals, np.zeros(n_par), method="trf", x_scale="jac", ftol=1e-7,
+                        max_nfev=opt.max_nfev, tr_options={"atol": 1e-10, "btol": 1e-10},
+                        **jac_kw)
     nfev = res.nfev
-    if opt.loss != "linear":
-        res = least_squares(residuals, res.x, loss=opt.loss, f_scale=opt.f_scale, **solver)
-        nfev += res.nfev
     chi2 = float(res.fun @ res.fun)
     dof = max(len(res.fun) - n_par, 1)
     s2 = chi2 / dof
@@ -651,6 +662,21 @@ def adjust_block(frames, craters: CraterTable, *, ties: TieSet | None = None,
                     crater_residual_px=cr_res, tie_residual_px=tie_res,
                     orbit_residual_km=orb, rms_px=rms, n_shared=int(np.sum(seen > 1)),
                     success=bool(res.success), nfev=int(nfev))
+
+
+def _huber(z, k: float) -> np.ndarray:
+    """Huber's pseudo-residual: ``z`` within ``k``, ``sign(z) sqrt(2 k |z| - k^2)`` beyond
+    (its square is twice Huber's loss, so least squares on it is the robust fit)."""
+    if not np.isfinite(k):
+        return z
+    a = np.abs(z)
+    return np.where(a <= k, z, np.sign(z) * np.sqrt(np.maximum(2 * k * a - k * k, 0.0)))
+
+
+def _huber_slope(z, k: float) -> np.ndarray:
+    """The derivative of :func:`_huber` at ``z``."""
+    a = np.abs(z)
+    return np.where(a <= k, 1.0, k / np.sqrt(np.maximum(2 * k * a - k * k, 1e-300)))
 
 
 def _inverse_columns(J, cols, *, dense: bool) -> np.ndarray:

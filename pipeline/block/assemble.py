@@ -60,7 +60,7 @@ class BlockOutcome:
 
     def record_row(self, record_index: int) -> int | None:
         """The block fit's row of a record, None when it is not in the block."""
-        if record_index not in self.usable or self.result is None:
+        if record_index not in self.usable or self.result is None or self.result.fit is None:
             return None
         return self.result.row_of(self.usable.index(record_index))
 

@@ -9,7 +9,12 @@ tests, each at ``alpha``:
   frame ``k`` (craters and orbit only) puts its two nearest frames in time where it puts
   them, and free fall from those two predicts where ``k`` was (:func:`predict_on_orbit`);
   ``k``'s own single-frame fix must agree under the two covariances summed (chi2, 3 dof).
-  The frame with the largest statistic is isolated first, then the test runs again;
+  The frame with the largest statistic is isolated first, then the test runs again.
+  Any two frames lie on some free-fall arc, so of three frames the one off the orbit cannot
+  always be told: when two fail alike, all three are left out (their single-frame fixes
+  stand);
+* **overlap**: a frame that shares no crater and no tie point with the others (another
+  image under this sidecar, a failed identification of other craters) is left out first;
 * **its residuals in the block**: the frame's crater residuals, normalised, against chi2
   with ``2 N`` dof (a frame the others force off its own craters).
 """
@@ -137,7 +142,7 @@ def leave_one_out(frames, craters: CraterTable, *, options: BlockOptions,
     active = [i for i in range(len(frames))]
     out = []
     while sum(np.isfinite(times[active])) >= 3:
-        worst = None
+        stats = []
         for k in active:
             if not np.isfinite(times[k]):
                 continue
@@ -145,13 +150,25 @@ def leave_one_out(frames, craters: CraterTable, *, options: BlockOptions,
             fit = adjust_block([frames[j] for j in rest], craters, options=options)
             res = orbit_test(fit, {j: n for n, j in enumerate(rest)}, times, k,
                              frames[k].C0, P_single[k], options=options)
-            if res is not None and (worst is None or res[0] > worst[1]):
-                worst = (k, *res)
-        if worst is None:
+            if res is not None:
+                stats.append((k, *res))
+        if not stats:
             break
-        k, d2, dist = worst
+        stats.sort(key=lambda x: -x[1])
+        k, d2, dist = stats[0]
         p = float(chi2_dist.sf(d2, 3))
         if p >= alpha:
+            break
+        timed = [j for j in active if np.isfinite(times[j])]
+        if len(timed) == 3 and stats[1][1] > d2 / 2 and chi2_dist.sf(stats[1][1], 3) < alpha:
+            # any two frames lie on some free-fall arc: with three, the one off it cannot be
+            # told when two of them fail alike, so none of the three is taken
+            for j, dj, dist_j in stats:
+                pj = float(chi2_dist.sf(dj, 3))
+                out.append(Verdict(j, "orbit", dj, pj, dist_j,
+                                   "the three frames' fixes are not on one orbit (m "
+                                   f"{np.sqrt(dj):.1f} for this one, p = {pj:.2g}) and three "
+                                   "cannot tell which one is off"))
             break
         out.append(Verdict(k, "orbit", d2, p, dist,
                            f"off the others' orbit: its fix lies {dist:.2f} km from where "

@@ -191,7 +191,7 @@ def control_points(outcome, *, scan_scale=None):
     from pipeline.io.isis_cnet import ControlPoint, Measure
 
     res = outcome.result
-    if res is None:
+    if res is None or res.fit is None:
         return [], []
     fit = res.fit
     tab = outcome.craters

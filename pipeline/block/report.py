@@ -38,7 +38,7 @@ def _num(x, fmt="{:.3f}") -> str:
 
 def _map_svg(outcome, width=640, height=420) -> str:
     res = outcome.result
-    if res is None:
+    if res is None or res.fit is None:
         return "<p>No frame in the block.</p>"
     fit = res.fit
     polys, names = [], []

@@ -1,7 +1,8 @@
 """A block solved as a whole: the frames that do not belong isolated, the ties' noise
 estimated, the joint fit of the rest.
 
-:func:`solve_block` runs, in order: the leave-one-out orbit test
+:func:`solve_block` runs, in order: the overlap test (:func:`overlap_test`), the
+leave-one-out orbit test
 (:func:`pipeline.block.isolate.leave_one_out`); the joint fit of the frames kept, with the
 tie points; one variance-component step for the ties (their matching noise is not known
 beforehand: their sigma is scaled by the RMS of their normalised residuals when that is
@@ -19,7 +20,7 @@ import numpy as np
 from pipeline.block.adjust import BlockFit, BlockOptions, CraterTable, TieSet, adjust_block
 from pipeline.block.isolate import Verdict, leave_one_out, residual_test
 
-__all__ = ["BlockResult", "solve_block", "subset_ties"]
+__all__ = ["BlockResult", "solve_block", "subset_ties", "overlap_test"]
 
 
 @dataclass
@@ -28,8 +29,8 @@ class BlockResult:
 
     Attributes
     ----------
-    fit : BlockFit
-        The joint fit of the frames kept (rows in the order of ``kept``).
+    fit : BlockFit or None
+        The joint fit of the frames kept (rows in the order of ``kept``); None when none is.
     kept : list of int
         Indices of the frames in the block.
     isolated : list of Verdict
@@ -73,6 +74,25 @@ def subset_ties(ties: TieSet | None, kept: list) -> TieSet | None:
                   ties.sigma_h_km)
 
 
+def overlap_test(frames, ties: TieSet | None) -> list[Verdict]:
+    """The frames (of two or more) that share no crater and no tie point with another."""
+    if len(frames) < 2:
+        return []
+    out = []
+    for k, f in enumerate(frames):
+        others = set().union(*(set(np.asarray(g.crater).tolist())
+                               for j, g in enumerate(frames) if j != k))
+        shared = len(set(np.asarray(f.crater).tolist()) & others)
+        n_ties = 0
+        if ties is not None and len(ties.frame):
+            mine = set(ties.point[ties.frame == k].tolist())
+            n_ties = len(mine & set(ties.point[ties.frame != k].tolist()))
+        if shared == 0 and n_ties == 0:
+            out.append(Verdict(k, "overlap", float("nan"), float("nan"), float("nan"),
+                               "shares no crater and no tie point with the other frames"))
+    return out
+
+
 def solve_block(frames, craters: CraterTable, *, P_single, ties: TieSet | None = None,
                 options: BlockOptions | None = None, alpha: float = 1e-4) -> BlockResult:
     """Isolate the frames that do not belong, then fit the rest jointly.
@@ -95,10 +115,15 @@ def solve_block(frames, craters: CraterTable, *, P_single, ties: TieSet | None =
     """
     opt = options or BlockOptions()
     frames = list(frames)
-    isolated: list[Verdict] = leave_one_out(frames, craters, options=opt, alpha=alpha,
-                                            P_single=P_single)
+    isolated = overlap_test(frames, ties)
+    rest = [i for i in range(len(frames)) if i not in {v.index for v in isolated}]
+    isolated += [replace(v, index=rest[v.index]) for v in leave_one_out(
+        [frames[i] for i in rest], craters, options=opt, alpha=alpha,
+        P_single=[P_single[i] for i in rest])]
     kept = [i for i in range(len(frames)) if i not in {v.index for v in isolated}]
     while True:
+        if not kept:
+            return BlockResult(None, [], isolated)
         sub = subset_ties(ties, kept)
         fit = adjust_block([frames[i] for i in kept], craters, ties=sub, options=opt)
         tie_sigma = float("nan")
