@@ -162,7 +162,11 @@ def validate_sidecar(doc: Any, path: str | Path) -> Sidecar:
     InputError
         Naming the file and the first key at fault.
     """
-    path = Path(path)
+    with np.errstate(all="ignore"):  # numbers near 1e308 overflow to inf: refused below
+        return _validate(doc, Path(path))
+
+
+def _validate(doc: Any, path: Path) -> Sidecar:
     if not isinstance(doc, dict):
         raise InputError(path, "sidecar must be a JSON object")
     schema = _string(doc, "schema", "", path)
