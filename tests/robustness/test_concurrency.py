@@ -144,3 +144,17 @@ def test_two_unpackers_of_one_archive_and_stale_folders(tmp_path):
     target = unpack_archive(archive, into)
     assert sorted(p.name for p in target.iterdir() if not p.name.startswith(".")) == sorted(
         n for p in src for n in (p.name, p.with_suffix(".json").name))
+
+
+def test_an_image_whose_report_was_not_written_is_redone(tmp_path, toy_workers):
+    from pipeline.run.batch import run_batch
+
+    images = make_archive(tmp_path / "in", 2)
+    out = tmp_path / "out"
+    run_batch(images, out=out, stages_ref=toy_workers, show_progress=False)
+    (out / "IMG-000" / "report.html").unlink()  # as a full disk leaves it
+    again = run_batch(images, out=out, stages_ref=toy_workers, show_progress=False)
+    assert again.skipped == 1 and again.counts == {"fixed": 2}
+    assert (out / "IMG-000" / "report.html").is_file()
+    third = run_batch(images, out=out, stages_ref=toy_workers, show_progress=False)
+    assert third.skipped == 2
