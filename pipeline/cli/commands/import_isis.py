@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 from pathlib import Path
 
 from pipeline.cli.commands._paths import output_file
@@ -163,6 +164,9 @@ def main(args: argparse.Namespace) -> int:
         out = args.out or args.cube.with_suffix(".json")
         rendering = {"image": args.cube.name, "rendering": "the cube itself",
                      "alpha_cube": camera.source["alpha_cube"]}
+        print(f"note: the sidecar describes the cube's own {camera.width} x {camera.height} "
+              "px; when the cube is a crop or a reduction of the frame (a few catalogue "
+              "craters inside), pass the whole frame's image with --image", file=sys.stderr)
     truth = geo.pose
     prior = truth
     if args.perturb_km or args.perturb_deg:

@@ -349,7 +349,7 @@ The simulated orbit's kernels.
 
 \begindata
 
-PATH_VALUES     = ( '{folder}' )
+PATH_VALUES     = ( '{folder.resolve()}' )
 PATH_SYMBOLS    = ( 'KERNELS' )
 KERNELS_TO_LOAD = (
 {listing}
@@ -358,3 +358,29 @@ KERNELS_TO_LOAD = (
 \begintext
 """)
     return paths
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m tests.pipeline.io.spice_kernels DIR``: write the kernels into DIR, print
+    the metakernel, the camera's name and a UTC time inside their coverage."""
+    import sys
+
+    import spiceypy as sp
+
+    args = sys.argv[1:] if argv is None else argv
+    if len(args) != 1:
+        print("usage: python -m tests.pipeline.io.spice_kernels DIR", file=sys.stderr)
+        return 2
+    orbit = SimulatedOrbit()
+    paths = write_orbit_kernels(Path(args[0]), orbit)
+    sp.furnsh(str(paths["lsk"]))
+    try:
+        utc = sp.et2utc(orbit.et0 + 0.5 * orbit.duration_s, "ISOC", 3) + "Z"
+    finally:
+        sp.kclear()
+    print(f"{paths['metakernel']} {CAMERA} {utc}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -39,8 +39,10 @@ def _utc(et: float, kernels) -> str:
 
 
 def _angle_rad(r1, r2) -> float:
-    c = (np.trace(np.asarray(r1) @ np.asarray(r2).T) - 1.0) / 2.0
-    return float(np.arccos(np.clip(c, -1.0, 1.0)))
+    """The angle of the rotation between two rotation matrices (||R1 - R2||_F is
+    2 sqrt(2) sin(angle / 2): exact to 1e-16 where arccos of the trace is not)."""
+    d = np.linalg.norm(np.asarray(r1, float) - np.asarray(r2, float))
+    return float(2.0 * np.arcsin(min(1.0, d / (2.0 * np.sqrt(2.0)))))
 
 
 @pytest.mark.parametrize("dt", [0.0, 333.3, 605.0, 1199.9])
