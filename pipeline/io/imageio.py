@@ -141,10 +141,11 @@ def _check_megapixels(path: Path, src, max_megapixels: float, limit_name: str) -
     mpx = w * h / 1e6
     if mpx > max_megapixels:
         stored = sum(np.dtype(d).itemsize for d in src.dtypes)
-        gib = w * h * (stored + 4 + 1) / 1024**3  # the samples, the float32 image, the mask
-        raise InputError(path, f"image is {w} x {h} px ({mpx:.6g} Mpx), over {limit_name} "
-                               f"({max_megapixels:g} Mpx): decoding it alone would take "
-                               f"{gib:.1f} GiB of memory")
+        need = w * h * (stored + 4 + 1)  # the samples, the float32 image, the mask
+        size = f"{need / 1024**3:.1f} GiB" if need >= 1024**3 else f"{need / 1024**2:.0f} MiB"
+        raise InputError(path, f"the image is {w} x {h} px ({mpx:.0f} Mpx), over {limit_name} "
+                               f"({max_megapixels:g}): decoding it alone would take {size} of "
+                               "memory")
 
 
 def _as_shown(path: Path, src) -> np.ma.MaskedArray:

@@ -24,11 +24,15 @@ from tests.robustness.bombs import png_bomb, tar_of_zeros
 REPO = Path(__file__).resolve().parents[2]
 MAX_RSS_MB = 300
 
+#: The peak RSS of the process itself: VmHWM (of this program's memory map) rather than
+#: getrusage's ru_maxrss, which Linux carries over exec from the forking parent (a pytest
+#: process that has grown to 900 MB gives every child 900 MB).
 PEAK = """
-import resource, sys
+import sys
 from pipeline.cli.main import main
 code = main(sys.argv[1:])
-print("RSS_MB", resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, "CODE", code)
+hwm = next(ln for ln in open("/proc/self/status") if ln.startswith("VmHWM"))
+print("RSS_MB", int(hwm.split()[1]) / 1024, "CODE", code)
 """
 
 
@@ -101,11 +105,11 @@ def test_archive_bomb_refused_by_its_ratio_before_unpacking(tmp_path):
 
 def test_large_archive_digested_and_unpacked_in_bounded_memory(tmp_path):
     big = tar_of_zeros(tmp_path / "big.tar", 400 * 1024**2, mode="w", name="a.txt")
-    code = ("import resource, sys; from pathlib import Path; "
+    code = ("import sys; from pathlib import Path; "
             "from pipeline.io.inputs import unpack_archive; "
             "d = unpack_archive(Path(sys.argv[1]), Path(sys.argv[2])); "
-            "print((d / 'a.txt').stat().st_size, "
-            "resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)")
+            "hwm = next(ln for ln in open('/proc/self/status') if ln.startswith('VmHWM')); "
+            "print((d / 'a.txt').stat().st_size, int(hwm.split()[1]) / 1024)")
     proc = subprocess.run([sys.executable, "-c", code, str(big), str(tmp_path / "un")],
                           capture_output=True, text=True, timeout=300, cwd=REPO)
     size, rss = proc.stdout.split()
