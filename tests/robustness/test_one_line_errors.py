@@ -206,3 +206,16 @@ def test_batch_records_bad_sidecars_as_bad_input_once(tmp_path, toy_workers):
     again = run_batch(images, out=out, stages_ref=toy_workers, show_progress=False,
                       reports=False)
     assert again.skipped == 3
+
+
+def test_an_out_that_cannot_be_written_is_one_line(tmp_path, monkeypatch, capsys):
+    from pipeline.cli.main import main
+
+    def read_only(self):
+        raise OSError(errno.EROFS, "Read-only file system", str(self.root / ".lock"))
+
+    monkeypatch.setattr(runner.StageStore, "lock", read_only)
+    code = main(["run", str(SAMPLE), "--out", str(tmp_path / "out"), "--to", "correct"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1, err
+    assert "01_correct/.lock: cannot write the results (Read-only file system)" in err[0]
