@@ -174,3 +174,34 @@ def test_status_and_report_refuse_a_folder_without_results(tmp_path):
         assert proc.returncode == 2
         assert "nor a folder of them" in proc.stderr
         assert len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_status_of_a_batch_folder_reads_its_index(two_partial_runs, tmp_path):
+    """Every image of the index, one that failed before writing its folder's run.json
+    too, with the index's status and reason."""
+    import shutil
+
+    from pipeline.run.batch_index import INDEX_NAME, open_index, write_row
+
+    out, _ = two_partial_runs
+    batch = tmp_path / "batch"
+    shutil.copytree(out, batch, symlinks=True)
+    con = open_index(batch / INDEX_NAME)
+    try:
+        for image_id, status, reason in (("AS15-M-0297", "no_fix", "sigma over the cap"),
+                                         ("AS15-M-0298", "partial", None),
+                                         ("BROKEN-1", "failed", "cannot read the image")):
+            write_row(con, {"input_path": f"/in/{image_id}.png", "image_id": image_id,
+                            "status": status, "reason": reason})
+    finally:
+        con.close()
+    proc = _run("status", batch, "--format", "json")
+    assert proc.returncode == 0, proc.stderr
+    rows = {r["image_id"]: r for r in json.loads(proc.stdout)}
+    assert set(rows) == {"AS15-M-0297", "AS15-M-0298", "BROKEN-1"}
+    assert rows["AS15-M-0297"]["status"] == "no_fix"
+    assert rows["AS15-M-0297"]["problem"] == "sigma over the cap"
+    assert rows["AS15-M-0297"]["current"] == 1
+    assert rows["BROKEN-1"]["status"] == "failed" and rows["BROKEN-1"]["stages"] == 0
+    proc = _run("status", batch)
+    assert proc.stdout.strip().splitlines()[-1] == "3 images: 1 failed, 1 no_fix, 1 partial"

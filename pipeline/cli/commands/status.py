@@ -37,7 +37,22 @@ def main(args: argparse.Namespace) -> int:
     folder = Path(args.image_dir)
     if (folder / "run.json").is_file():
         return _one_image(folder, args.format)
+    if (folder / "index.sqlite").is_file():
+        return _batch(folder, args.format)
     return _many_images(image_folders(folder), args.format)
+
+
+def _batch(folder: Path, fmt: str) -> int:
+    """A batch folder: every image of its index (those that failed before writing a
+    ``run.json`` too), with the index's status and reason."""
+    from pipeline.run.batch_index import read_index
+
+    index = read_index(folder / "index.sqlite")
+    if not index:
+        raise InputError(folder / "index.sqlite", "the batch index has no image yet")
+    return _many_images([folder / str(r["image_id"] or Path(r["input_path"]).stem)
+                         for r in index], fmt,
+                        known={str(r["image_id"]): r for r in index})
 
 
 def _fix_status(image_dir: Path) -> str:
@@ -52,17 +67,22 @@ def _fix_status(image_dir: Path) -> str:
         return "unreadable"
 
 
-def _many_images(dirs: list[Path], fmt: str) -> int:
+def _many_images(dirs: list[Path], fmt: str, *, known: dict | None = None) -> int:
+    """One row per image folder; ``known``: the batch index's rows by image_id."""
     from pipeline.run.status import image_status
 
     rows = []
     for d in dirs:
+        entry = (known or {}).get(d.name)
         try:
             stages = image_status(d)
             problem = next((r["problem"] for r in stages if r.get("problem")), "")
         except InputError as exc:
             stages, problem = [], str(exc)
-        rows.append({"image_id": d.name, "folder": str(d), "status": _fix_status(d),
+        status = _fix_status(d)
+        if entry is not None:  # the index knows why an image ended as it did
+            status, problem = str(entry["status"]), str(entry["reason"] or problem)
+        rows.append({"image_id": d.name, "folder": str(d), "status": status,
                      "stages": len(stages),
                      "current": sum(bool(r["current"]) for r in stages),
                      "stale": sum(r["key"] is not None and not r["current"] for r in stages),
