@@ -185,3 +185,31 @@ def test_cli_errors_are_one_line_exit_2_no_output(kernels, tmp_path, args, messa
     assert proc.returncode == 2
     assert message in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
     assert not out.exists()
+
+
+def _with_ik(kernels, tmp_path, edit) -> list:
+    """The kernels with the IK rewritten by ``edit(text) -> text``."""
+    ik = tmp_path / "edited.ti"
+    ik.write_text(edit(kernels["ik"].read_text()))
+    return [ik if k == "ik" else kernels[k]
+            for k in ("lsk", "sclk", "fk", "ik", "spk", "ck", "moon_ck")]
+
+
+def test_ccd_center_stands_in_for_the_boresight_pixel(kernels, tmp_path):
+    i = sk.CAMERA_ID
+
+    def edit(text):
+        text = text.replace(f"INS{i}_BORESIGHT_SAMPLE", f"INS{i}_XB_SAMPLE")
+        text = text.replace(f"INS{i}_BORESIGHT_LINE", f"INS{i}_XB_LINE")
+        return text.replace("\\begintext", f"INS{i}_CCD_CENTER = ( 300.5 200.5 )\n\\begintext")
+
+    geo = spice_geometry(_with_ik(kernels, tmp_path, edit), instrument=sk.CAMERA,
+                         time_utc=_utc(ORBIT.et0 + 20, kernels))
+    assert (geo.camera["cx"], geo.camera["cy"]) == (300.0, 200.0)
+
+
+def test_an_ik_without_the_pixel_pitch_names_the_keyword(kernels, tmp_path):
+    i = sk.CAMERA_ID
+    paths = _with_ik(kernels, tmp_path, lambda t: t.replace(f"INS{i}_PIXEL_PITCH", "X_PITCH"))
+    with pytest.raises(InputError, match=f"its IK lacks INS{i}_PIXEL_PITCH$"):
+        spice_geometry(paths, instrument=sk.CAMERA, time_utc=_utc(ORBIT.et0 + 20, kernels))
