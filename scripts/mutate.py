@@ -82,6 +82,26 @@ def _mutmut(work: Path, *args: str) -> subprocess.CompletedProcess:
     return subprocess.run([str(exe), *args], cwd=work, capture_output=True, text=True)
 
 
+#: run in the work folder: the diff of each named mutant, in one process (``mutmut show``
+#: per mutant would start mutmut once each)
+_DIFFS = """
+import json, sys
+from mutmut.__main__ import find_mutant, get_diff_for_mutant
+out = {}
+for name in json.load(sys.stdin):
+    out[name] = get_diff_for_mutant(name, path=find_mutant(name).path)
+print(json.dumps(out))
+"""
+
+
+def _diffs(work: Path, names: list[str]) -> dict[str, str]:
+    if not names:
+        return {}
+    done = subprocess.run([sys.executable, "-c", _DIFFS], cwd=work, input=json.dumps(names),
+                          capture_output=True, text=True)
+    return json.loads(done.stdout) if done.returncode == 0 else {}
+
+
 def run_module(name: str) -> dict:
     source, tests = MODULES[name]
     work = _setup(name, source, tests)
@@ -96,13 +116,11 @@ def run_module(name: str) -> dict:
     counts: dict[str, int] = {}
     for s in status.values():
         counts[s] = counts.get(s, 0) + 1
-    survivors = []
-    for key, s in status.items():
-        if s in ("survived", "no tests"):
-            diff = _mutmut(work, "show", key).stdout
-            survivors.append({"mutant": key, "status": s,
-                              "diff": [x for x in diff.splitlines()
-                                       if x[:1] in "+-" and x[:3] not in ("---", "+++")]})
+    names = [k for k, s in status.items() if s in ("survived", "no tests")]
+    diffs = _diffs(work, names)
+    survivors = [{"mutant": k, "status": status[k],
+                  "diff": [x for x in diffs.get(k, "").splitlines()
+                           if x[:1] in "+-" and x[:3] not in ("---", "+++")]} for k in names]
     killed = counts.get("killed", 0) + counts.get("timeout", 0)
     judged = killed + counts.get("survived", 0) + counts.get("no tests", 0)
     summary = {"module": name, "source": source, "tests": tests, "counts": counts,
