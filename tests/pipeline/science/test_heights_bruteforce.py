@@ -135,3 +135,123 @@ def test_octant_table_equals_the_brute_force_per_octant(scene):
         assert row["delta_km"] > 0.1
         sd = math.sqrt(sum((x - mean_d) ** 2 for x in d) / (len(d) - 1))
         assert row["sigma_km"] == pytest.approx(sd, abs=1e-9)
+
+
+def test_one_point_returns_every_quantity_of_the_brute_force(scene):
+    """heights_comparison's whole result for one point: the selection (rows, distances on
+    the sphere, weights, heights, leave-one-out heights), the power curve, the identification
+    of the point, and the fixed-power path."""
+    from pipeline.science.heights_comparison import heights_comparison
+
+    cat, pts_lat, pts_lon, brute = scene
+    lat, lon = pts_lat[4], pts_lon[4]
+    res = heights_comparison(lat, lon, cat, _Dem(), radius_r=RADIUS_R, p_grid=P_GRID)
+    want = brute[4]
+    cl, co = cat.column("lat_deg"), cat.column("lon_deg")
+    hk = cat.column("h_km")
+    centre = _xyz(lat, lon)
+    rows = [i for i in range(len(cl))
+            if _dist(centre, _xyz(float(cl[i]), float(co[i]), float(hk[i]))) <= RADIUS_R * R]
+    sel = res["selection"]
+    assert sel["index"].tolist() == rows
+    d = [_dist(centre, _xyz(float(cl[i]), float(co[i]))) for i in rows]
+    np.testing.assert_allclose(sel["distance_km"], d, rtol=1e-12)
+    w = np.array(d) ** -want["p"]
+    np.testing.assert_allclose(sel["weight"], w / w.sum(), rtol=1e-9)
+    np.testing.assert_allclose(sel["h_km"], [float(hk[i]) for i in rows])
+    refs = [_xyz(float(cl[i]), float(co[i])) for i in rows]
+    loo = [_idw(refs[k], [r for j, r in enumerate(refs) if j != k],
+                [float(hk[rows[j]]) for j in range(len(rows)) if j != k], want["p"])[0]
+           for k in range(len(rows))]
+    np.testing.assert_allclose(sel["h_loo_km"], loo, rtol=1e-9)
+    assert res["p_curve"]["p"] == P_GRID and len(res["p_curve"]["rms_km"]) == len(P_GRID)
+    assert min(res["p_curve"]["rms_km"]) == pytest.approx(want["rms_km"], abs=1e-12)
+    assert (res["lat_deg"], res["lon_deg"], res["radius_r"], res["shape"]) == \
+        (lat, lon, RADIUS_R, "sphere")
+    assert res["octant"] == want["octant"] and res["n_ref"] == len(rows)
+    # a fixed power: no curve, the leave-one-out RMS at that power
+    fixed = heights_comparison(lat, lon, cat, _Dem(), radius_r=RADIUS_R, power=2.0)
+    assert fixed["P"] == 2.0 and fixed["p_curve"] is None
+    err = [float(hk[rows[k]]) - _idw(refs[k], [r for j, r in enumerate(refs) if j != k],
+                                     [float(hk[rows[j]]) for j in range(len(rows)) if j != k],
+                                     2.0)[0] for k in range(len(rows))]
+    assert fixed["RMS_km"] == pytest.approx(math.sqrt(sum(e * e for e in err) / len(err)),
+                                            abs=1e-12)
+    assert fixed["H_N_km"] == pytest.approx(_idw(centre, refs, [float(hk[i]) for i in rows],
+                                                 2.0)[0], abs=1e-12)
+    # the default power grid when none is given: 0.5 .. 6 step 0.25
+    default = heights_comparison(lat, lon, cat, _Dem(), radius_r=RADIUS_R)
+    assert default["p_curve"]["p"] == P_GRID
+    # the cube selects at least the sphere's objects (its corners reach further)
+    cube = heights_comparison(lat, lon, cat, _Dem(), radius_r=RADIUS_R, shape="cube")
+    assert cube["shape"] == "cube" and set(rows) <= set(cube["selection"]["index"].tolist())
+    assert cube["n_ref"] > len(rows)
+
+
+def test_selection_size_limits_are_inclusive(scene):
+    from pipeline.core.errors import InputError
+    from pipeline.science.heights_comparison import SelectionTooLarge, heights_comparison
+
+    cat, pts_lat, pts_lon, brute = scene
+    n = brute[0]["n_ref"]
+    args = (pts_lat[0], pts_lon[0], cat, _Dem())
+    assert heights_comparison(*args, radius_r=RADIUS_R, min_ref=n, max_ref=n)["n_ref"] == n
+    with pytest.raises(InputError, match=f"only {n} catalogue objects"):
+        heights_comparison(*args, radius_r=RADIUS_R, min_ref=n + 1)
+    with pytest.raises(SelectionTooLarge, match=f"^{n} catalogue objects .* over {n - 1} "
+                                                r"\(the leave-one-out holds every pair\): "
+                                                "reduce the radius$"):
+        heights_comparison(*args, radius_r=RADIUS_R, max_ref=n - 1)
+    # the default minimum is 3: a point with exactly 3 objects gets an estimate
+    three = Catalogue.from_arrays([0.0, 0.1, -0.1], [0.1, 0.0, -0.1], np.full(3, 5.0),
+                                  h_km=[1.0, 2.0, 3.0])
+    assert heights_comparison(0.0, 0.0, three, _Dem(), radius_r=RADIUS_R)["n_ref"] == 3
+
+
+def test_compare_points_limits_exclusions_progress_and_shapes(scene):
+    cat, pts_lat, pts_lon, brute = scene
+    # 2-D inputs are flattened; a point with too few objects (mid-ocean) is skipped and the
+    # next one still computed; limits are inclusive
+    lat = np.array([[0.0, pts_lat[0]], [pts_lat[1], pts_lat[2]]])
+    lon = np.array([[0.0, pts_lon[0]], [pts_lon[1], pts_lon[2]]])
+    seen = []
+
+    def progress(it):
+        seen.append(list(it))
+        return seen[-1]
+
+    res = compare_points(lat, lon, cat, _Dem(), radius_r=RADIUS_R, p_grid=P_GRID,
+                         progress=progress)
+    assert res["index"].tolist() == [1, 2, 3] and seen == [[0, 1, 2, 3]]
+    assert res["index"].dtype.kind == "i" and res["n_ref"].dtype.kind == "i"
+    assert res["p"].dtype.kind == "f"
+    a = abs(pts_lat[0])
+    edge = compare_points([pts_lat[0]], [pts_lon[0]], cat, _Dem(), radius_r=RADIUS_R,
+                          p_grid=P_GRID, lat_limit_deg=a, lon_limit_deg=abs(pts_lon[0]))
+    assert edge["index"].tolist() == [0]
+    out = compare_points([pts_lat[0]], [pts_lon[0]], cat, _Dem(), radius_r=RADIUS_R,
+                         p_grid=P_GRID, lat_limit_deg=np.nextafter(a, 0))
+    assert out["index"].tolist() == []
+    # exclusion of catalogue row 0 (a row index of 0 counts), -1 for none: at row 0's own
+    # place, so that it lies in the selection
+    la0, lo0 = float(cat.column("lat_deg")[0]), float(cat.column("lon_deg")[0])
+    ex = compare_points([la0, la0], [lo0, lo0], cat, _Dem(), radius_r=RADIUS_R,
+                        p_grid=P_GRID, exclude_rows=[0, -1])
+    whole = compare_points([la0], [lo0], cat, _Dem(), radius_r=RADIUS_R, p_grid=P_GRID)
+    assert ex["n_ref"].tolist() == [whole["n_ref"][0] - 1, whole["n_ref"][0]]
+    fixed = compare_points([pts_lat[0]], [pts_lon[0]], cat, _Dem(), radius_r=RADIUS_R,
+                           power=2.0, shape="cube")
+    assert fixed["p"].tolist() == [2.0] and fixed["n_ref"][0] > brute[0]["n_ref"]
+
+
+def test_octant_table_of_two_points_uses_the_sample_deviation():
+    table = octant_table([2, 2], p=[1.0, 3.0], rms_km=[0.1, 0.3], h_idw_km=[1.0, 2.0],
+                         h_dem_km=[1.5, 2.0], delta_km=[0.5, 0.0])
+    (row,) = table
+    assert row["P"] == 2.0 and row["RMS_km"] == pytest.approx(0.2)
+    assert row["delta_km"] == pytest.approx(0.25)
+    assert row["sigma_km"] == pytest.approx(math.sqrt(0.125))  # (0.25^2 * 2) / (2 - 1)
+    nested = octant_table([[2], [2]], p=[[1.0], [3.0]], rms_km=[[0.1], [0.3]],
+                          h_idw_km=[[1.0], [2.0]], h_dem_km=[[1.5], [2.0]],
+                          delta_km=[[0.5], [0.0]])
+    assert nested == table
