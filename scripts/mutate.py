@@ -45,7 +45,8 @@ MODULES: dict[str, tuple[str, list[str]]] = {
                            ["tests/pipeline/science/test_heights_comparison.py",
                             "tests/pipeline/science/test_heights_bruteforce.py"]),
     "catalogue": ("pipeline/catalogue/catalogue.py",
-                  ["tests/pipeline/catalogue/test_catalogue.py"]),
+                  ["tests/pipeline/catalogue/test_catalogue.py",
+                   "tests/pipeline/catalogue/test_selection_edges.py"]),
 }
 
 #: copied into each work folder; the large read-only data are linked
