@@ -34,9 +34,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from pipeline.block.adjust import adjust_block  # noqa: E402
 from pipeline.block.outputs import orbit_axes  # noqa: E402
-from pipeline.block.solve import solve_block  # noqa: E402
+from pipeline.block.solve import solve_block, subset_ties  # noqa: E402
 from pipeline.block.synthetic import synthetic_strip  # noqa: E402
 from pipeline.cli.main import main as cli  # noqa: E402
 
@@ -84,19 +83,27 @@ def simulated(sizes, seeds: int) -> dict:
             rf = solve_block(sf.frames, sf.craters, P_single=sf.single_cov, ties=sf.ties)
             foreign["strips"] += 1
             iso = {v.index for v in rf.isolated}
-            foreign["isolated_right"] += int(k in iso)
-            foreign["isolated_wrong"] += len(iso - {k})
+            if rf.fit is None:
+                foreign["all_left_out"] = foreign.get("all_left_out", 0) + 1
+            else:
+                foreign["isolated_right"] += int(k in iso)
+                foreign["isolated_wrong"] += len(iso - {k})
+            # another image (300 km across): the overlap test
+            so = synthetic_strip(seed, n_frames=F, foreign=k, foreign_km=300.0)
+            ro = solve_block(so.frames, so.craters, P_single=so.single_cov, ties=so.ties)
+            foreign["other_image_isolated"] = (foreign.get("other_image_isolated", 0)
+                                               + int([v.index for v in ro.isolated] == [k]))
             rest = [i for i in range(F) if i != k]
             sub = [sf.frames[i] for i in rest]
-            from pipeline.block.solve import subset_ties
-
-            alone = adjust_block(sub, sf.craters, ties=subset_ties(sf.ties, rest))
+            alone = solve_block(sub, sf.craters, P_single=sf.single_cov[rest],
+                                ties=subset_ties(sf.ties, rest))
             for n_i, i in enumerate(rest):
-                row = rf.row_of(i)
-                if row is None:
+                row = rf.row_of(i) if rf.fit is not None else None
+                a_row = alone.row_of(n_i) if alone.fit is not None else None
+                if row is None or a_row is None:
                     continue
                 foreign["others_moved_km"].append(float(np.linalg.norm(
-                    rf.fit.C[row] - alone.C[n_i])))
+                    rf.fit.C[row] - alone.fit.C[a_row])))
                 e = rf.fit.C[row] - sf.C_true[i]
                 foreign["others_nees"].append(_nees(e, rf.fit.position_cov(row)))
         be = np.array(rows["block_err_km"])
@@ -116,6 +123,8 @@ def simulated(sizes, seeds: int) -> dict:
             "foreign": {"strips": foreign["strips"],
                         "isolated": foreign["isolated_right"],
                         "good_frames_isolated": foreign["isolated_wrong"],
+                        "all_left_out": foreign.get("all_left_out", 0),
+                        "other_image_isolated": foreign.get("other_image_isolated", 0),
                         "others_moved_km_max": float(np.max(foreign["others_moved_km"]))
                         if foreign["others_moved_km"] else None,
                         "others_nees_mean": float(np.mean(foreign["others_nees"]))
@@ -124,8 +133,9 @@ def simulated(sizes, seeds: int) -> dict:
               f"{res['single_nees_mean']:.1f}), block {res['block_err_km_mean']:.3f} km (NEES "
               f"{res['block_nees_mean']:.2f}), wrong {res['block_wrong_5sigma']}; foreign "
               f"isolated {foreign['isolated_right']}/{foreign['strips']}, good isolated "
-              f"{foreign['isolated_wrong']}, others moved <= "
-              f"{res['foreign']['others_moved_km_max']:.2g} km; {res['time_s']:.0f} s")
+              f"{foreign['isolated_wrong']}, all left out {foreign.get('all_left_out', 0)}, "
+              f"others moved <= {res['foreign']['others_moved_km_max']} km; another image "
+              f"isolated {foreign.get('other_image_isolated', 0)}; {res['time_s']:.0f} s")
         out[str(F)] = res
     return out
 

@@ -124,6 +124,9 @@ def read_frame(image_dir: Path, *, resect_dir: Path | None, meta: Path,
     resect_dir, correct_dir : Path or None
         The stage folders of its fix (``resect_dir`` None: the run ended before resect, and
         ``fix`` is its ``fix.json``; ``correct_dir`` None: no tie points for it).
+    fix : dict, optional
+        The run's ``OUT/<image_id>/fix.json``: its ``stages`` name the stage folders (the
+        resect stage's own ``fix.json`` has none).
     meta : Path
         Its sidecar.
     stamp : str, optional
@@ -141,9 +144,11 @@ def read_frame(image_dir: Path, *, resect_dir: Path | None, meta: Path,
         A stage file that cannot be read or lacks a column the block needs.
     """
     rows, det_uv = [], np.zeros((0, 2))
+    stages = dict((fix or {}).get("stages") or {})
     try:
         if resect_dir is not None:
             fix = read_fix(resect_dir / "fix.json")
+            fix.setdefault("stages", stages)
             if (resect_dir / "residuals.csv").is_file():
                 rows = read_residuals(resect_dir / "residuals.csv", need=NEED)
         craters = _craters_of(image_dir, fix or {})

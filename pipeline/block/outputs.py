@@ -36,6 +36,12 @@ def _m(a) -> list:
     return np.asarray(a, float).round(12).tolist()
 
 
+def _finite(x) -> float | None:
+    """A number for JSON: None where it is not finite."""
+    x = float(x)
+    return x if np.isfinite(x) else None
+
+
 def orbit_axes(C, C_other) -> np.ndarray:
     """Rows: along-track (towards ``C_other``, made horizontal), cross-track, radial.
 
@@ -98,8 +104,9 @@ def block_fix(outcome, record_index: int) -> dict:
         reason = v.reason if v is not None else "not in the block"
         base.update({"status": "no_fix", "reason": f"block: {reason}",
                      "isolation": None if v is None else {
-                         "test": v.test, "statistic": v.statistic, "p_value": v.p_value,
-                         "distance_km": v.distance_km, "alpha": outcome.alpha}})
+                         "test": v.test, "statistic": _finite(v.statistic),
+                         "p_value": _finite(v.p_value), "distance_km": _finite(v.distance_km),
+                         "alpha": outcome.alpha}})
         return base
     res = outcome.result
     fit = res.fit
@@ -171,7 +178,8 @@ def block_summary(outcome, fixes: dict) -> dict:
     if fit is not None:
         doc.update({"n_shared_craters": fit.n_shared,
                     "n_ties": int(len(res.ties)) if res.ties is not None else 0,
-                    "tie_sigma_px": res.tie_sigma_px, "chi2": fit.chi2, "dof": fit.dof,
+                    "tie_sigma_px": _finite(res.tie_sigma_px), "chi2": fit.chi2,
+                    "dof": fit.dof,
                     "variance_factor": fit.variance_factor,
                     "regional_offset_km": _m(fit.regional_km),
                     "regional_cov_km2": _m(fit.regional_cov_km2),

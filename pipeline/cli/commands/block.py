@@ -80,7 +80,7 @@ def read_records(dirs: list[Path]):
             records.append(read_frame(image_dir, resect_dir=rdir, meta=meta,
                                       correct_dir=correct,
                                       stamp=str(manifest.get("finished_utc", ""))[:19],
-                                      config=manifest.get("config") or {}))
+                                      config=manifest.get("config") or {}, fix=fix))
         else:
             run = read_json(image_dir / "run.json")
             meta = Path(run.get("meta") or "")
@@ -120,8 +120,8 @@ def main(args: argparse.Namespace) -> int:
     dem = None if args.no_ties else open_dem(args.dem or _dem_of(dirs[0]))
     outcome = block_of_records(records, load_catalogue(cat_path), dem, options=opt,
                                ties=not args.no_ties, alpha=args.alpha, source=cat_path)
-    out = args.out or (args.folders[0] if (args.folders[0] / "fix.json").is_file() is False
-                       else args.folders[0].parent) / "block"
+    first = args.folders[0]
+    out = args.out or ((first.parent if (first / "fix.json").is_file() else first) / "block")
     doc = write_block(out, outcome)
     for f in doc["frames"]:
         sig = f.get("position_sigma_km")
