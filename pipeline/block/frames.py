@@ -2,7 +2,8 @@
 
 Each frame comes from its run folder (``OUT/<image_id>``): the resect stage's ``fix.json``
 (the single-frame pose and position covariance; a ``no_fix`` that kept its rejected
-estimate, ``rejected``, is taken too, marked as such) and ``residuals.csv`` (the inliers: the
+estimate, ``rejected_estimate``, is taken too, marked as such: the block's own tests decide
+whether it joins) and ``residuals.csv`` (the inliers: the
 detected centres with the rim-ellipse offset removed and their detection noise), the
 detect stage's ``craters.csv`` (the detection count), the sidecar (camera, time), the
 correct stage's ``corrected.tif``, ``mask.tif`` and ``mapping.npz`` (for the tie points).
@@ -28,7 +29,8 @@ from pipeline.geometry.camera import camera_from_sidecar
 from pipeline.io.sidecar import load_sidecar
 from pipeline.io.stagefiles import read_craters, read_fix, read_residuals
 
-__all__ = ["FrameRecord", "read_frame", "time_seconds", "catalogue_model", "crater_table"]
+__all__ = ["FrameRecord", "read_frame", "time_seconds", "catalogue_model", "crater_table",
+           "estimate_of"]
 
 #: the columns of residuals.csv the block reads
 NEED = ("catalogue_id", "u_centre_px", "v_centre_px", "sigma_det_px")
@@ -103,10 +105,12 @@ def time_seconds(time_utc: str) -> float:
     return (t - datetime(2000, 1, 1, tzinfo=UTC)).total_seconds()
 
 
-def _estimate(fix: dict) -> tuple[str, dict | None, str]:
+def estimate_of(fix: dict) -> tuple[str, dict | None, str]:
+    """The single-frame estimate of a ``fix.json``: ``("fixed", fix, "")``, ``("rejected",
+    its rejected estimate, "")`` or ``("none", None, why)``."""
     if fix.get("status") == "fixed":
         return "fixed", fix, ""
-    rej = fix.get("rejected")
+    rej = fix.get("rejected_estimate")
     if isinstance(rej, dict) and "position_km" in rej and "cam_from_world_rotation" in rej:
         return "rejected", rej, ""
     return "none", None, f"{fix.get('status', 'no status')}: {fix.get('reason', '')}".rstrip(": ")
@@ -159,7 +163,7 @@ def read_frame(image_dir: Path, *, resect_dir: Path | None, meta: Path,
     fix = dict(fix or {})
     side = load_sidecar(meta)
     camera = camera_from_sidecar(side.camera, path=meta)
-    kind, est, why = _estimate(fix)
+    kind, est, why = estimate_of(fix)
     nan3 = np.full(3, np.nan)
     R0, C0, P0 = np.full((3, 3), np.nan), nan3, np.full((3, 3), np.nan)
     if est is not None:

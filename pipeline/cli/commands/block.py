@@ -2,7 +2,7 @@
 overlap (:mod:`pipeline.block`).
 
 Every image folder under ``OUT`` (``OUT/<image_id>`` with a ``fix.json``; or the folders
-named) is a frame: its resect fix (a ``no_fix`` that kept its rejected estimate too), its
+named) is a frame: its resect fix (a ``no_fix`` that kept its ``rejected_estimate`` too), its
 inliers, its sidecar's time and its corrected image. Frames without an estimate, and frames
 that do not belong (off the others' orbit, or whose craters do not fit the block), are left
 out with their reason. Writes ``OUT/block/`` (or ``--out``): ``<image_id>.fix.json`` (the

@@ -11,7 +11,7 @@ from scipy.ndimage import gaussian_filter, map_coordinates
 
 from pipeline.block.adjust import TieSet
 from pipeline.block.assemble import BlockOutcome
-from pipeline.block.frames import FrameRecord, catalogue_model, time_seconds
+from pipeline.block.frames import FrameRecord, catalogue_model, estimate_of, time_seconds
 from pipeline.block.outputs import write_block
 from pipeline.block.solve import solve_block
 from pipeline.block.synthetic import synthetic_strip
@@ -143,3 +143,13 @@ def test_tie_set_type():
     t = TieSet(np.zeros((1, 3)), np.array([0, 1]), np.array([0, 0]), np.zeros((2, 2)),
                np.ones(2))
     assert len(t) == 1
+
+
+def test_which_estimate_a_fix_gives():
+    est = {"position_km": [1, 2, 3], "cam_from_world_rotation": np.eye(3).tolist()}
+    assert estimate_of({"status": "fixed", **est})[0] == "fixed"
+    kind, rej, _ = estimate_of({"status": "no_fix", "reason": "integrity: x",
+                                "rejected_estimate": {"note": "not a fix", **est}})
+    assert kind == "rejected" and rej["position_km"] == [1, 2, 3]
+    kind, rej, why = estimate_of({"status": "no_fix", "reason": "identify: 3 inliers"})
+    assert kind == "none" and rej is None and why == "no_fix: identify: 3 inliers"
