@@ -458,6 +458,22 @@ class ApolloMetricCamera:
             raise InputError(path, f"missing key 'camera.{exc.args[0]}'") from None
         except (TypeError, ValueError) as exc:
             raise InputError(path, f"bad key 'camera.interior_orientation': {exc}") from None
+        alpha = (cam.source or {}).get("alpha_cube") if isinstance(cam.source, dict) else None
+        if alpha is not None:
+            key = "camera.interior_orientation.source.alpha_cube"
+            try:
+                kwargs = _alpha_kwargs(alpha)
+            except KeyError as exc:
+                raise InputError(path, f"missing key '{key}.{exc.args[0]}'") from None
+            except (TypeError, ValueError, OverflowError, AttributeError):
+                raise InputError(path, f"bad key '{key}': AlphaSamples, AlphaLines, BetaSamples "
+                                 "and BetaLines must be whole numbers, the starting and ending "
+                                 "samples and lines numbers") from None
+            if not all(np.isfinite(v) for v in kwargs.values()) or min(
+                    kwargs[k] for k in ("alpha_samples", "alpha_lines", "beta_samples",
+                                        "beta_lines")) < 1:
+                raise InputError(path, f"bad key '{key}': sizes must be >= 1 and every value "
+                                 "finite")
         for k in ("fx", "fy", "cx", "cy"):
             if k in d and not np.isclose(float(d[k]), getattr(cam, k), rtol=1e-9, atol=1e-6):
                 raise InputError(path, f"key 'camera.{k}' = {d[k]} disagrees with the interior "

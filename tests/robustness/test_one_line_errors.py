@@ -106,6 +106,19 @@ def test_a_long_image_id_through_the_command_line_writes_nothing(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.parametrize("key, value", [("AlphaSamples", "x"), ("AlphaEndingLine", None),
+                                        ("BetaLines", 0), ("AlphaStartingSample", "nan")])
+def test_a_bad_alpha_cube_is_refused_before_anything_is_written(tmp_path, key, value):
+    img = tmp_path / "x.png"
+    shutil.copy(SAMPLE, img)
+    doc = json.loads(SAMPLE.with_suffix(".json").read_text())
+    doc["camera"]["interior_orientation"]["source"]["alpha_cube"][key] = value
+    img.with_suffix(".json").write_text(json.dumps(doc))
+    line = one_line(cli("run", str(img), "--out", str(tmp_path / "out")))
+    assert "x.json" in line and "alpha_cube" in line
+    assert not (tmp_path / "out").exists()
+
+
 @pytest.mark.parametrize("value, words", [
     ("1" + "0" * 400, "too large an integer"),
     ("1" + "0" * 5000, "value not read"),
