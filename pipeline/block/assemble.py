@@ -81,12 +81,13 @@ def tie_pairs(times_s, *, max_gap_s: float, reach: int = 2) -> list[tuple[int, i
     """Pairs of frames to match: each with its next ``reach`` in time, ``max_gap_s`` apart
     at most per step (indices into ``times_s``)."""
     t = np.asarray(times_s, float)
-    order = list(np.argsort(t, kind="stable"))
+    order = [int(i) for i in np.argsort(t, kind="stable")]
     out = []
     for n, a in enumerate(order):
-        for b in order[n + 1:n + 1 + reach]:
-            if 0 < t[b] - t[a] <= max_gap_s * (order.index(b) - n):
-                out.append((int(a), int(b)))
+        for m in range(n + 1, min(n + 1 + reach, len(order))):
+            steps = np.diff(t[order[n:m + 1]])
+            if np.all((steps > 0) & (steps <= max_gap_s)):
+                out.append((a, order[m]))
     return out
 
 

@@ -152,6 +152,16 @@ def block_fix(outcome, record_index: int) -> dict:
     return base
 
 
+def _regional_enu(X, fit) -> dict:
+    """The regional offset and its sigmas on the east, north and up of the craters' centroid."""
+    if not len(X):
+        return {}
+    E = enu_axes(np.mean(X, axis=0, keepdims=True))[0]
+    return {"regional_offset_enu_km": _m(E @ fit.regional_km),
+            "regional_sigma_enu_km": _m(np.sqrt(np.maximum(np.diag(
+                E @ fit.regional_cov_km2 @ E.T), 0.0)))}
+
+
 def block_summary(outcome, fixes: dict) -> dict:
     """The ``block.json`` document."""
     res = outcome.result
@@ -183,11 +193,12 @@ def block_summary(outcome, fixes: dict) -> dict:
                     "variance_factor": fit.variance_factor,
                     "regional_offset_km": _m(fit.regional_km),
                     "regional_cov_km2": _m(fit.regional_cov_km2),
+                    **_regional_enu(outcome.craters.X, fit),
                     "orbit_residual_km": _m(fit.orbit_residual_km), "success": fit.success})
     return doc
 
 
-def control_points(outcome, *, scan_scale=None):
+def control_points(outcome):
     """The block's control network points: craters and tie points.
 
     Returns

@@ -126,12 +126,12 @@ def block_report_html(outcome, fixes: dict, summary: dict) -> str:
             p["a"], p["b"], p.get("keypoints"), p.get("ratio_matches"),
             p.get("ransac_inliers"), p.get("ties"))) + "</tr>"
         for p in summary.get("pairs", []))
-    reg = summary.get("regional_offset_km")
-    regcov = summary.get("regional_cov_km2")
+    reg = summary.get("regional_offset_enu_km")
+    sig = summary.get("regional_sigma_enu_km")
     reg_text = ("&ndash;" if reg is None else
-                f"{_e(', '.join(f'{v:+.3f}' for v in reg))} km (ME); sigma "
-                f"{_e(', '.join(f'{np.sqrt(max(regcov[i][i], 0)):.3f}' for i in range(3)))}"
-                " km")
+                "east, north, up: " + _e(", ".join(f"{v:+.3f}" for v in reg)) + " km, sigma "
+                + _e(", ".join(f"{v:.3f}" for v in sig)) + " km (what no measurement in the "
+                "block observes stays at its prior)")
     cn = summary.get("control_network") or {}
     cn_text = (f'<a href="{quote(cn["file"])}">{_e(cn["file"])}</a>: {_e(cn.get("points"))} '
                f'points, {_e(cn.get("measures"))} measures' if cn.get("file")
