@@ -61,6 +61,8 @@ def test_bad_input_is_one_line(block_runs, tmp_path, capsys):
     assert "two or more" in capsys.readouterr().err
     assert cli(["block", str(block_runs), "--alpha", "2"]) == 2
     assert "--alpha" in capsys.readouterr().err
+    assert cli(["block", str(block_runs), "--regional-sigma-km", "nan"]) == 2
+    assert "--regional-sigma-km" in capsys.readouterr().err
 
 
 def test_a_frame_without_an_estimate_is_left_out_with_its_reason(block_runs, tmp_path):
