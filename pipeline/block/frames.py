@@ -28,6 +28,7 @@ from pipeline.core.errors import InputError, StageError
 from pipeline.geometry.camera import camera_from_sidecar
 from pipeline.io.sidecar import load_sidecar
 from pipeline.io.stagefiles import read_craters, read_fix, read_residuals
+from pipeline.resect.noise import NoiseModel, catalogue_sigmas, rim_plane_points
 
 __all__ = ["FrameRecord", "read_frame", "time_seconds", "catalogue_model", "crater_table",
            "estimate_of"]
@@ -204,7 +205,8 @@ def _craters_of(image_dir: Path, fix: dict) -> Path | None:
 
 
 def catalogue_model(xyz_km, D_km, config: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Stage ``resect``'s catalogue model with its recorded settings.
+    """Stage ``resect``'s catalogue model (:mod:`pipeline.resect.noise`) with its recorded
+    settings.
 
     Parameters
     ----------
@@ -223,20 +225,15 @@ def catalogue_model(xyz_km, D_km, config: dict) -> tuple[np.ndarray, np.ndarray,
         The centres raised to the rim plane, ME km.
     sigma_xy_km, sigma_h_km : ndarray, shape (M,)
     """
+    keys = ("cat_rim_height_rel", "cat_rim_height_max_km", "cat_sigma_km", "cat_sigma_xy_rel",
+            "cat_sigma_h_floor_km", "cat_sigma_h_rel", "cat_sigma_h_max_km")
     try:
-        c = {k: float(config[k]) for k in (
-            "cat_rim_height_rel", "cat_rim_height_max_km", "cat_sigma_km", "cat_sigma_xy_rel",
-            "cat_sigma_h_floor_km", "cat_sigma_h_rel", "cat_sigma_h_max_km")}
+        c = {k: float(config[k]) for k in keys}
     except (KeyError, TypeError, ValueError) as exc:
         raise ValueError(f"the resect settings lack a catalogue model key ({exc})") from None
-    X = np.asarray(xyz_km, float)
-    D = np.asarray(D_km, float)
-    rim = np.minimum(c["cat_rim_height_rel"] * D, c["cat_rim_height_max_km"])
-    X = X + rim[:, None] * X / np.linalg.norm(X, axis=1, keepdims=True)
-    s_xy = np.hypot(c["cat_sigma_km"], c["cat_sigma_xy_rel"] * D)
-    s_h = np.hypot(c["cat_sigma_h_floor_km"], np.minimum(c["cat_sigma_h_rel"] * D,
-                                                          c["cat_sigma_h_max_km"]))
-    return X, s_xy, s_h
+    model = NoiseModel.from_config(c)
+    s_xy, s_h = catalogue_sigmas(D_km, model=model)
+    return rim_plane_points(xyz_km, D_km, model=model), s_xy, s_h
 
 
 def crater_table(records: list[FrameRecord], catalogue, *, source: Path | None = None
