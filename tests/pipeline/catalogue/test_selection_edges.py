@@ -127,3 +127,23 @@ def test_catalogue_near_is_a_great_circle_reach_with_a_diameter_cut():
     assert catalogue_near(cat, C, reach_km=2 * one_deg * 1.001, radius_km=2 * R).tolist() \
         == [0, 1]
     assert catalogue_near(cat, C * 3.0, reach_km=1e9).tolist() == [0, 1, 2, 3]  # capped at pi
+
+
+def test_small_craters_lone_candidates_poles_and_raised_craters():
+    small = Catalogue.from_arrays([0.0, 0.0], [1.0, 2.0], [0.5, 3.0])
+    tri = [[-1.0, 0.5], [1.0, 0.5], [0.0, 2.5]]
+    assert small.within_footprint(tri).tolist() == [0, 1]  # no diameter cut by default
+    assert small.within_footprint(tri, min_diameter_km=0.8).tolist() == [1]
+    C = np.array([R + 100.0, 0.0, 0.0])
+    assert catalogue_near(small, C, reach_km=R * np.radians(3.0)).tolist() == [0, 1]
+    # a lone candidate in the ball around the polygon but outside it is not returned
+    lone = Catalogue.from_arrays([0.0], [3.0], [1.0])
+    assert lone.within_footprint([[-2.0, -2.0], [2.0, -2.0], [2.0, 4.0]]).tolist() == []
+    # a vertex at the pole itself is allowed
+    pole = Catalogue.from_arrays([88.0, 0.0], [0.0, 0.0], [1.0, 1.0])
+    assert pole.within_footprint([[90.0, 0.0], [85.0, -30.0], [85.0, 30.0]]).tolist() == [0]
+    # a crater 30 km above the sphere at a vertex's direction is still a candidate
+    raised = Catalogue.from_arrays([0.0, 0.0, 0.0], [0.0, 0.99, 40.0], [1.0, 1.0, 1.0],
+                                   h_km=[0.0, -30.0, 30.0])
+    assert raised.within_footprint([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0],
+                                    [-1.0, 1.0]]).tolist() == [0, 1]
