@@ -23,6 +23,15 @@ benchmarks:
       "Tuning and held-out sets"). The real frame AS15-M-0297 took part in that decision.
     tuning_seeds: [7]
     reserved: [2031, 2032]
+  detect_learned:
+    script: bench/bench_detect_learned.py
+    seed: 5
+    status: seen
+    note: >-
+      the learned detector was trained with seed 25 on views outside the benchmark's boxes
+      (docs/detector-model.md); it is measured on the same seed-5 frames as the classic
+      detector, which were seen while that one was tuned
+    tuning_seeds: [25]
   fix:
     script: bench/bench_fix.py
     seed: 0
@@ -80,6 +89,7 @@ results:
   dem.json: {seed: 0, status: timing}
   detect.json: {seed: 5, status: seen}
   detect_before.json: {seed: 5, status: seen}
+  detect_learned.json: {seed: 5, status: seen}
   detect_v1.json: {seed: 5, status: seen}
   detect_seed7.json: {seed: 7, status: tuning}
   detect_seed7_fit.json: {seed: 7, status: tuning}
