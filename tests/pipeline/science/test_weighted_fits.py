@@ -119,3 +119,52 @@ def test_weighted_fit_recovers_the_truth_that_an_unweighted_one_misses():
     assert np.sqrt(np.mean((fit.apply(y) - truth) ** 2)) < 0.03
     unweighted = fit_linear(y, x, degree=1, robust="none")
     assert np.sqrt(np.mean((unweighted.apply(y) - truth) ** 2)) > 0.5
+
+
+def _hand_huber_irls(y, x, w0, *, max_iter=10):
+    """Huber IRLS as the module documents it, written here: per coordinate WLS on
+    (1, u) with weights w; factors min(1, 3 / t) of t = |v| sqrt(P) / s, s = median(|v|
+    sqrt(P)) / median(chi_3); stop when no weight moves by 1e-4 of the largest prior one."""
+    from scipy import stats
+
+    u = y / R_KM
+    M = np.column_stack([np.ones(len(y)), u])
+    z = x - y
+
+    def solve(w):
+        N = M.T @ (M * w[:, None])
+        b = np.linalg.solve(N, M.T @ (z * w[:, None]))
+        return b, z - M @ b
+
+    w = w0.copy()
+    n_iter = 0
+    for n_iter in range(1, max_iter + 1):  # noqa: B007
+        _, res = solve(w)
+        t = np.linalg.norm(res, axis=1) * np.sqrt(w0)
+        t = t / (np.median(t) / stats.chi(3).median())
+        w_new = w0 * np.minimum(1.0, 3.0 / np.maximum(t, 1e-300))
+        done = np.max(np.abs(w_new - w)) < 1e-4 * np.max(w0)
+        w = w_new
+        if done:
+            break
+    b, _ = solve(w)
+    return b, w, n_iter
+
+
+def test_the_robust_reweighting_equals_a_hand_written_huber_irls():
+    y, x, w, _, _ = _scene(seed=8)
+    x = x.copy()
+    x[[3, 10, 40]] += [[30.0, 0, 0], [0, -25.0, 0], [0, 0, 40.0]]  # mismatches
+    fit = fit_linear(y, x, degree=1, weights=w, robust="huber")
+    b, w_hand, n_hand = _hand_huber_irls(y, x, w)
+    assert fit.n_iter == n_hand and 2 <= n_hand < 10
+    np.testing.assert_allclose(fit.weights, w_hand, rtol=1e-9, atol=1e-12)
+    A, x0, _, _ = fit.affine()
+    np.testing.assert_allclose(x0, b[0], atol=1e-7)
+    np.testing.assert_allclose((A - np.eye(3)) * R_KM, b[1:].T, atol=1e-6)
+    assert np.all(fit.weights[[3, 10, 40]] < 0.2 * w[[3, 10, 40]])  # the mismatches
+    # one iteration at most, and none without reweighting
+    assert fit_linear(y, x, degree=1, weights=w, robust="huber", max_iter=1).n_iter == 1
+    _, _, n1 = _hand_huber_irls(y, x, w, max_iter=1)
+    assert n1 == 1
+    assert fit_linear(y, x, degree=1, weights=w, robust="none").n_iter == 1
