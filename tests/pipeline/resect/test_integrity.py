@@ -165,3 +165,57 @@ def test_full_image_covariances_and_a_common_bias():
     assert got["residuals_chi2"].value == pytest.approx(stats.chi2.sf(m2, 2 * n - 8), rel=1e-9)
     with pytest.raises(ValueError, match="cov_px"):
         integrity_checks(est, uv, X, K, width=W, height=H, cov_px=cov_px[:-1])
+
+
+def test_sigmas_other_than_one_and_the_defaults_reported_in_each_check():
+    est, uv, X, R, C = _scene(noise_px=2.0)
+    n = len(uv)
+    prior_R = Rotation.from_rotvec([np.radians(1.2), 0.0, 0.0]).as_matrix() @ R
+    got = _by_name(integrity_checks(est, uv, X, K, width=W, height=H, sigma_px=2.0,
+                                    prior_center_km=C + [1.0, 0.0, 0.0],
+                                    prior_position_sigma_km=3.0, prior_R=prior_R,
+                                    prior_attitude_sigma_deg=2.0))
+    proj = project_points(K, R, -R @ C, X)[0]
+    chi2 = float(np.sum(((uv - proj) / 2.0) ** 2))
+    assert got["residuals_chi2"].value == pytest.approx(stats.chi2.sf(chi2, 2 * n - 6), rel=1e-9)
+    assert got["prior_attitude"].value == pytest.approx(stats.chi2.sf((1.2 / 2.0) ** 2, 3),
+                                                        rel=1e-6)
+    # the conditioning of the whitened Jacobian does not depend on a common sigma
+    one = _by_name(integrity_checks(est, uv, X, K, width=W, height=H, sigma_px=1.0))
+    assert got["conditioning"].value == pytest.approx(one["conditioning"].value, rel=1e-9)
+    # per-point sigmas: one point 10x noisier weighs less, the whitened columns change
+    sig = np.full(n, 2.0)
+    sig[0] = 20.0
+    per = _by_name(integrity_checks(est, uv, X, K, width=W, height=H, sigma_px=sig))
+    assert per["conditioning"].value != pytest.approx(got["conditioning"].value, rel=1e-6)
+    # the defaults: 1 px, 8 inliers, 5 % spread, alpha 1e-4, 5 km, condition 1e10
+    d = _by_name(integrity_checks(est, uv, X, K, width=W, height=H,
+                                  prior_center_km=C, prior_position_sigma_km=3.0,
+                                  prior_R=R, prior_attitude_sigma_deg=1.0))
+    assert d["residuals_chi2"].value == pytest.approx(
+        stats.chi2.sf(float(np.sum((uv - proj) ** 2)), 2 * n - 6), rel=1e-9)
+    assert [(c.name, c.threshold) for c in d.values()] == [
+        ("inliers", 8), ("spread", 0.05), ("residuals_chi2", 1e-4), ("prior_position", 1e-4),
+        ("prior_attitude", 1e-4), ("position_sigma", 5.0), ("conditioning", 1e10)]
+    assert d["spread"].note == "convex hull area of the inliers / image area"
+    assert d["residuals_chi2"].note.startswith("p-value of chi2=") and \
+        d["residuals_chi2"].note.endswith(f"with {2 * n - 6} dof")
+    assert d["prior_position"].note.startswith("p-value of Mahalanobis^2=") and \
+        d["prior_position"].note.endswith("|d|=0.000 km")
+    assert d["prior_attitude"].note.startswith("p-value of (angle/sigma)^2 (3 dof), angle=")
+    assert d["position_sigma"].note == "largest position sigma, km"
+    assert d["conditioning"].note == "condition number of the column-scaled weighted Jacobian"
+    # only one of a prior's two halves given: no prior check
+    half = _by_name(integrity_checks(est, uv, X, K, width=W, height=H, prior_center_km=C,
+                                     prior_R=R))
+    assert "prior_position" not in half and "prior_attitude" not in half
+    # three inliers: dof 0, the chi2 test fails with p = 0; the conditioning is computed
+    three = PoseEstimate(R=est.R, t=est.t, inliers=np.arange(n) < 3, cov=est.cov, success=True)
+    t3 = _by_name(integrity_checks(three, uv, X, K, width=W, height=H))
+    assert t3["residuals_chi2"].value == 0.0 and not t3["residuals_chi2"].passed
+    assert "nan" in t3["residuals_chi2"].note and np.isfinite(t3["conditioning"].value)
+    # a non-finite covariance: the largest sigma is infinite and fails
+    bad = PoseEstimate(R=est.R, t=est.t, inliers=est.inliers, cov=np.full((6, 6), np.nan),
+                       success=True)
+    b = _by_name(integrity_checks(bad, uv, X, K, width=W, height=H))
+    assert b["position_sigma"].value == np.inf and not b["position_sigma"].passed
