@@ -181,8 +181,9 @@ class FrameCamera:
         Returns
         -------
         ndarray, shape (..., 2)
-            Ideal normalised coordinates; NaN where Newton did not converge (outside the
-            domain where the distortion polynomial is invertible).
+            Ideal normalised coordinates; NaN where Newton did not converge or converged beyond
+            :attr:`max_radius_norm` (outside the domain where the distortion polynomial is
+            invertible, where :meth:`project` refuses too).
         """
         xyd = _points(xy_dist, 2, "xy_dist")
         if not self.has_distortion:
@@ -201,6 +202,9 @@ class FrameCamera:
             y = y - (a * ey - c * ex) / det
         res = self.distort(np.stack([x, y], axis=-1)) - xyd
         bad = ~(np.max(np.abs(res), axis=-1) <= max(tol * 100.0, 1e-12))
+        if self.k1 or self.k2 or self.k3:
+            # a root beyond the fold is no ray: project refuses it
+            bad |= np.hypot(x, y) > self.max_radius_norm
         out = np.stack([x, y], axis=-1)
         out[bad] = np.nan
         return out

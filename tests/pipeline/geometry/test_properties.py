@@ -6,7 +6,6 @@ differ by a rotation of about 0.02 deg; a ray through a projected point passes t
 from __future__ import annotations
 
 import numpy as np
-import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
@@ -125,9 +124,6 @@ def test_a_ray_through_a_projected_world_point_passes_through_it(cam, rv, xy, de
     np.testing.assert_allclose(d[0], v / np.linalg.norm(v), atol=1e-7)
 
 
-@pytest.mark.xfail(strict=True, reason="undistort's Newton can converge beyond the fold of the "
-                   "radial polynomial, where project refuses: found by the property test above "
-                   "on a 100 px focal length, 669 px high image with k1 = -0.0625 (issue 31)")
 def test_unproject_refuses_a_pixel_no_ray_projects_to():
     cam = FrameCamera(64, 669, 100.0, 101.0, 32.0, 167.25, k1=-0.0625)
     # y_d = 1.66 lies beyond the largest distorted radius, 1.54 at r = 2.31: no ray
