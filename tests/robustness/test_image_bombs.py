@@ -1,7 +1,7 @@
 """Image and archive bombs are refused from their headers, in bounded memory (issue 27, 3).
 
-Peak memory is measured in a fresh process (``resource.getrusage``, ``ru_maxrss``), each
-bomb run through the command line as a user would.
+Peak memory is measured in a fresh process, each bomb run through the command line as a user
+would: the process's high-water mark less the pages of files it maps (see :data:`PEAK_MB`).
 """
 
 from __future__ import annotations
@@ -24,15 +24,20 @@ from tests.robustness.bombs import png_bomb, tar_of_zeros
 REPO = Path(__file__).resolve().parents[2]
 MAX_RSS_MB = 300
 
-#: The peak RSS of the process itself: VmHWM (of this program's memory map) rather than
-#: getrusage's ru_maxrss, which Linux carries over exec from the forking parent (a pytest
-#: process that has grown to 900 MB gives every child 900 MB).
-PEAK = """
+#: The memory a process takes for itself, MB: its high-water mark (VmHWM, rather than
+#: getrusage's ru_maxrss, which Linux carries over exec from the forking parent: a pytest
+#: process that has grown to 900 MB gives every child 900 MB) less the pages of the files it
+#: maps (RssFile: the shared libraries of numpy, OpenCV, GDAL..., 60-160 MB, more where the
+#: kernel's fault-around maps more of a file that is in the page cache, e.g. a venv just
+#: installed). Python code that prints it:
+PEAK_MB = ("{k: int(v.split()[0]) for k, v in (ln.split(':', 1) for ln in "
+           "open('/proc/self/status')) if k in ('VmHWM', 'RssFile')}")
+PEAK_EXPR = f"(lambda s: (s['VmHWM'] - s['RssFile']) / 1024)({PEAK_MB})"
+PEAK = f"""
 import sys
 from pipeline.cli.main import main
 code = main(sys.argv[1:])
-hwm = next(ln for ln in open("/proc/self/status") if ln.startswith("VmHWM"))
-print("RSS_MB", int(hwm.split()[1]) / 1024, "CODE", code)
+print("RSS_MB", {PEAK_EXPR}, "CODE", code)
 """
 
 
@@ -108,8 +113,7 @@ def test_large_archive_digested_and_unpacked_in_bounded_memory(tmp_path):
     code = ("import sys; from pathlib import Path; "
             "from pipeline.io.inputs import unpack_archive; "
             "d = unpack_archive(Path(sys.argv[1]), Path(sys.argv[2])); "
-            "hwm = next(ln for ln in open('/proc/self/status') if ln.startswith('VmHWM')); "
-            "print((d / 'a.txt').stat().st_size, int(hwm.split()[1]) / 1024)")
+            f"print((d / 'a.txt').stat().st_size, {PEAK_EXPR})")
     proc = subprocess.run([sys.executable, "-c", code, str(big), str(tmp_path / "un")],
                           capture_output=True, text=True, timeout=300, cwd=REPO)
     size, rss = proc.stdout.split()
