@@ -505,7 +505,7 @@ def main(argv=None) -> int:
     results["wall_s"] = time.perf_counter() - t_all
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(_clean(results), indent=1) + "\n")
+    out.write_text(json.dumps(jsonable(results), indent=1) + "\n")
     s = results["summary"]
     for name in ("simulated", "lowsun", "real", "real_wac"):
         a = s[name]
@@ -523,11 +523,15 @@ def main(argv=None) -> int:
     return 0
 
 
-def _clean(o):
+def jsonable(o):
+    """A results tree as JSON values: arrays and numpy scalars as lists and numbers, a
+    non-finite float as null."""
     if isinstance(o, dict):
-        return {k: _clean(v) for k, v in o.items()}
+        return {k: jsonable(v) for k, v in o.items()}
     if isinstance(o, list | tuple):
-        return [_clean(v) for v in o]
+        return [jsonable(v) for v in o]
+    if isinstance(o, np.ndarray):
+        return jsonable(o.tolist())
     if isinstance(o, np.generic):
         o = o.item()
     if isinstance(o, float) and not math.isfinite(o):

@@ -218,7 +218,7 @@ def main(argv=None) -> int:
               "wall_s": round(time.perf_counter() - t_all, 1)}
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(_clean(result), indent=1) + "\n")
+    out.write_text(json.dumps(bd.jsonable(result), indent=1) + "\n")
     for s, v in summary.items():
         print(f"{s}: learned by threshold " + ", ".join(
             f"{t['threshold']}: R {t['recall']:.3f} P {t['precision']:.3f}"
@@ -231,19 +231,6 @@ def main(argv=None) -> int:
                   f"{a['n_images']} images)")
     return 0
 
-
-def _clean(o):
-    if isinstance(o, dict):
-        return {k: _clean(v) for k, v in o.items()}
-    if isinstance(o, list | tuple):
-        return [_clean(v) for v in o]
-    if isinstance(o, np.ndarray):
-        return _clean(o.tolist())
-    if isinstance(o, np.generic):
-        o = o.item()
-    if isinstance(o, float) and not math.isfinite(o):
-        return None
-    return o
 
 
 def _print(r):
