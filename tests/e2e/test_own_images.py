@@ -82,7 +82,6 @@ def test_a_cube_alone_points_to_image(tmp_path):
 
 
 def test_b_spice_kernels(tmp_path):
-    pytest.importorskip("spiceypy")
     from tests.pipeline.io import spice_kernels as sk
 
     lines = _block("sh", "spice_kernels").strip().splitlines()

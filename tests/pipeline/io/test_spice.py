@@ -13,13 +13,12 @@ import sys
 
 import numpy as np
 import pytest
+import spiceypy as sp
 
-sp = pytest.importorskip("spiceypy")
-
-from pipeline.core.errors import InputError  # noqa: E402
-from pipeline.io.sidecar import load_sidecar  # noqa: E402
-from pipeline.io.spice import spice_geometry  # noqa: E402
-from tests.pipeline.io import spice_kernels as sk  # noqa: E402
+from pipeline.core.errors import InputError
+from pipeline.io.sidecar import load_sidecar
+from pipeline.io.spice import spice_geometry
+from tests.pipeline.io import spice_kernels as sk
 
 ORBIT = sk.SimulatedOrbit()
 
