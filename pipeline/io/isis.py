@@ -415,6 +415,23 @@ def _constant_rotation(keywords: dict) -> np.ndarray:
     return np.asarray([float(v) for v in keywords["ConstantRotation"]]).reshape(3, 3)
 
 
+def _cube_label(path: Path):
+    """The label of an ISIS3 cube, its ``IsisCube`` object and its ``Instrument`` group."""
+    label = read_label(path)
+    cube = label.get("IsisCube")
+    if cube is None:
+        raise InputError(path, "not an ISIS3 cube (no IsisCube object)")
+    return label, cube, cube.get("Instrument", {})
+
+
+def _naif_keywords(label, path: Path):
+    """The label's ``NaifKeywords`` object (written by spiceinit)."""
+    naif_obj = label.get("NaifKeywords")
+    if naif_obj is None:
+        raise InputError(path, "label has no NaifKeywords (run spiceinit)")
+    return naif_obj
+
+
 def read_cube_geometry(path: str | Path, *, time_utc: str | None = None) -> CubeGeometry:
     """Read an spiceinit-ed ISIS3 framing-camera cube's geometry at its exposure time.
 
@@ -435,11 +452,7 @@ def read_cube_geometry(path: str | Path, *, time_utc: str | None = None) -> Cube
         Missing file, missing tables or keywords, or tables that do not cover the time.
     """
     path = Path(path)
-    label = read_label(path)
-    cube = label.get("IsisCube")
-    if cube is None:
-        raise InputError(path, "not an ISIS3 cube (no IsisCube object)")
-    inst = cube.get("Instrument", {})
+    label, cube, inst = _cube_label(path)
     if str(inst.get("InstrumentId", "")).upper() != "METRIC":
         craft = " ".join(str(inst.get("SpacecraftName", "")).split())
         raise InputError(path, f"instrument {craft} {inst.get('InstrumentId', '?')} is not "
@@ -451,10 +464,7 @@ def read_cube_geometry(path: str | Path, *, time_utc: str | None = None) -> Cube
         raise InputError(path, "label has no Instrument.StartTime")
     start = isis_time_string(start)
     et = utc_to_et(start)
-    naif_obj = label.get("NaifKeywords")
-    if naif_obj is None:
-        raise InputError(path, "label has no NaifKeywords (run spiceinit)")
-    naif = _naif_dict(naif_obj)
+    naif = _naif_dict(_naif_keywords(label, path))
     dims = cube["Core"]["Dimensions"]
     alpha = dict(cube["AlphaCube"]) if "AlphaCube" in cube else {
         "AlphaSamples": int(dims["Samples"]), "AlphaLines": int(dims["Lines"]),
@@ -699,18 +709,11 @@ def read_linescan_camera(path: str | Path):
     from pipeline.geometry.linescan import LineScanCamera, LineScanDetector
 
     path = Path(path)
-    label = read_label(path)
-    cube = label.get("IsisCube")
-    if cube is None:
-        raise InputError(path, "not an ISIS3 cube (no IsisCube object)")
-    inst = cube.get("Instrument", {})
+    label, cube, inst = _cube_label(path)
     if instrument_id(label) not in LINESCAN_INSTRUMENTS:
         raise InputError(path, f"instrument {inst.get('InstrumentId', '?')} is not a line-scan "
                                f"camera selenofix models ({', '.join(LINESCAN_INSTRUMENTS)})")
-    naif_obj = label.get("NaifKeywords")
-    if naif_obj is None:
-        raise InputError(path, "label has no NaifKeywords (run spiceinit)")
-    naif = dict(naif_obj)
+    naif = dict(_naif_keywords(label, path))
     ik = int(cube.get("Kernels", {}).get("NaifFrameCode", -85600))
     p = f"INS{ik}_"
     if "LineExposureDuration" not in inst:
@@ -826,11 +829,7 @@ def read_pushframe_camera(path: str | Path):
     from pipeline.geometry.linescan import LineScanDetector, PushFrameBand, PushFrameCamera
 
     path = Path(path)
-    label = read_label(path)
-    cube = label.get("IsisCube")
-    if cube is None:
-        raise InputError(path, "not an ISIS3 cube (no IsisCube object)")
-    inst = cube.get("Instrument", {})
+    label, cube, inst = _cube_label(path)
     iid = instrument_id(label)
     if iid not in PUSHFRAME_INSTRUMENTS:
         raise InputError(path, f"instrument {inst.get('InstrumentId', '?')} is not a push-frame "
@@ -839,10 +838,7 @@ def read_pushframe_camera(path: str | Path):
         raise InputError(path, "WAC cubes with flipped framelets (DataFlipped = Yes) are not read")
     if "AlphaCube" in cube:
         raise InputError(path, "cropped or reduced WAC cubes (AlphaCube) are not read")
-    naif_obj = label.get("NaifKeywords")
-    if naif_obj is None:
-        raise InputError(path, "label has no NaifKeywords (run spiceinit)")
-    naif = dict(naif_obj)
+    naif = dict(_naif_keywords(label, path))
     kernels = cube.get("Kernels", {})
     ik = int(kernels.get("NaifIkCode", kernels.get("NaifFrameCode", -85621)))
     p = f"INS{ik}_"
