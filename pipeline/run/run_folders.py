@@ -78,3 +78,21 @@ def checked_input(manifest: dict, name: str, manifest_path: Path) -> Path:
         raise InputError(path, f"changed or missing since the fix of {image_id} "
                                "(rerun the image)")
     return path
+
+
+def run_dem(image_dir: Path) -> Path:
+    """The DEM a finished run used: ``dem.path`` of its ``config.yaml``, resolved.
+
+    Raises
+    ------
+    InputError
+        The config has no usable ``dem.path`` (the message says to give ``--dem``).
+    """
+    from pipeline.core.config import read_config_file, resolve_resource
+
+    path = Path(image_dir) / "config.yaml"
+    cfg = read_config_file(path)
+    try:
+        return resolve_resource(cfg["dem"]["path"])
+    except (KeyError, TypeError) as exc:
+        raise InputError(path, f"no usable dem.path ({type(exc).__name__}); give --dem") from None

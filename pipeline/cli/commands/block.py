@@ -17,7 +17,14 @@ from pathlib import Path
 
 from pipeline.cli.commands._paths import output_folder
 from pipeline.core.errors import InputError
-from pipeline.run.run_folders import checked_input, image_dirs, read_json, resect_dir, stage_dir
+from pipeline.run.run_folders import (
+    checked_input,
+    image_dirs,
+    read_json,
+    resect_dir,
+    run_dem,
+    stage_dir,
+)
 
 __all__ = ["register", "main", "read_records"]
 
@@ -41,16 +48,6 @@ def register(add) -> None:
                    help="DEM for the tie points (default: the runs' dem.path)")
     p.set_defaults(func=main)
 
-
-def _dem_of(image_dir: Path) -> Path:
-    from pipeline.core.config import read_config_file, resolve_resource
-
-    path = image_dir / "config.yaml"
-    cfg = read_config_file(path)
-    try:
-        return resolve_resource(cfg["dem"]["path"])
-    except (KeyError, TypeError) as exc:
-        raise InputError(path, f"no usable dem.path ({type(exc).__name__}); give --dem") from None
 
 
 def read_records(dirs: list[Path]):
@@ -117,7 +114,7 @@ def main(args: argparse.Namespace) -> int:
     records, cat_path = read_records(dirs)
     if cat_path is None:
         raise InputError(args.folders[0], "no frame reached stage resect")
-    dem = None if args.no_ties else open_dem(args.dem or _dem_of(dirs[0]))
+    dem = None if args.no_ties else open_dem(args.dem or run_dem(dirs[0]))
     outcome = block_of_records(records, load_catalogue(cat_path), dem, options=opt,
                                ties=not args.no_ties, alpha=args.alpha, source=cat_path)
     first = args.folders[0]

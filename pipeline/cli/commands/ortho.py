@@ -15,7 +15,7 @@ import argparse
 from pathlib import Path
 
 from pipeline.core.errors import InputError
-from pipeline.run.run_folders import checked_input, image_dirs, read_json, resect_dir
+from pipeline.run.run_folders import checked_input, image_dirs, read_json, resect_dir, run_dem
 
 __all__ = ["register", "main", "ortho_of"]
 
@@ -34,16 +34,6 @@ def register(add) -> None:
                    help="the Moon's sphere (body.radius_km) instead of a DEM")
     p.set_defaults(func=main)
 
-
-def _run_dem(image_dir: Path) -> Path:
-    from pipeline.core.config import read_config_file, resolve_resource
-
-    path = image_dir / "config.yaml"
-    cfg = read_config_file(path)
-    try:
-        return resolve_resource(cfg["dem"]["path"])
-    except (KeyError, TypeError) as exc:
-        raise InputError(path, f"no usable dem.path ({type(exc).__name__}); give --dem") from None
 
 
 def ortho_of(image_dir: Path, *, cell_m: float | None = None, dem: Path | None = None,
@@ -92,7 +82,7 @@ def ortho_of(image_dir: Path, *, cell_m: float | None = None, dem: Path | None =
     height = None
     dem_path = None
     if not sphere:
-        dem_path = dem if dem is not None else _run_dem(image_dir)
+        dem_path = dem if dem is not None else run_dem(image_dir)
         height = open_dem(dem_path).height_km
     img = image.astype(np.float32)
     if img.ndim == 3:
