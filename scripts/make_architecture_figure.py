@@ -1,8 +1,9 @@
 """Figure for docs/architecture.md: the parts of the library and their import arrows.
 
-Reads the source with ``ast`` (nothing is imported), like ``tests/architecture/test_layout.py``,
-whose ``PARTS`` gives the order the arrows may run in. Each box is a part (``pipeline/<part>``,
-``stages/``, and the consumers ``bench/``, ``scripts/``, ``tests/``); an arrow A -> B means a
+Reads the source with ``ast`` through ``tests/architecture/test_layout.py`` (nothing of the
+library is imported), whose ``PARTS`` gives the order the arrows may run in. Each box is a
+part (``pipeline/<part>``, ``stages/``, and the consumers ``bench/``, ``scripts/``,
+``tests/``); an arrow A -> B means a
 module of A imports a module of B (a function's lazy import counts too), labelled with the
 number of such module-to-module imports. A part's height is the length of its longest chain
 of arrows down to ``core``.
@@ -14,7 +15,7 @@ of arrows down to ``core``.
 from __future__ import annotations
 
 import argparse
-import ast
+import sys
 from collections import Counter
 from pathlib import Path
 
@@ -25,58 +26,11 @@ from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.patches import FancyArrowPatch, FancyBboxPatch, Rectangle  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
-LIBRARY = ("pipeline", "stages")
+sys.path.insert(0, str(REPO))
+# the layout test owns the order of the parts and the reading of the imports
+from tests.architecture.test_layout import LIBRARY, PARTS, import_graph  # noqa: E402
+
 CONSUMERS = ("bench", "scripts", "tests")
-
-
-def _parts_order() -> tuple[str, ...]:
-    """``PARTS`` of tests/architecture/test_layout.py: the one statement of the order."""
-    path = REPO / "tests" / "architecture" / "test_layout.py"
-    for node in ast.parse(path.read_text(encoding="utf-8")).body:
-        if isinstance(node, ast.Assign) and any(
-                isinstance(t, ast.Name) and t.id == "PARTS" for t in node.targets):
-            return tuple(ast.literal_eval(node.value))
-    raise SystemExit(f"{path}: no PARTS assignment")
-
-
-PARTS = _parts_order()
-
-
-def modules(roots) -> dict[str, Path]:
-    """Dotted module name -> file, for every ``.py`` under the given top-level folders."""
-    out = {}
-    for root in roots:
-        for p in sorted((REPO / root).rglob("*.py")):
-            bits = p.relative_to(REPO).with_suffix("").parts
-            out[".".join(bits[:-1] if bits[-1] == "__init__" else bits)] = p
-    return out
-
-
-def imported_modules(name: str, path: Path, known: set[str]) -> set[str]:
-    """The library modules a file imports, at any depth (relative imports resolved)."""
-    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
-    found = set()
-    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"), filename=str(path))):
-        if isinstance(node, ast.Import):
-            targets = [a.name for a in node.names]
-        elif isinstance(node, ast.ImportFrom):
-            if node.level:
-                base = package.split(".")[: len(package.split(".")) - node.level + 1]
-                mod = ".".join(base + ([node.module] if node.module else []))
-            else:
-                mod = node.module or ""
-            targets = [f"{mod}.{a.name}" if f"{mod}.{a.name}" in known else mod
-                       for a in node.names]
-        else:
-            continue
-        for t in targets:
-            if t.split(".")[0] not in LIBRARY:
-                continue
-            while t not in known and "." in t:
-                t = t.rpartition(".")[0]
-            if t != name:
-                found.add(t)
-    return found
 
 
 def part_of(module: str) -> str | None:
@@ -89,11 +43,11 @@ def part_of(module: str) -> str | None:
 
 def part_graph() -> Counter:
     """(importing part, imported part) -> number of module-to-module imports between them."""
-    known = set(modules(LIBRARY))
+    _, edges, _ = import_graph(LIBRARY + CONSUMERS)
     arrows: Counter = Counter()
-    for name, path in modules(LIBRARY + CONSUMERS).items():
+    for name, targets in edges.items():
         a = part_of(name)
-        for target in imported_modules(name, path, known):
+        for target in targets:
             b = part_of(target)
             if a and b and a != b:
                 arrows[(a, b)] += 1

@@ -21,7 +21,7 @@ PARTS = ("core", "geometry", "io", "catalogue", "science", "correct", "detect", 
 MAX_RUN_LINES = 80
 
 
-def _modules(roots=LIBRARY) -> dict[str, Path]:
+def modules(roots=LIBRARY) -> dict[str, Path]:
     out = {}
     for root in roots:
         for p in sorted((REPO / root).rglob("*.py")):
@@ -57,9 +57,12 @@ def _imports(name: str, path: Path, known: set[str]) -> list[tuple[str, str, int
     return found
 
 
-def _graph(roots=LIBRARY):
-    mods = _modules(roots)
-    known = set(mods) | set(_modules(LIBRARY))
+def import_graph(roots=LIBRARY):
+    """Modules under ``roots``, their import edges (module -> set of library modules) and
+    where each edge is written (``file:line``); ``scripts/make_architecture_figure.py`` draws
+    it."""
+    mods = modules(roots)
+    known = set(mods) | set(modules(LIBRARY))
     edges = defaultdict(set)
     where = {}
     for name, path in mods.items():
@@ -103,14 +106,14 @@ def _find_cycle(edges) -> list[str] | None:
 
 
 def test_no_import_circle_between_modules():
-    _, edges, where = _graph()
+    _, edges, where = import_graph()
     cycle = _find_cycle(edges)
     assert cycle is None, "import circle: " + " -> ".join(
         f"{a} ({where[(a, b)]})" for a, b in zip(cycle, cycle[1:], strict=False))
 
 
 def test_parts_import_only_parts_before_them():
-    _, edges, where = _graph()
+    _, edges, where = import_graph()
     bad = []
     for a, targets in edges.items():
         pa = _part(a)
@@ -124,7 +127,7 @@ def test_parts_import_only_parts_before_them():
 
 
 def test_library_does_not_import_stages():
-    _, edges, where = _graph()
+    _, edges, where = import_graph()
     bad = [f"{where[(a, b)]}: {a} imports {b}" for a, targets in edges.items()
            if a.startswith("pipeline") for b in targets if b.startswith("stages")]
     assert not bad, ("the library imports a stage (only pipeline.run.registry finds them, "
@@ -132,7 +135,7 @@ def test_library_does_not_import_stages():
 
 
 def test_stages_import_only_the_library_and_their_own_helpers():
-    _, edges, where = _graph()
+    _, edges, where = import_graph()
     bad = [f"{where[(a, b)]}: {a} imports {b}" for a, targets in edges.items()
            if a.startswith("stages.") for b in targets
            if b.startswith("stages.") and b != "stages._fix_inputs"]
@@ -146,10 +149,10 @@ def _package_of(module: str, path: Path) -> str:
 @pytest.mark.parametrize("roots", [LIBRARY, ("bench", "scripts", "tests")],
                          ids=["library", "bench-scripts-tests"])
 def test_no_private_import_across_packages(roots):
-    lib = _modules(LIBRARY)
+    lib = modules(LIBRARY)
     known = set(lib)
     bad = []
-    for name, path in _modules(roots).items():
+    for name, path in modules(roots).items():
         pkg = _package_of(name, path)
         for mod, attr, line in _imports(name, path, known):
             owner = mod.rpartition(".")[0] if mod in known else mod
@@ -184,7 +187,7 @@ def test_stage_run_is_thin():
 
 
 def test_the_moon_radius_is_written_once():
-    hits = [f"{p.relative_to(REPO)}:{i}" for p in _modules().values()
+    hits = [f"{p.relative_to(REPO)}:{i}" for p in modules().values()
             for i, line in enumerate(p.read_text(encoding="utf-8").splitlines(), 1)
             if "1737.4" in line]
     assert len(hits) == 1, f"the literal 1737.4 should appear once in the library: {hits}"
